@@ -1,0 +1,13 @@
+"""dancejax: learn to dance from music, in pure functional JAX.
+
+Conventions, stated once for the whole package:
+
+* Quaternions are ``wxyz`` (scalar first), shape ``(..., 4)``, unit norm.
+* Euler angles are in degrees and exist only at the BVH boundary; an Euler order
+  string such as ``"ZXY"`` means intrinsic rotations in that order, R = Rz @ Rx @ Ry,
+  exactly as a BVH joint whose channels read ``Zrotation Xrotation Yrotation``.
+* Motion is 30 frames per second inside the model; time is the leading axis of a clip
+  (``(F, ...)``) and the second axis of a batch (``(B, T, ...)``).
+"""
+
+__version__ = "0.1.0"

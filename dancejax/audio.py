@@ -1,0 +1,402 @@
+"""Audio in: any wav/flac/ogg/mp3 -> 16 kHz mono -> STFT features aligned to motion frames.
+
+NumPy, SciPy, soundfile and soxr only at this floor (librosa is imported lazily, for the
+decoding fallback and the optional onset/beat extras). No JAX.
+
+The frame rule, stated once
+---------------------------
+A signal of ``N`` samples at ``SAMPLE_RATE`` (16 kHz) has ``T = floor(N / 16000 * fps)``
+motion frames (:func:`num_frames`, exact rational arithmetic). Motion frame ``t`` owns the
+audio chunk ``[s_t, s_{t+1})`` with ``s_t = round(t * 16000 / fps)`` (half up), computed
+from the exact position of every frame (:func:`frame_bounds`), never by accumulating a
+rounded hop, so a 10-minute song does not drift: ``s_T <= N`` always and
+``|s_t - t * 16000 / fps| <= 0.5``.
+
+Inside chunk ``t`` (length ``L_t = s_{t+1} - s_t``, 533 or 534 samples at 30 fps),
+``STFT_PER_FRAME = 6`` STFT frames are centred at ``s_t + (k + 0.5) * L_t / 6``,
+``k = 0..5`` (rounded half up to a whole sample), so the STFT hop is
+``16000 / fps / 6`` samples: ~88.9 samples (5.6 ms) at 30 fps. Each STFT frame is the
+``N_FFT = 2048`` samples ``[c - 1024, c + 1024)`` around its centre ``c``, multiplied by a
+periodic Hann window; samples outside the signal are zeros. ``|rfft|`` gives
+``N_BINS = 1025`` bins, bin ``j`` at ``j * 16000 / 2048`` Hz (7.8125 Hz apart).
+
+Feature layout: frame-major, ``features[t].reshape(6, 1025)[k, j]`` is the magnitude of
+bin ``j`` in STFT frame ``k`` of motion frame ``t``; ``FEATURE_DIM = 6 * 1025 = 6150``.
+
+Values are raw magnitudes (no log, no normalisation; a sine of amplitude ``A`` centred on
+a bin peaks at about ``512 * A``). The data module normalises them (log1p, then z-score
+with corpus statistics).
+
+Errors: every failure to turn a file into usable audio raises :class:`AudioError`, a
+``ValueError`` whose one-line message starts with the file name.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import shutil
+import warnings
+from fractions import Fraction
+
+import numpy as np
+import scipy.fft
+import soundfile as sf
+import soxr
+
+SAMPLE_RATE = 16000  # Hz; everything below works at this rate
+N_FFT = 2048  # STFT frame length in samples (128 ms at 16 kHz)
+STFT_PER_FRAME = 6  # STFT frames per motion frame
+N_BINS = N_FFT // 2 + 1  # 1025 rfft bins
+FEATURE_DIM = STFT_PER_FRAME * N_BINS  # 6150 values per motion frame
+
+ONSET_HOP = 160  # samples (10 ms at 16 kHz) between onset-envelope frames for the extras
+
+_BLOCK_FRAMES = 512  # motion frames per STFT block: bounds the scratch memory (~60 MB)
+_NEEDS_FFMPEG = frozenset({".m4a", ".aac", ".mp4", ".m4b", ".3gp", ".wma", ".webm"})
+_WINDOW = (0.5 - 0.5 * np.cos(2.0 * np.pi * np.arange(N_FFT) / N_FFT)).astype(np.float32)
+
+
+class AudioError(ValueError):
+    """Audio that cannot be used; the message is ``"<file>: <cause>"`` on one line."""
+
+
+# --------------------------------------------------------------------------------------
+# The frame rule
+# --------------------------------------------------------------------------------------
+
+
+def _check_fps(fps: float) -> float:
+    fps = float(fps)
+    if not (math.isfinite(fps) and 0.0 < fps <= SAMPLE_RATE):
+        raise ValueError(f"fps must be a finite number in (0, {SAMPLE_RATE}], got {fps!r}")
+    return fps
+
+
+def num_frames(num_samples: int, sr: float = SAMPLE_RATE, fps: float = 30.0) -> int:
+    """Number of whole motion frames in ``num_samples`` samples at ``sr`` Hz.
+
+    ``T = floor(num_samples / sr * fps)``, computed exactly (``Fraction``), so that for
+    example 600 s at 16 kHz and 30 fps is exactly 18000 frames. The one place this rule
+    lives; everything else calls it.
+    """
+    num_samples = int(num_samples)
+    if num_samples < 0:
+        raise ValueError(f"num_samples must be >= 0, got {num_samples}")
+    if not sr > 0:
+        raise ValueError(f"sr must be > 0, got {sr!r}")
+    fps = _check_fps(fps)
+    return math.floor(Fraction(num_samples) * Fraction(fps) / Fraction(sr))
+
+
+def frame_bounds(n_frames: int, fps: float = 30.0, sr: int = SAMPLE_RATE) -> np.ndarray:
+    """Chunk boundaries ``s``: ``(n_frames + 1,)`` int64, ``s_t = round(t * sr / fps)``.
+
+    Rounded half up, each from its exact position (no accumulated hop). Motion frame
+    ``t`` owns the samples ``[s[t], s[t + 1])``.
+    """
+    fps = _check_fps(fps)
+    t = np.arange(int(n_frames) + 1, dtype=np.float64)
+    # t * sr is an exact integer in float64 (< 2**53), so the one division rounds once.
+    return np.floor(t * sr / fps + 0.5).astype(np.int64)
+
+
+def _stft_centres(bounds: np.ndarray) -> np.ndarray:
+    """``(T + 1,)`` chunk bounds -> ``(T, 6)`` int64 STFT frame centres (half-up rounding).
+
+    ``c = floor(s_t + (2k + 1) * L_t / 12 + 1 / 2)`` in exact integer arithmetic.
+    """
+    start = bounds[:-1, None]
+    length = np.diff(bounds)[:, None]
+    odd = 2 * np.arange(STFT_PER_FRAME, dtype=np.int64) + 1
+    den = 2 * STFT_PER_FRAME
+    return (den * start + odd * length + den // 2) // den
+
+
+# --------------------------------------------------------------------------------------
+# Decoding
+# --------------------------------------------------------------------------------------
+
+
+def _one_line(exc: BaseException) -> str:
+    text = " ".join(str(exc).split()) or type(exc).__name__
+    # soundfile says "Error opening '<path>': <reason>"; the path is already in front.
+    if text.startswith("Error opening ") and ": " in text:
+        text = text.split(": ", 1)[1]
+    return text
+
+
+def _decode_cause(reason: str) -> str:
+    # libsndfile's mp3 reader reports unreadable data as "File does not exist or is not a
+    # regular file"; _check_path has already shown that it is one, so drop the reason.
+    if "does not exist" in reason or not reason:
+        return "cannot decode audio (not a supported audio file)"
+    return f"cannot decode audio (not a supported audio file: {reason.rstrip('.')})"
+
+
+def _check_path(path: str) -> None:
+    if not os.path.exists(path):
+        raise AudioError(f"{path}: no such file")
+    if os.path.isdir(path):
+        raise AudioError(f"{path}: is a directory, not an audio file")
+    if os.path.getsize(path) == 0:
+        raise AudioError(f"{path}: file is empty (0 bytes)")
+
+
+def _needs_ffmpeg(path: str) -> bool:
+    return os.path.splitext(path)[1].lower() in _NEEDS_FFMPEG and shutil.which("ffmpeg") is None
+
+
+def _ffmpeg_error(path: str) -> AudioError:
+    ext = os.path.splitext(path)[1].lower().lstrip(".")
+    what = "m4a/aac" if ext in ("m4a", "aac", "mp4", "m4b", "3gp") else ext
+    return AudioError(
+        f"{path}: {what} needs ffmpeg, which is not installed; "
+        "convert it to wav, flac, ogg or mp3"
+    )
+
+
+def _downmix(y: np.ndarray) -> np.ndarray:
+    """``(N, C)`` -> ``(N,)`` float32 mean of the channels (a loop: no (N, C) temporaries)."""
+    out = np.array(y[:, 0], dtype=np.float32)
+    for c in range(1, y.shape[1]):
+        out += y[:, c]
+    if y.shape[1] > 1:
+        out *= np.float32(1.0 / y.shape[1])
+    return out
+
+
+def _decode(path: str) -> tuple[np.ndarray, int]:
+    """File -> ``((N,) float32 mono, native sample rate)``; AudioError on any failure."""
+    _check_path(path)
+    try:
+        y, native_sr = sf.read(path, dtype="float32", always_2d=True)
+    except Exception as exc:  # noqa: BLE001 - soundfile raises several types; all mean "no"
+        first = _one_line(exc)
+    else:
+        return _downmix(y), int(native_sr)
+    if _needs_ffmpeg(path):
+        raise _ffmpeg_error(path)
+    # libsndfile could not read it; librosa's fallback (audioread: ffmpeg, gstreamer, or
+    # the stdlib readers) may. Anything it raises is still "cannot decode".
+    try:
+        import librosa
+
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            y, native_sr = librosa.load(path, sr=None, mono=True, dtype=np.float32)
+    except Exception:  # noqa: BLE001 - audioread/librosa raise many types
+        raise AudioError(f"{path}: {_decode_cause(first)}") from None
+    return np.asarray(y, dtype=np.float32).reshape(-1), int(native_sr)
+
+
+def _resample(y: np.ndarray, orig_sr: int, target_sr: int) -> np.ndarray:
+    """``(N,)`` -> ``(ceil(N * target / orig),)`` float32, soxr high quality.
+
+    The same resampler and output length as ``librosa.resample(res_type="soxr_hq")``,
+    called directly: librosa's first call costs seconds of lazy imports.
+    """
+    if orig_sr == target_sr:
+        return np.ascontiguousarray(y, dtype=np.float32)
+    n_out = -(-len(y) * int(target_sr) // int(orig_sr))
+    out = soxr.resample(np.ascontiguousarray(y, dtype=np.float32), orig_sr, target_sr, "HQ")
+    out = np.asarray(out, dtype=np.float32).reshape(-1)
+    if len(out) < n_out:
+        out = np.pad(out, (0, n_out - len(out)))
+    return out[:n_out]
+
+
+def _prepare(samples, sr, name: str) -> np.ndarray:
+    """Validate an in-memory signal and bring it to ``(N,)`` float32 at SAMPLE_RATE."""
+    y = np.asarray(samples)
+    if not np.issubdtype(y.dtype, np.number) or np.iscomplexobj(y):
+        raise ValueError(f"{name}: samples must be real numbers, got dtype {y.dtype}")
+    if y.ndim == 2:
+        if y.shape[1] > 16:
+            raise ValueError(
+                f"{name}: expected (N,) or channels-last (N, C) samples, got shape {y.shape}; "
+                "librosa's (C, N) needs a .T"
+            )
+        y = _downmix(y) if y.shape[0] else np.zeros(0, np.float32)
+    elif y.ndim != 1:
+        raise ValueError(f"{name}: expected (N,) or (N, C) samples, got shape {y.shape}")
+    if y.size == 0:
+        raise AudioError(f"{name}: audio is empty")
+    if not np.isfinite(y).all():
+        raise AudioError(f"{name}: audio contains NaN or infinite samples")
+    if not (isinstance(sr, (int, np.integer)) or float(sr).is_integer()) or sr <= 0:
+        raise ValueError(f"{name}: sr must be a positive whole number of Hz, got {sr!r}")
+    return _resample(y.astype(np.float32, copy=False), int(sr), SAMPLE_RATE)
+
+
+def _frames_or_raise(y: np.ndarray, fps: float, name: str) -> int:
+    n = num_frames(len(y), SAMPLE_RATE, fps)
+    if n < 1:
+        raise AudioError(
+            f"{name}: audio is too short: {len(y)} samples at {SAMPLE_RATE} Hz "
+            f"({1000 * len(y) / SAMPLE_RATE:.1f} ms) is less than one motion frame "
+            f"({1000 / fps:.1f} ms at {fps:g} fps)"
+        )
+    return n
+
+
+# --------------------------------------------------------------------------------------
+# Public API
+# --------------------------------------------------------------------------------------
+
+
+def load(path, sr: int = SAMPLE_RATE) -> np.ndarray:
+    """Decode ``path`` (wav, flac, ogg, mp3) to mono float32 at ``sr`` Hz: ``(N,)``.
+
+    soundfile (libsndfile >= 1.1 reads all four) first, librosa/audioread as fallback;
+    channels are averaged; resampled with soxr HQ to ``N = ceil(N_native * sr /
+    native_sr)`` samples. m4a/aac need ffmpeg and fail with a message saying so.
+    Raises AudioError (missing file, directory, empty file, undecodable, no samples,
+    NaN samples).
+    """
+    path = os.fspath(path)
+    y, native_sr = _decode(path)
+    if y.size == 0:
+        raise AudioError(f"{path}: audio is empty (0 samples)")
+    if not np.isfinite(y).all():
+        raise AudioError(f"{path}: audio contains NaN or infinite samples")
+    return _resample(y, native_sr, int(sr))
+
+
+def duration(path) -> float:
+    """Length of ``path`` in seconds, from the header where possible (no decoding).
+
+    ``frames / samplerate`` from ``soundfile.info``; for mp3 that count comes from
+    libsndfile's decoder and may differ from ``len(load(path))`` by the encoder's padding.
+    Falls back to decoding. Raises AudioError on failure and for 0-sample audio.
+    """
+    path = os.fspath(path)
+    _check_path(path)
+    try:
+        info = sf.info(path)
+        seconds = info.frames / info.samplerate
+    except Exception:  # noqa: BLE001 - let the decoding path name the cause
+        y, native_sr = _decode(path)  # raises AudioError if it cannot be read
+        seconds = len(y) / native_sr
+    if not seconds > 0:
+        raise AudioError(f"{path}: audio is empty (0 samples)")
+    return float(seconds)
+
+
+def features_from_samples(
+    samples, sr: int = SAMPLE_RATE, fps: float = 30.0, *, name: str = "<samples>"
+) -> np.ndarray:
+    """STFT features of an in-memory signal: ``(N,)`` or ``(N, C)`` at ``sr`` -> ``(T, 6150)``.
+
+    The signal is downmixed, resampled to 16 kHz (``N16 = ceil(N * 16000 / sr)``) and
+    cut into ``T = num_frames(N16, 16000, fps)`` motion frames as the module docstring
+    describes: 6 Hann-windowed 2048-sample STFT frames per motion frame, hop
+    ``16000 / fps / 6`` (~88.9 samples at 30 fps), zeros outside the signal, raw
+    ``|rfft|`` magnitudes in frame-major order ``(6, 1025).reshape(6150)``, float32.
+
+    Works in blocks of 512 motion frames, so scratch memory stays ~60 MB whatever the
+    length; the output itself is ``T * 6150 * 4`` bytes (443 MB for 10 min at 30 fps).
+    Raises AudioError for empty, non-finite or shorter-than-one-frame audio (``name``
+    goes in front of the message).
+    """
+    fps = _check_fps(fps)
+    y = _prepare(samples, sr, name)
+    return _stft_features(y, fps, name)
+
+
+def features(path, fps: float = 30.0) -> np.ndarray:
+    """``path`` -> ``(T, 6150)`` float32 STFT magnitudes, ``T = floor(N16 / 16000 * fps)``.
+
+    ``load(path)`` followed by :func:`features_from_samples`; see there and the module
+    docstring for the layout. Raises AudioError (naming the file) on every failure.
+    """
+    path = os.fspath(path)
+    fps = _check_fps(fps)
+    return _stft_features(load(path), fps, path)
+
+
+def _stft_features(y: np.ndarray, fps: float, name: str) -> np.ndarray:
+    """``(N,)`` float32 at 16 kHz -> ``(T, 6150)`` float32."""
+    n_frames = _frames_or_raise(y, fps, name)
+    centres = _stft_centres(frame_bounds(n_frames, fps))  # (T, 6)
+    half = N_FFT // 2
+    # Frame with centre c covers y[c - 1024 : c + 1024]: in the padded signal it starts at
+    # c. Centres lie in [0, N), so 1024 zeros either side suffice.
+    padded = np.zeros(len(y) + N_FFT, dtype=np.float32)
+    padded[half : half + len(y)] = y
+    windows = np.lib.stride_tricks.sliding_window_view(padded, N_FFT)  # a view, no copy
+    out = np.empty((n_frames, FEATURE_DIM), dtype=np.float32)
+    for t0 in range(0, n_frames, _BLOCK_FRAMES):
+        t1 = min(t0 + _BLOCK_FRAMES, n_frames)
+        frames = windows[centres[t0:t1].reshape(-1)]  # (B * 6, 2048) copy
+        frames *= _WINDOW
+        spectrum = scipy.fft.rfft(frames, axis=-1, overwrite_x=True)  # (B * 6, 1025) c64
+        out[t0:t1] = np.abs(spectrum).reshape(t1 - t0, FEATURE_DIM)
+    return out
+
+
+# --------------------------------------------------------------------------------------
+# Optional per-frame extras (librosa), aligned to the same T frames
+# --------------------------------------------------------------------------------------
+
+
+def _onset_envelope(y: np.ndarray) -> np.ndarray:
+    """``(N,)`` at 16 kHz -> librosa onset envelope, frame ``j`` at sample ``j * ONSET_HOP``."""
+    import librosa
+
+    env = librosa.onset.onset_strength(y=y, sr=SAMPLE_RATE, hop_length=ONSET_HOP)
+    return np.asarray(env, dtype=np.float32)
+
+
+def onset_strength(samples, fps: float = 30.0, *, sr: int = SAMPLE_RATE) -> np.ndarray:
+    """Per-motion-frame onset strength: ``(N,)`` samples at ``sr`` -> ``(T,)`` float32 >= 0.
+
+    librosa's onset envelope (spectral flux of the log-mel spectrogram, 10 ms hop); frame
+    ``t`` takes the largest envelope value whose time lies in its chunk ``[s_t, s_{t+1})``
+    (the nearest one if a chunk holds none). Same ``T`` as :func:`features_from_samples`.
+    """
+    fps = _check_fps(fps)
+    y = _prepare(samples, sr, "<samples>")
+    n_frames = _frames_or_raise(y, fps, "<samples>")
+    env = np.append(_onset_envelope(y), np.float32(0.0))  # sentinel so stop may equal len
+    bounds = frame_bounds(n_frames, fps)
+    start = np.minimum(-(-bounds[:-1] // ONSET_HOP), len(env) - 2)
+    stop = np.minimum(np.maximum(-(-bounds[1:] // ONSET_HOP), start + 1), len(env) - 1)
+    idx = np.stack([start, stop], axis=1).reshape(-1)
+    return np.maximum.reduceat(env, idx)[::2].astype(np.float32)
+
+
+def beat_times(samples, *, sr: int = SAMPLE_RATE) -> np.ndarray:
+    """Beat times in seconds, ``(num_beats,)`` float64, from ``librosa.beat.beat_track``.
+
+    Empty for audio with no detectable beat (silence).
+    """
+    import librosa
+
+    y = _prepare(samples, sr, "<samples>")
+    env = _onset_envelope(y)
+    _, beats = librosa.beat.beat_track(
+        onset_envelope=env, sr=SAMPLE_RATE, hop_length=ONSET_HOP, units="time"
+    )
+    return np.asarray(beats, dtype=np.float64).reshape(-1)
+
+
+def beat_phase(samples, fps: float = 30.0, *, sr: int = SAMPLE_RATE) -> np.ndarray:
+    """Phase within the current beat at each motion frame: ``(T,)`` float32 in ``[0, 1)``.
+
+    Frame ``t`` at time ``t / fps``: ``(time - b_i) / (b_{i+1} - b_i)`` between beats
+    ``b_i <= time < b_{i+1}``; before the first and after the last beat the nearest beat
+    period is extended. Zeros when fewer than two beats are found.
+    """
+    fps = _check_fps(fps)
+    y = _prepare(samples, sr, "<samples>")
+    n_frames = _frames_or_raise(y, fps, "<samples>")
+    beats = beat_times(y, sr=SAMPLE_RATE)
+    if len(beats) < 2:
+        return np.zeros(n_frames, dtype=np.float32)
+    time = np.arange(n_frames, dtype=np.float64) / fps
+    i = np.clip(np.searchsorted(beats, time, side="right") - 1, 0, len(beats) - 2)
+    phase = np.mod((time - beats[i]) / (beats[i + 1] - beats[i]), 1.0)
+    phase = phase.astype(np.float32)
+    phase[phase >= 1.0] = 0.0  # float32 rounding of 0.99999999 wraps to the next beat
+    return phase

@@ -1,0 +1,200 @@
+"""One configuration object for the whole of dancejax.
+
+A :class:`Config` is a frozen dataclass of plain JSON types. It is built from a named
+preset (``tiny``, ``default``, ``thesis``) plus overrides, passed down to every part
+(data, model, losses, training, sampling) and saved as ``config.json`` beside every
+checkpoint, so that a checkpoint alone rebuilds its model.
+
+Loading validates: unknown keys, missing keys and wrong types raise :class:`ConfigError`.
+No pickle, no eval.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import types
+import typing
+from typing import Any
+
+LOSSES = ("mse", "laban", "mse+laban", "mse+laban-every-4")
+LR_SCHEDULES = ("constant", "cosine")
+
+
+class ConfigError(ValueError):
+    """A configuration that cannot be used: unknown or missing keys, wrong types or values."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Config:
+    """Every setting of a dancejax run. Sizes are per frame unless said otherwise."""
+
+    preset: str = "default"
+
+    # --- data -------------------------------------------------------------------------
+    fps: float = 30.0  # motion frames per second inside the model (BVH at 120 is down-sampled)
+    audio_dim: int = 6150  # 1025 STFT bins x 6 STFT frames per motion frame
+    num_joints: int = 43  # set from the corpus skeleton by train_lib; never trusted as a literal
+    num_genres: int = 2  # set from the corpus by train_lib
+    val_songs_per_genre: int = 1  # whole songs held out per genre
+    val_clips_per_genre: int = 1  # whole takes held out per genre
+
+    # --- model ------------------------------------------------------------------------
+    encoder_sizes: tuple[int, ...] = (512, 256, 172)  # audio MLP, applied to all frames at once
+    lstm_a_size: int = 256  # LSTM stack A: input = audio embedding ++ previous pose
+    lstm_a_layers: int = 2
+    lstm_b_size: int = 256  # LSTM stack B
+    lstm_b_layers: int = 2
+    dropout: float = 0.25  # on the output of stack A, training only
+    genre_embedding: int = 0  # size of an explicit genre embedding fed to stack A; 0 = none
+
+    # --- feeding back the previous pose -------------------------------------------------
+    teacher_forcing: float = 0.3  # probability per step of feeding the ground-truth pose
+    condition_length: int = 0  # >0: acLSTM schedule of N ground-truth / N own-output frames
+
+    # --- loss -------------------------------------------------------------------------
+    loss: str = "mse+laban-every-4"  # one of LOSSES
+    laban_weight: float = 1.0
+    fk_weight: float = 0.0  # weight of the optional forward-kinematics position loss
+
+    # --- optimisation -----------------------------------------------------------------
+    lr: float = 1e-3
+    lr_schedule: str = "cosine"  # one of LR_SCHEDULES
+    warmup_steps: int = 100
+    grad_clip: float = 1.0
+    batch_size: int = 16
+    seq_len: int = 120  # frames per training window (4 s at 30 fps)
+    steps_per_epoch: int = 50
+    epochs: int = 100
+    save_every: int = 10
+    export_every: int = 10
+    seed: int = 0
+
+    def replace(self, **changes: Any) -> "Config":
+        """A copy with ``changes`` applied and validated."""
+        return from_dict({**to_dict(self), **changes})
+
+
+_PRESETS: dict[str, dict[str, Any]] = {
+    # Exactly the thesis network: 6150 -> 1200 -> 600 -> 172, LSTM 2 x 500, 2 x 500.
+    "thesis": dict(
+        encoder_sizes=(1200, 600, 172),
+        lstm_a_size=500,
+        lstm_b_size=500,
+        loss="mse+laban-every-4",
+        batch_size=32,
+        seq_len=120,
+        epochs=100,
+    ),
+    # Smaller, so that it trains on 2 CPU cores in about an hour.
+    "default": dict(),
+    # For tests: seconds on a CPU.
+    "tiny": dict(
+        encoder_sizes=(32, 16),
+        lstm_a_size=16,
+        lstm_a_layers=1,
+        lstm_b_size=16,
+        lstm_b_layers=1,
+        batch_size=2,
+        seq_len=12,
+        steps_per_epoch=2,
+        epochs=4,
+        save_every=2,
+        export_every=2,
+        warmup_steps=2,
+    ),
+}
+
+PRESETS = tuple(_PRESETS)
+
+
+def get_config(preset: str = "default", **overrides: Any) -> Config:
+    """The named preset with ``overrides`` applied. Raises ConfigError on unknown names."""
+    if preset not in _PRESETS:
+        raise ConfigError(f"unknown preset {preset!r}; choose one of {', '.join(PRESETS)}")
+    return from_dict({**to_dict(Config()), **_PRESETS[preset], "preset": preset, **overrides})
+
+
+def to_dict(config: Config) -> dict[str, Any]:
+    """Plain JSON-ready dict (tuples become lists only when dumped)."""
+    return {f.name: getattr(config, f.name) for f in dataclasses.fields(config)}
+
+
+def _check_type(name: str, value: Any, hint: Any) -> Any:
+    origin = typing.get_origin(hint)
+    if origin is tuple:
+        if not isinstance(value, (list, tuple)):
+            raise ConfigError(f"config key {name!r}: expected a list, got {type(value).__name__}")
+        (item,) = {a for a in typing.get_args(hint) if a is not Ellipsis}
+        return tuple(_check_type(name, v, item) for v in value)
+    if hint is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ConfigError(f"config key {name!r}: expected a number, got {value!r}")
+        return float(value)
+    if hint in (int, str, bool):
+        if not isinstance(value, hint) or (hint is int and isinstance(value, bool)):
+            raise ConfigError(f"config key {name!r}: expected {hint.__name__}, got {value!r}")
+        return value
+    if isinstance(hint, types.UnionType):  # pragma: no cover - no such fields yet
+        return value
+    raise ConfigError(f"config key {name!r}: unsupported type {hint}")  # pragma: no cover
+
+
+def from_dict(data: dict[str, Any]) -> Config:
+    """Validate ``data`` and build a Config. Every field must be present."""
+    if not isinstance(data, dict):
+        raise ConfigError(f"config must be a JSON object, got {type(data).__name__}")
+    hints = typing.get_type_hints(Config)
+    names = [f.name for f in dataclasses.fields(Config)]
+    unknown = sorted(set(data) - set(names))
+    if unknown:
+        raise ConfigError(f"unknown config key(s): {', '.join(unknown)}")
+    missing = [n for n in names if n not in data]
+    if missing:
+        raise ConfigError(f"missing config key(s): {', '.join(missing)}")
+    values = {n: _check_type(n, data[n], hints[n]) for n in names}
+    config = Config(**values)
+    _check_values(config)
+    return config
+
+
+def _check_values(c: Config) -> None:
+    if c.loss not in LOSSES:
+        raise ConfigError(f"config key 'loss': {c.loss!r} is not one of {', '.join(LOSSES)}")
+    if c.lr_schedule not in LR_SCHEDULES:
+        raise ConfigError(f"config key 'lr_schedule': {c.lr_schedule!r} is not one of "
+                          f"{', '.join(LR_SCHEDULES)}")
+    if not 0.0 <= c.teacher_forcing <= 1.0:
+        raise ConfigError(f"config key 'teacher_forcing': {c.teacher_forcing} is not in [0, 1]")
+    if not 0.0 <= c.dropout < 1.0:
+        raise ConfigError(f"config key 'dropout': {c.dropout} is not in [0, 1)")
+    for name in ("audio_dim", "num_joints", "num_genres", "lstm_a_size", "lstm_a_layers",
+                 "lstm_b_size", "lstm_b_layers", "batch_size", "seq_len", "steps_per_epoch",
+                 "epochs", "save_every", "export_every"):
+        if getattr(c, name) < 1:
+            raise ConfigError(f"config key {name!r}: must be at least 1, got {getattr(c, name)}")
+    for name in ("condition_length", "genre_embedding", "warmup_steps", "val_songs_per_genre",
+                 "val_clips_per_genre"):
+        if getattr(c, name) < 0:
+            raise ConfigError(f"config key {name!r}: must not be negative, got {getattr(c, name)}")
+    if not c.encoder_sizes or min(c.encoder_sizes) < 1:
+        raise ConfigError("config key 'encoder_sizes': needs at least one positive size")
+    if c.lr <= 0 or c.fps <= 0:
+        raise ConfigError("config keys 'lr' and 'fps' must be positive")
+
+
+def dumps(config: Config) -> str:
+    """JSON text of ``config``."""
+    return json.dumps(to_dict(config), indent=2, sort_keys=True) + "\n"
+
+
+def loads(text: str, source: str = "config") -> Config:
+    """Parse and validate JSON text. Raises ConfigError naming ``source`` on any problem."""
+    try:
+        data = json.loads(text)
+    except json.JSONDecodeError as e:
+        raise ConfigError(f"{source}: not valid JSON ({e})") from None
+    try:
+        return from_dict(data)
+    except ConfigError as e:
+        raise ConfigError(f"{source}: {e}") from None

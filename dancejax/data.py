@@ -1,0 +1,523 @@
+"""The dance corpus: discovery, loading, pairing motion with music, splits, statistics, cache,
+and a seeded iterator of training windows.
+
+Corpus layout (the bundled ``data/`` and a user's own corpus alike)::
+
+    <root>/<genre>/motion/*.bvh | *.bvh.gz     dance motion capture, any frame rate
+    <root>/<genre>/music/*.wav|flac|ogg|mp3    music of that genre
+
+Motion capture has no recorded music (CMU captured none), so, as in the thesis, each clip is
+paired with a song of its own genre: the song's features are cut, or looped, to the clip's
+length, starting at a seeded offset. The pairing is deterministic given the seed and is
+written down (:func:`pairing_table`, saved by training as ``workdir/pairing.json``).
+
+Splits are by whole takes and whole songs, never by window: per genre,
+``val_clips_per_genre`` takes and ``val_songs_per_genre`` songs are held out (seeded), and
+validation clips are paired only with validation songs. Clips whose file names end in the
+same ``_NN`` (``cmu60_01`` and ``cmu61_01``: the two partners of one salsa take) are one take.
+
+A first frame that is a reference pose rather than dance (every CMU file has one: root
+rotation exactly zero, see :func:`has_reference_frame`) is dropped before anything else
+sees the clip.
+
+Normalisation statistics come from the training split only. Song features are cached as
+content-hashed ``.npz`` files (float16) under a cache folder, so a second run does not
+recompute them.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import hashlib
+import json
+import os
+import re
+import sys
+from pathlib import Path
+from typing import Iterator, Sequence
+
+import numpy as np
+
+from dancejax import audio, bvh, skeleton
+from dancejax.config import Config
+
+MOTION_SUFFIXES = (".bvh", ".bvh.gz")
+MUSIC_SUFFIXES = (".wav", ".flac", ".ogg", ".mp3")
+# Bump when the feature computation changes, so that old cache entries are not reused.
+FEATURE_VERSION = 1
+
+
+class DataError(ValueError):
+    """A corpus that cannot be used; the message names the path and the cause."""
+
+
+def default_cache_dir() -> Path:
+    """``$DANCEJAX_CACHE``, else ``$XDG_CACHE_HOME/dancejax``, else ``~/.cache/dancejax``."""
+    if os.environ.get("DANCEJAX_CACHE"):
+        return Path(os.environ["DANCEJAX_CACHE"])
+    base = os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache"
+    return Path(base) / "dancejax"
+
+
+# ----------------------------------------------------------------------------------------
+# Discovery
+
+
+@dataclasses.dataclass(frozen=True)
+class Corpus:
+    """The files of a corpus, per genre, sorted by name."""
+
+    root: Path
+    genres: tuple[str, ...]
+    motion: dict[str, tuple[Path, ...]]
+    music: dict[str, tuple[Path, ...]]
+
+
+def _stem(path: Path) -> str:
+    name = path.name
+    for suffix in MOTION_SUFFIXES + MUSIC_SUFFIXES:
+        if name.lower().endswith(suffix):
+            return name[: -len(suffix)]
+    return path.stem
+
+
+def discover(root: str | os.PathLike) -> Corpus:
+    """Find genres and their motion and music files under ``root``.
+
+    A genre is a sub-folder with a ``motion/`` folder holding at least one BVH file.
+    Raises DataError when ``root`` is missing, not a folder, or holds no genre.
+    """
+    root = Path(root)
+    if not root.exists():
+        raise DataError(f"{root}: corpus folder does not exist")
+    if not root.is_dir():
+        raise DataError(f"{root}: is not a folder (expected <genre>/motion and <genre>/music)")
+    motion, music = {}, {}
+    for genre_dir in sorted(p for p in root.iterdir() if p.is_dir()):
+        mdir = genre_dir / "motion"
+        if not mdir.is_dir():
+            continue
+        clips = tuple(sorted(p for p in mdir.iterdir()
+                             if p.is_file() and p.name.lower().endswith(MOTION_SUFFIXES)))
+        if not clips:
+            continue
+        sdir = genre_dir / "music"
+        songs = ()
+        if sdir.is_dir():
+            songs = tuple(sorted(p for p in sdir.iterdir()
+                                 if p.is_file() and p.suffix.lower() in MUSIC_SUFFIXES))
+        motion[genre_dir.name] = clips
+        music[genre_dir.name] = songs
+    if not motion:
+        raise DataError(f"{root}: no genre found (expected <genre>/motion/*.bvh[.gz])")
+    return Corpus(root=root, genres=tuple(motion), motion=motion, music=music)
+
+
+def take_of(path: Path) -> str:
+    """The take a clip belongs to: the ``_NN`` suffix of its name, else the whole name."""
+    stem = _stem(path)
+    m = re.search(r"_(\d+)$", stem)
+    return m.group(1) if m else stem
+
+
+# ----------------------------------------------------------------------------------------
+# Loading motion and music
+
+
+def has_reference_frame(motion: bvh.Motion) -> bool:
+    """Whether frame 0 is a reference pose rather than dance.
+
+    CMU files start with one: the root's rotation channels are exactly 0 (the other joints
+    are near, not exactly, zero) and the next frame turns the root away from it. The rule:
+    every root rotation channel of frame 0 is exactly 0.0 and those of frame 1 are not.
+    """
+    if motion.num_frames < 2:
+        return False
+    sl = motion.channel_slices[0]
+    cols = [sl.start + i for i, name in enumerate(motion.channels[0])
+            if name.endswith("rotation")]
+    if not cols:
+        return False
+    return bool(np.all(motion.values[0, cols] == 0.0) and np.any(motion.values[1, cols] != 0.0))
+
+
+def load_motion(path: str | os.PathLike, fps: float) -> tuple[skeleton.Skeleton, np.ndarray,
+                                                                np.ndarray]:
+    """Read one clip, drop a reference first frame, resample to ``fps``.
+
+    Returns (skeleton, root (F, 3) float32, quats (F, J, 4) float32), quats
+    hemisphere-continuous in time. Raises BvhError for a bad file.
+    """
+    motion = bvh.read(path)
+    skel = skeleton.Skeleton.from_motion(motion)
+    root, quats = skeleton.motion_to_pose(motion)
+    if has_reference_frame(motion):
+        root, quats = root[1:], quats[1:]
+    root, quats = skeleton.resample(root, quats, motion.fps, fps)
+    return skel, np.asarray(root, np.float32), np.asarray(quats, np.float32)
+
+
+def _file_digest(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def song_features(path: str | os.PathLike, fps: float, cache_dir: Path | None) -> np.ndarray:
+    """Raw STFT magnitude features (T, 6150) float16 of one song, through the cache.
+
+    The cache key is the sha256 of the file's bytes plus the feature parameters, so a renamed
+    file hits the cache and an edited one does not. A cache entry that cannot be read is
+    recomputed. First run and cached run return identical arrays (both float16).
+    """
+    path = Path(path)
+    if cache_dir is None:
+        return audio.features(path, fps=fps).astype(np.float16)
+    key = hashlib.sha256(f"{_file_digest(path)}:{fps}:{audio.SAMPLE_RATE}:{audio.N_FFT}:"
+                         f"{audio.STFT_PER_FRAME}:{FEATURE_VERSION}".encode()).hexdigest()[:24]
+    entry = Path(cache_dir) / f"features-{key}.npz"
+    if entry.exists():
+        try:
+            with np.load(entry, allow_pickle=False) as z:
+                return z["features"]
+        except Exception:  # a damaged cache entry is recomputed, never trusted
+            pass
+    feats = audio.features(path, fps=fps).astype(np.float16)
+    entry.parent.mkdir(parents=True, exist_ok=True)
+    tmp = entry.with_name(entry.name + f".tmp{os.getpid()}.npz")
+    np.savez(tmp, features=feats)
+    os.replace(tmp, entry)
+    return feats
+
+
+# ----------------------------------------------------------------------------------------
+# The dataset
+
+
+@dataclasses.dataclass(frozen=True)
+class Example:
+    """One motion clip paired with music of its genre, at the model's fps.
+
+    audio is the raw feature (F, A) float16 (normalise with :func:`normalize_audio`);
+    root (F, 3) and quats (F, J, 4) are float32.
+    """
+
+    clip: str
+    genre: str
+    genre_id: int
+    song: str
+    offset: int  # first song frame used; the song is looped when the clip is longer
+    root: np.ndarray
+    quats: np.ndarray
+    audio: np.ndarray
+
+    @property
+    def num_frames(self) -> int:
+        return int(self.quats.shape[0])
+
+
+@dataclasses.dataclass(frozen=True)
+class Stats:
+    """Normalisation statistics from the training split.
+
+    audio_mean, audio_std: (A,) of log1p(features); root_mean, root_std: (3,);
+    seed_poses: (G, J, 4) a real starting pose per genre (first frame of its first training
+    clip) used to start generation.
+    """
+
+    audio_mean: np.ndarray
+    audio_std: np.ndarray
+    root_mean: np.ndarray
+    root_std: np.ndarray
+    seed_poses: np.ndarray
+
+    def save(self, path: str | os.PathLike) -> None:
+        np.savez(path, **dataclasses.asdict(self))
+
+    @classmethod
+    def load(cls, path: str | os.PathLike) -> "Stats":
+        with np.load(path, allow_pickle=False) as z:
+            return cls(**{f.name: np.asarray(z[f.name]) for f in dataclasses.fields(cls)})
+
+
+def normalize_audio(features: np.ndarray, stats: Stats) -> np.ndarray:
+    """(..., A) raw magnitudes -> (..., A) float32 z-scores of log1p(magnitude)."""
+    x = np.log1p(np.asarray(features, np.float32))
+    return (x - stats.audio_mean) / stats.audio_std
+
+
+@dataclasses.dataclass(frozen=True)
+class Dataset:
+    skeleton: skeleton.Skeleton
+    genres: tuple[str, ...]
+    train: tuple[Example, ...]
+    val: tuple[Example, ...]
+    stats: Stats
+    val_songs: dict[str, tuple[Path, ...]]  # whole held-out songs per genre (for evaluation)
+    train_songs: dict[str, tuple[Path, ...]]
+
+
+def split(corpus: Corpus, config: Config) -> dict[str, dict[str, tuple[Path, ...]]]:
+    """Seeded split by whole takes and songs.
+
+    Returns {genre: {"train_clips", "val_clips", "train_songs", "val_songs"}}. A genre with a
+    single take or a single song keeps it in training (its validation side is then empty).
+    """
+    rng = np.random.default_rng([config.seed, 7919])
+    out = {}
+    for genre in corpus.genres:
+        clips = corpus.motion[genre]
+        takes = sorted({take_of(p) for p in clips})
+        n_val = min(config.val_clips_per_genre, len(takes) - 1)
+        val_takes = set(rng.permutation(takes)[:max(n_val, 0)].tolist())
+        songs = list(corpus.music[genre])
+        n_vs = min(config.val_songs_per_genre, len(songs) - 1)
+        val_song_idx = set(rng.permutation(len(songs))[:max(n_vs, 0)].tolist())
+        out[genre] = {
+            "train_clips": tuple(p for p in clips if take_of(p) not in val_takes),
+            "val_clips": tuple(p for p in clips if take_of(p) in val_takes),
+            "train_songs": tuple(s for i, s in enumerate(songs) if i not in val_song_idx),
+            "val_songs": tuple(s for i, s in enumerate(songs) if i in val_song_idx),
+        }
+    return out
+
+
+def _pair(clip_frames: int, song_feats: np.ndarray, offset: int) -> np.ndarray:
+    """Cut or loop a song's features to ``clip_frames`` frames from ``offset``."""
+    idx = (offset + np.arange(clip_frames)) % song_feats.shape[0]
+    return song_feats[idx]
+
+
+def load_dataset(root: str | os.PathLike, config: Config, *,
+                 cache_dir: Path | None = None, progress: bool = True) -> Dataset:
+    """Load, split, pair and compute statistics for a corpus. See the module docstring."""
+    from tqdm.auto import tqdm  # progress bar on the first pass
+
+    corpus = discover(root)
+    for genre in corpus.genres:
+        if not corpus.music[genre]:
+            raise DataError(f"{corpus.root / genre / 'music'}: genre {genre!r} has no music "
+                            f"(.wav, .flac, .ogg or .mp3)")
+    parts = split(corpus, config)
+    rng = np.random.default_rng([config.seed, 104729])
+
+    all_songs = [s for g in corpus.genres for s in corpus.music[g]]
+    all_clips = [c for g in corpus.genres for c in corpus.motion[g]]
+    bar = tqdm(total=len(all_songs) + len(all_clips), desc="loading corpus", unit="file",
+               disable=not progress, leave=False)
+    feats: dict[Path, np.ndarray] = {}
+    for s in all_songs:
+        feats[s] = song_features(s, config.fps, cache_dir)
+        bar.update()
+    skel0: skeleton.Skeleton | None = None
+    motions: dict[Path, tuple[np.ndarray, np.ndarray]] = {}
+    for c in all_clips:
+        skel, r, q = load_motion(c, config.fps)
+        if skel0 is None:
+            skel0 = skel
+        elif skel.names != skel0.names or skel.parents != skel0.parents:
+            raise DataError(f"{c}: skeleton differs from {all_clips[0].name} (joint names or "
+                            f"hierarchy); a corpus needs one skeleton")
+        if q.shape[0] < 2:
+            raise DataError(f"{c}: too short ({q.shape[0]} frame at {config.fps:g} fps)")
+        motions[c] = (r, q)
+        bar.update()
+    bar.close()
+    assert skel0 is not None
+
+    def make(genre: str, clips: Sequence[Path], songs: Sequence[Path]) -> list[Example]:
+        out = []
+        gid = corpus.genres.index(genre)
+        for c in clips:
+            r, q = motions[c]
+            song = songs[int(rng.integers(len(songs)))]
+            offset = int(rng.integers(feats[song].shape[0]))
+            out.append(Example(clip=_stem(c), genre=genre, genre_id=gid, song=song.name,
+                               offset=offset, root=r, quats=q,
+                               audio=_pair(q.shape[0], feats[song], offset)))
+        return out
+
+    train, val = [], []
+    for genre in corpus.genres:
+        p = parts[genre]
+        train += make(genre, p["train_clips"], p["train_songs"])
+        val_songs = p["val_songs"] or p["train_songs"]
+        val += make(genre, p["val_clips"], val_songs)
+
+    stats = compute_stats(train, len(corpus.genres))
+    return Dataset(skeleton=skel0, genres=corpus.genres, train=tuple(train), val=tuple(val),
+                   stats=stats,
+                   val_songs={g: parts[g]["val_songs"] for g in corpus.genres},
+                   train_songs={g: parts[g]["train_songs"] for g in corpus.genres})
+
+
+def compute_stats(train: Sequence[Example], num_genres: int) -> Stats:
+    """Statistics of the training examples only (see :class:`Stats`)."""
+    if not train:
+        raise DataError("no training clips")
+    dim = train[0].audio.shape[1]
+    total, s1, s2 = 0, np.zeros(dim), np.zeros(dim)
+    for ex in train:
+        x = np.log1p(ex.audio.astype(np.float64))
+        total += x.shape[0]
+        s1 += x.sum(0)
+        s2 += (x * x).sum(0)
+    mean = s1 / total
+    std = np.sqrt(np.maximum(s2 / total - mean * mean, 0.0))
+    roots = np.concatenate([ex.root for ex in train])
+    seeds = []
+    for g in range(num_genres):
+        first = next((ex for ex in train if ex.genre_id == g), train[0])
+        seeds.append(first.quats[0])
+    return Stats(audio_mean=mean.astype(np.float32),
+                 audio_std=np.maximum(std, 1e-3).astype(np.float32),
+                 root_mean=roots.mean(0).astype(np.float32),
+                 root_std=np.maximum(roots.std(0), 1e-3).astype(np.float32),
+                 seed_poses=np.stack(seeds).astype(np.float32))
+
+
+def pairing_table(dataset: Dataset) -> list[dict]:
+    """The written-down pairing: one row per clip with its split, song and offset."""
+    rows = []
+    for part, examples in (("train", dataset.train), ("val", dataset.val)):
+        for ex in examples:
+            rows.append(dict(split=part, genre=ex.genre, clip=ex.clip, song=ex.song,
+                             offset_frames=ex.offset, frames=ex.num_frames))
+    return rows
+
+
+# ----------------------------------------------------------------------------------------
+# Batches
+
+
+def batches(examples: Sequence[Example], stats: Stats, *, batch_size: int, seq_len: int,
+            seed: int, epoch: int, steps: int) -> Iterator[dict[str, np.ndarray]]:
+    """A seeded iterator of ``steps`` batches of random windows.
+
+    Windows are drawn with clips weighted by length, uniformly in start time; the same
+    (seed, epoch) gives the same batches, so a resumed run sees exactly the batches an
+    uninterrupted one would. Clips shorter than ``seq_len`` are padded by repeating their
+    last frame. Yields dicts of NumPy arrays:
+    audio (B, T, A) float32 normalised, poses (B, T, J, 4), root (B, T, 3), genre (B,) int32.
+    """
+    if not examples:
+        raise DataError("no examples to draw batches from")
+    rng = np.random.default_rng([seed, epoch, 31337])
+    lengths = np.array([ex.num_frames for ex in examples], np.float64)
+    weights = lengths / lengths.sum()
+    for _ in range(steps):
+        which = rng.choice(len(examples), size=batch_size, p=weights)
+        audio_b, poses_b, root_b, genre_b = [], [], [], []
+        for i in which:
+            ex = examples[int(i)]
+            start = int(rng.integers(max(ex.num_frames - seq_len, 0) + 1))
+            idx = np.minimum(start + np.arange(seq_len), ex.num_frames - 1)
+            audio_b.append(ex.audio[idx])
+            poses_b.append(ex.quats[idx])
+            root_b.append(ex.root[idx])
+            genre_b.append(ex.genre_id)
+        yield {
+            "audio": normalize_audio(np.stack(audio_b), stats),
+            "poses": np.stack(poses_b),
+            "root": np.stack(root_b),
+            "genre": np.asarray(genre_b, np.int32),
+        }
+
+
+def windows(example: Example, stats: Stats, seq_len: int) -> dict[str, np.ndarray]:
+    """Every whole window of one clip, in order (for validation): shapes as :func:`batches`."""
+    n = max(example.num_frames // seq_len, 1)
+    idx = np.minimum(np.arange(n * seq_len), example.num_frames - 1).reshape(n, seq_len)
+    return {
+        "audio": normalize_audio(example.audio[idx], stats),
+        "poses": example.quats[idx],
+        "root": example.root[idx],
+        "genre": np.full((n,), example.genre_id, np.int32),
+    }
+
+
+# ----------------------------------------------------------------------------------------
+# Summary (python -m dancejax.data --summary)
+
+
+def summary(root: str | os.PathLike, config: Config | None = None) -> list[dict]:
+    """Per genre: clips, frames and minutes of motion (at the files' own rate, reference
+    frames excluded) and songs and minutes of music. Reads every file fully, so a bad file
+    is reported here too."""
+    config = config or Config()
+    corpus = discover(root)
+    parts = split(corpus, config)
+    rows = []
+    for genre in corpus.genres:
+        frames, seconds = 0, 0.0
+        for c in corpus.motion[genre]:
+            m = bvh.read(c)
+            n = m.num_frames - (1 if has_reference_frame(m) else 0)
+            frames += n
+            seconds += n * m.frame_time
+        music_s = sum(audio.duration(s) for s in corpus.music[genre])
+        rows.append(dict(genre=genre, clips=len(corpus.motion[genre]), takes=len(
+            {take_of(p) for p in corpus.motion[genre]}), motion_frames=frames,
+            motion_fps=round(1.0 / m.frame_time, 3), motion_minutes=seconds / 60.0,
+            model_frames=int(seconds * config.fps), songs=len(corpus.music[genre]),
+            music_minutes=music_s / 60.0,
+            val_clips=[_stem(p) for p in parts[genre]["val_clips"]],
+            val_songs=[p.name for p in parts[genre]["val_songs"]]))
+    return rows
+
+
+def format_summary(rows: list[dict]) -> str:
+    head = (f"{'genre':<10} {'clips':>5} {'takes':>5} {'frames':>8} {'fps':>6} {'motion min':>10}"
+            f" {'songs':>5} {'music min':>9}")
+    lines = [head, "-" * len(head)]
+    for r in rows:
+        lines.append(f"{r['genre']:<10} {r['clips']:>5} {r['takes']:>5} {r['motion_frames']:>8}"
+                     f" {r['motion_fps']:>6g} {r['motion_minutes']:>10.2f} {r['songs']:>5}"
+                     f" {r['music_minutes']:>9.2f}")
+    tot = lambda k: sum(r[k] for r in rows)  # noqa: E731
+    lines.append("-" * len(head))
+    lines.append(f"{'total':<10} {tot('clips'):>5} {tot('takes'):>5} {tot('motion_frames'):>8}"
+                 f" {'':>6} {tot('motion_minutes'):>10.2f} {tot('songs'):>5}"
+                 f" {tot('music_minutes'):>9.2f}")
+    for r in rows:
+        lines.append(f"validation {r['genre']}: clips {', '.join(r['val_clips']) or '-'}; "
+                     f"songs {', '.join(r['val_songs']) or '-'}")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m dancejax.data",
+                                     description="Inspect or prepare a dance corpus.")
+    parser.add_argument("--data", default="data", help="corpus folder (default: data)")
+    parser.add_argument("--summary", action="store_true",
+                        help="print clips, frames and minutes of motion and music per genre")
+    parser.add_argument("--json", action="store_true", help="print the summary as JSON")
+    parser.add_argument("--prepare", action="store_true",
+                        help="compute and cache the music features of every song")
+    parser.add_argument("--cache", default=None, help="feature cache folder")
+    parser.add_argument("--debug", action="store_true", help="show tracebacks")
+    args = parser.parse_args(argv)
+    if not (args.summary or args.prepare or args.json):
+        args.summary = True
+    try:
+        if args.summary or args.json:
+            rows = summary(args.data)
+            print(json.dumps(rows, indent=2) if args.json else format_summary(rows))
+        if args.prepare:
+            cache = Path(args.cache) if args.cache else default_cache_dir()
+            ds = load_dataset(args.data, Config(), cache_dir=cache)
+            print(f"prepared {len(ds.train)} training and {len(ds.val)} validation clips; "
+                  f"features cached in {cache}")
+    except (DataError, bvh.BvhError, audio.AudioError, OSError) as e:
+        if args.debug:
+            raise
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,309 @@
+"""The thesis network in Flax NNX: audio MLP -> LSTM stack A -> LSTM stack B -> quaternions.
+
+Per frame ``t`` (thesis sizes in brackets)::
+
+    e_t   = MLP(audio_t)                          audio_dim [6150] -> ... -> E [172], ReLU
+    x_t   = e_t ++ flatten(prev_pose_t) [++ g]    E + J*4 [+ genre_embedding]
+    h^A_t = LSTM_A(x_t)                           lstm_a_layers x lstm_a_size [2 x 500]
+    h^A_t = dropout(h^A_t)                        training only, rate config.dropout
+    h^B_t = LSTM_B(h^A_t)                         lstm_b_layers x lstm_b_size [2 x 500]
+    pose_t = normalize(reshape(Dense(h^B_t)))     (J, 4) unit wxyz quaternions
+
+The audio MLP does not depend on the recurrence, so :meth:`DanceModel.encode` runs it
+over all frames at once, outside the scan. :meth:`DanceModel.step` is one step of the
+recurrence and :meth:`DanceModel.__call__` unrolls it with ``jax.lax.scan``, carrying the
+LSTM states and the last prediction (acLSTM: the model is fed its own previous pose).
+
+Which pose is fed into step ``t`` (see :func:`feed_mask`): ``t = 0`` gets the seed pose;
+``t > 0`` gets either the ground truth ``target_poses[:, t-1]`` or the model's own
+``pred[:, t-1]``, chosen per step and per batch element by PRNG keys (teacher forcing
+with probability ``teacher_forcing``) or by the deterministic acLSTM schedule of
+``condition_length`` ground-truth frames alternating with as many own-output frames.
+
+Shapes: B batch, T frames, A = audio_dim, E = encoder_sizes[-1], J = num_joints.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+from flax import nnx
+
+from dancejax import quat
+from dancejax.config import Config
+
+Array = jax.Array
+LSTMState = tuple[tuple[Array, Array], ...]  # one (c, h) pair per layer, each (B, H)
+
+
+class Carry(NamedTuple):
+    """LSTM states of both stacks: one ``(c, h)`` pair per layer, each ``(B, H)``."""
+
+    a: LSTMState  # stack A, H = lstm_a_size
+    b: LSTMState  # stack B, H = lstm_b_size
+
+
+class FinalState(NamedTuple):
+    """What an unroll ends with; feed it to the next chunk to continue seamlessly."""
+
+    carry: Carry  # LSTM states after the last frame
+    pose: Array  # (B, J, 4) the last predicted pose: the next chunk's seed_pose
+
+
+def feed_mask(key: Array | None, num_steps: int, batch_size: int,
+              teacher_forcing: float | Array, condition_length: int) -> Array:
+    """Which steps are fed the ground-truth previous pose rather than the model's own.
+
+    Args:
+      key: PRNG key; step ``t`` draws from ``fold_in(key, t)``. Unused (may be None)
+        when ``condition_length > 0``.
+      num_steps: T. batch_size: B.
+      teacher_forcing: probability of ground truth per (step, batch element), used when
+        ``condition_length == 0``. May be traced.
+      condition_length: N > 0 selects the acLSTM schedule: ground truth when
+        ``(t // N) % 2 == 0``, i.e. N ground-truth frames, N own-output frames, ...
+        Must be a Python int.
+
+    Returns:
+      ``(T, B)`` bool, True = feed ground truth. Row 0 is irrelevant to the model (step 0
+      is always fed the seed pose).
+    """
+    if condition_length < 0:
+        raise ValueError(f"condition_length must not be negative, got {condition_length}")
+    if condition_length > 0:
+        t = jnp.arange(num_steps)
+        row = (t // condition_length) % 2 == 0
+        return jnp.broadcast_to(row[:, None], (num_steps, batch_size))
+    if key is None:
+        raise ValueError("feed_mask needs a key when condition_length == 0")
+    keys = jax.vmap(lambda t: jax.random.fold_in(key, t))(jnp.arange(num_steps))
+    return jax.vmap(lambda k: jax.random.bernoulli(k, teacher_forcing, (batch_size,)))(keys)
+
+
+class DanceModel(nnx.Module):
+    """Music-to-dance network; every size comes from the :class:`Config`."""
+
+    def __init__(self, config: Config, *, rngs: nnx.Rngs):
+        self.config = config
+        self.num_joints = config.num_joints
+        pose_dim = config.num_joints * 4
+        sizes = (config.audio_dim, *config.encoder_sizes)
+        self.encoder = nnx.List(
+            [nnx.Linear(i, o, rngs=rngs) for i, o in zip(sizes[:-1], sizes[1:])])
+        if config.genre_embedding > 0:
+            self.genre_embed = nnx.Embed(config.num_genres, config.genre_embedding, rngs=rngs)
+        else:
+            self.genre_embed = None
+        a_in = config.encoder_sizes[-1] + pose_dim + config.genre_embedding
+        a_sizes = (a_in,) + (config.lstm_a_size,) * config.lstm_a_layers
+        self.lstm_a = nnx.List([nnx.OptimizedLSTMCell(i, o, rngs=rngs)
+                                for i, o in zip(a_sizes[:-1], a_sizes[1:])])
+        b_sizes = (config.lstm_a_size,) + (config.lstm_b_size,) * config.lstm_b_layers
+        self.lstm_b = nnx.List([nnx.OptimizedLSTMCell(i, o, rngs=rngs)
+                                for i, o in zip(b_sizes[:-1], b_sizes[1:])])
+        self.head = nnx.Linear(config.lstm_b_size, pose_dim, rngs=rngs)
+
+    # --- pieces -----------------------------------------------------------------------
+
+    def encode(self, audio: Array) -> Array:
+        """Audio features ``(..., A)`` -> embeddings ``(..., E)``: Dense + ReLU per layer."""
+        x = audio
+        for layer in self.encoder:
+            x = jax.nn.relu(layer(x))
+        return x
+
+    def embed_genre(self, genre: Array | None, batch_size: int) -> Array | None:
+        """``genre (B,) int`` -> ``(B, genre_embedding)``; None when the model has none."""
+        if self.genre_embed is None:
+            return None
+        if genre is None:
+            raise ValueError("this model has a genre embedding: pass genre (B,) int")
+        genre = jnp.asarray(genre)
+        if genre.shape != (batch_size,):
+            raise ValueError(f"genre must have shape ({batch_size},), got {genre.shape}")
+        return self.genre_embed(genre)
+
+    def init_carry(self, batch_size: int) -> Carry:
+        """Zero LSTM states for both stacks."""
+        c = self.config
+        zeros = lambda h: (jnp.zeros((batch_size, h)), jnp.zeros((batch_size, h)))  # noqa: E731
+        return Carry(a=tuple(zeros(c.lstm_a_size) for _ in range(c.lstm_a_layers)),
+                     b=tuple(zeros(c.lstm_b_size) for _ in range(c.lstm_b_layers)))
+
+    def step(self, carry: Carry, emb_t: Array, prev_pose: Array, genre_emb: Array | None,
+             *, dropout_key: Array | None = None) -> tuple[Carry, Array]:
+        """One frame of the recurrence.
+
+        Args:
+          carry: LSTM states (see :meth:`init_carry`).
+          emb_t: ``(B, E)`` audio embedding of this frame (from :meth:`encode`).
+          prev_pose: ``(B, J, 4)`` the pose fed in (seed, ground truth or own output).
+          genre_emb: ``(B, G)`` or None.
+          dropout_key: enables dropout on stack A's output (rate ``config.dropout``);
+            None = no dropout.
+
+        Returns:
+          ``(new_carry, pose)`` with ``pose (B, J, 4)`` unit quaternions.
+        """
+        b = prev_pose.shape[0]
+        parts = [emb_t, prev_pose.reshape(b, -1)]
+        if genre_emb is not None:
+            parts.append(genre_emb)
+        x = jnp.concatenate(parts, axis=-1)
+        new_a = []
+        for cell, state in zip(self.lstm_a, carry.a):
+            state, x = cell(state, x)
+            new_a.append(state)
+        rate = self.config.dropout
+        if dropout_key is not None and rate > 0.0:
+            keep = jax.random.bernoulli(dropout_key, 1.0 - rate, x.shape)
+            x = jnp.where(keep, x / (1.0 - rate), 0.0)
+        new_b = []
+        for cell, state in zip(self.lstm_b, carry.b):
+            state, x = cell(state, x)
+            new_b.append(state)
+        pose = quat.normalize(self.head(x).reshape(b, self.num_joints, 4))
+        return Carry(a=tuple(new_a), b=tuple(new_b)), pose
+
+    # --- the unroll -------------------------------------------------------------------
+
+    def __call__(self, audio: Array, seed_pose: Array, target_poses: Array | None = None, *,
+                 key: Array | None = None, genre: Array | None = None,
+                 teacher_forcing: float | Array | None = None,
+                 condition_length: int | None = None, deterministic: bool = False,
+                 carry: Carry | None = None) -> tuple[Array, FinalState]:
+        """Unroll over T frames with ``jax.lax.scan``; step t predicts frame t.
+
+        Args:
+          audio: ``(B, T, A)`` audio features.
+          seed_pose: ``(B, J, 4)`` the pose fed into step 0 (the frame before the window).
+          target_poses: ``(B, T, J, 4)`` ground truth, or None for generation.
+          key: PRNG key, split once into ``tf_key`` (teacher-forcing draws, see
+            :func:`feed_mask`) and ``dropout_key`` (``fold_in(dropout_key, t)`` per step).
+            Needed in training unless neither randomness is used.
+          genre: ``(B,) int32`` when ``config.genre_embedding > 0``; else ignored.
+          teacher_forcing / condition_length: default to the config's values.
+            ``condition_length`` must be a Python int.
+          deterministic: True, or ``target_poses`` None, means generation: no dropout and
+            always the model's own previous output.
+          carry: LSTM states to start from (default zeros), e.g. ``FinalState.carry`` of
+            the previous chunk.
+
+        Teacher forcing: the thesis says the ground truth "replaces the hidden state" of
+        the second LSTM, which cannot be meant literally (that state has 500 units, a pose
+        172 numbers). We feed the ground-truth previous pose in place of the predicted one
+        as the input of stack A, as acLSTM does.
+
+        Returns:
+          ``(poses (B, T, J, 4), FinalState(carry, pose))``; unrolling T frames at once
+          equals unrolling them in chunks that each start from the previous FinalState.
+        """
+        cfg = self.config
+        bsz, num_steps = self._check_shapes(audio, seed_pose, target_poses)
+        tf = cfg.teacher_forcing if teacher_forcing is None else teacher_forcing
+        n = cfg.condition_length if condition_length is None else condition_length
+        training = (not deterministic) and target_poses is not None
+        use_dropout = training and cfg.dropout > 0.0
+        # A keyed draw is only needed for probabilities strictly between 0 and 1.
+        tf_is_const = isinstance(tf, (int, float)) and tf in (0.0, 1.0)
+        need_tf_key = training and n == 0 and not tf_is_const
+        if (use_dropout or need_tf_key) and key is None:
+            raise ValueError("training (target_poses given, deterministic=False) needs a key "
+                             "for dropout / teacher-forcing draws")
+        if key is not None:
+            tf_key, dropout_key = jax.random.split(key)
+        else:
+            tf_key = dropout_key = None
+
+        emb = self.encode(audio)  # (B, T, E), all frames at once, outside the scan
+        genre_emb = self.embed_genre(genre, bsz)
+        if carry is None:
+            carry = self.init_carry(bsz)
+
+        steps = jnp.arange(num_steps)
+        xs: dict[str, Any] = {"t": steps, "emb": jnp.swapaxes(emb, 0, 1)}  # (T, B, E)
+        if training:
+            if n == 0 and tf_is_const:
+                mask = jnp.full((num_steps, bsz), bool(tf))
+            else:
+                mask = feed_mask(tf_key, num_steps, bsz, tf, n)
+            # Ground truth available for step t is frame t-1; step 0 sees the seed anyway.
+            prev_gt = jnp.concatenate([seed_pose[:, None], target_poses[:, :-1]], axis=1)
+            xs["gt"] = jnp.swapaxes(prev_gt, 0, 1)  # (T, B, J, 4)
+            xs["mask"] = mask  # (T, B)
+
+        # The body closes over `self` and only reads its parameters: no NNX state changes
+        # inside the scan, so it works under nnx.jit / nnx.grad and jax.jit of nnx.merge.
+        def body(state, x):
+            lstm, prev_pred = state
+            fed = prev_pred
+            if training:
+                fed = jnp.where(x["mask"][:, None, None], x["gt"], prev_pred)
+            dk = jax.random.fold_in(dropout_key, x["t"]) if use_dropout else None
+            lstm, pose = self.step(lstm, x["emb"], fed, genre_emb, dropout_key=dk)
+            return (lstm, pose), pose
+
+        (carry, last), poses = jax.lax.scan(body, (carry, seed_pose.astype(jnp.float32)), xs)
+        return jnp.swapaxes(poses, 0, 1), FinalState(carry=carry, pose=last)
+
+    def _check_shapes(self, audio, seed_pose, target_poses) -> tuple[int, int]:
+        cfg = self.config
+        j = self.num_joints
+        if audio.ndim != 3 or audio.shape[-1] != cfg.audio_dim:
+            raise ValueError(f"audio must be (B, T, {cfg.audio_dim}), got {audio.shape}")
+        bsz, num_steps = audio.shape[:2]
+        if seed_pose.shape != (bsz, j, 4):
+            raise ValueError(f"seed_pose must be ({bsz}, {j}, 4), got {seed_pose.shape}")
+        if target_poses is not None and target_poses.shape != (bsz, num_steps, j, 4):
+            raise ValueError(f"target_poses must be ({bsz}, {num_steps}, {j}, 4), "
+                             f"got {target_poses.shape}")
+        return bsz, num_steps
+
+
+# --- generation -------------------------------------------------------------------------
+
+
+def _unroll(graphdef, state, audio, seed_pose, carry, genre):
+    model = nnx.merge(graphdef, state)
+    return model(audio, seed_pose, genre=genre, deterministic=True, carry=carry)
+
+
+_unroll_jit = jax.jit(_unroll, static_argnums=0)
+
+
+def generate(model: DanceModel, audio: Array, seed_pose: Array, *,
+             genre: Array | None = None, chunk_size: int | None = None) -> Array:
+    """Dance for ``audio (B, T, A)`` from ``seed_pose (B, J, 4)``: ``(B, T, J, 4)``.
+
+    Always feeds back the model's own output; no dropout. With ``chunk_size``, runs
+    ``chunk_size`` frames at a time, carrying the LSTM states and last pose between
+    chunks, so device memory stays bounded for long songs (pass ``audio`` as a NumPy
+    array to keep it on the host); the result equals the unchunked one. The last chunk
+    is zero-padded to ``chunk_size`` (the model is causal, so padding cannot change the
+    frames kept) so that only one shape is compiled.
+    """
+    graphdef, state = nnx.split(model)
+    bsz, num_steps = audio.shape[:2]
+    if chunk_size is None or chunk_size >= num_steps:
+        poses, _ = _unroll_jit(graphdef, state, jnp.asarray(audio), seed_pose, None, genre)
+        return poses
+    if chunk_size < 1:
+        raise ValueError(f"chunk_size must be positive, got {chunk_size}")
+    carry, pose, chunks = model.init_carry(bsz), seed_pose, []
+    for start in range(0, num_steps, chunk_size):
+        piece = jnp.asarray(audio[:, start:start + chunk_size])
+        kept = piece.shape[1]
+        if kept < chunk_size:
+            piece = jnp.pad(piece, ((0, 0), (0, chunk_size - kept), (0, 0)))
+        poses, (carry, pose) = _unroll_jit(graphdef, state, piece, pose, carry, genre)
+        chunks.append(poses[:, :kept])
+    return jnp.concatenate(chunks, axis=1)
+
+
+def count_params(model: DanceModel) -> int:
+    """Number of trainable scalars (works on an ``nnx.eval_shape`` model too)."""
+    leaves = jax.tree.leaves(nnx.state(model, nnx.Param))
+    return sum(math.prod(x.shape) for x in leaves)

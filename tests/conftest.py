@@ -1,0 +1,117 @@
+"""Shared fixtures: a tiny corpus made on the fly (two genres, real file formats)."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+import soundfile as sf
+
+SHARED_DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
+REPO_DATA = Path(__file__).resolve().parents[1] / "data"
+
+_HIERARCHY = """HIERARCHY\r
+ROOT Hips\r
+{\r
+\tOFFSET 0 0 0\r
+\tCHANNELS 6 Xposition Yposition Zposition Zrotation Yrotation Xrotation\r
+\tJOINT Spine\r
+\t{\r
+\t\tOFFSET 0 10 0\r
+\t\tCHANNELS 3 Zrotation Xrotation Yrotation\r
+\t\tJOINT Head\r
+\t\t{\r
+\t\t\tOFFSET 0 8 0\r
+\t\t\tCHANNELS 3 Zrotation Xrotation Yrotation\r
+\t\t\tEnd Site\r
+\t\t\t{\r
+\t\t\t\tOFFSET 0 3 0\r
+\t\t\t}\r
+\t\t}\r
+\t}\r
+\tJOINT LeftLeg\r
+\t{\r
+\t\tOFFSET 3 -2 0\r
+\t\tCHANNELS 3 Zrotation Xrotation Yrotation\r
+\t\tEnd Site\r
+\t\t{\r
+\t\t\tOFFSET 0 -15 0\r
+\t\t}\r
+\t}\r
+}\r
+"""
+
+
+def make_bvh_text(frames: int, *, seed: int, fps: float = 120.0, speed: float = 1.0,
+                  reference_frame: bool = True) -> str:
+    """A 4-joint dance-like clip: smooth sinusoidal rotations; frame 0 optionally all zero."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(frames) / fps
+    cols = []
+    root = np.stack([np.sin(t) * 5, 90 + np.sin(2 * t), np.cos(t) * 5], axis=1)
+    for _ in range(4 * 3):
+        f, ph, amp = rng.uniform(0.5, 2.0) * speed, rng.uniform(0, 6.28), rng.uniform(5, 40)
+        cols.append(amp * np.sin(2 * np.pi * f * t + ph))
+    values = np.concatenate([root, np.stack(cols, axis=1)], axis=1)
+    if reference_frame:
+        values[0] = 0.0
+        values[0, 1] = 90.0
+    lines = [_HIERARCHY, "MOTION\r\n", f"Frames: {frames}\r\n", f"Frame Time: {1 / fps:.8f}\r\n"]
+    lines += [" ".join(f"{v:.5f}" for v in row) + "\n" for row in values]
+    return "".join(lines)
+
+
+def make_song(path: Path, seconds: float, *, seed: int, sr: int = 22050, bpm: float = 120.0):
+    """Clicks on a beat plus a tone: enough structure for features and beat tracking."""
+    rng = np.random.default_rng(seed)
+    n = int(seconds * sr)
+    t = np.arange(n) / sr
+    y = 0.1 * np.sin(2 * np.pi * rng.uniform(200, 800) * t)
+    period = int(sr * 60 / bpm)
+    for start in range(0, n, period):
+        y[start:start + 200] += rng.uniform(0.3, 0.6) * np.hanning(200)
+    sf.write(path, y.astype(np.float32), sr)
+
+
+def build_corpus(root: Path, *, clips_per_genre: int = 2, frames: int = 400,
+                 songs_per_genre: int = 2, song_seconds: float = 4.0) -> Path:
+    """root/<genre>/{motion,music}: genres 'salsa' (fast) and 'indian' (slow)."""
+    for g, (genre, speed) in enumerate((("salsa", 2.0), ("indian", 0.7))):
+        (root / genre / "motion").mkdir(parents=True)
+        (root / genre / "music").mkdir(parents=True)
+        for c in range(clips_per_genre):
+            text = make_bvh_text(frames + 40 * c, seed=10 * g + c, speed=speed)
+            (root / genre / "motion" / f"take{g}_{c + 1:02d}.bvh").write_text(text, newline="")
+        for s in range(songs_per_genre):
+            make_song(root / genre / "music" / f"song{s}.wav", song_seconds + s,
+                      seed=100 * g + s, bpm=150 if genre == "salsa" else 80)
+    return root
+
+
+@pytest.fixture
+def tiny_corpus(tmp_path) -> Path:
+    return build_corpus(tmp_path / "corpus")
+
+
+@pytest.fixture
+def cache_dir(tmp_path) -> Path:
+    return tmp_path / "cache"
+
+
+@pytest.fixture(autouse=True)
+def _isolated_cache(tmp_path, monkeypatch):
+    """Never touch the user's ~/.cache from tests."""
+    monkeypatch.setenv("DANCEJAX_CACHE", str(tmp_path / "default-cache"))
+    yield
+
+
+def shared_data_or_skip() -> Path:
+    for root in (REPO_DATA, SHARED_DATA):
+        if (root / "salsa" / "motion").is_dir():
+            return root
+    pytest.skip("the dance corpus (data/ or ../shared/data) is not here")
+
+
+os.environ.setdefault("JAX_PLATFORMS", "cpu")

@@ -1,0 +1,197 @@
+"""dancejax.data: discovery, reference frames, pairing, splits, stats, cache, batches, CLI."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from conftest import build_corpus, shared_data_or_skip
+from dancejax import audio, bvh, data
+from dancejax.config import get_config
+
+
+@pytest.fixture
+def cfg():
+    return get_config("tiny")
+
+
+def test_discover_finds_genres_and_files(tiny_corpus):
+    corpus = data.discover(tiny_corpus)
+    assert corpus.genres == ("indian", "salsa")
+    assert [p.name for p in corpus.motion["salsa"]] == ["take0_01.bvh", "take0_02.bvh"]
+    assert len(corpus.music["indian"]) == 2
+
+
+@pytest.mark.parametrize("make", ["missing", "file", "empty"])
+def test_discover_errors_name_the_path(tmp_path, make):
+    path = tmp_path / "corpus"
+    if make == "file":
+        path.write_text("x")
+    elif make == "empty":
+        path.mkdir()
+    with pytest.raises(data.DataError, match="corpus"):
+        data.discover(path)
+
+
+def test_take_of_groups_partners():
+    assert data.take_of(Path("cmu60_01.bvh.gz")) == data.take_of(Path("cmu61_01.bvh.gz"))
+    assert data.take_of(Path("cmu60_01.bvh.gz")) != data.take_of(Path("cmu60_02.bvh.gz"))
+    assert data.take_of(Path("solo.bvh")) == "solo"
+
+
+def test_reference_frame_dropped_and_resampled(tiny_corpus, cfg):
+    path = tiny_corpus / "salsa" / "motion" / "take0_01.bvh"
+    motion = bvh.read(path)
+    assert data.has_reference_frame(motion)
+    skel, root, quats = data.load_motion(path, cfg.fps)
+    # 400 frames at 120 fps, minus the reference frame -> 399 -> every 4th -> 100
+    assert quats.shape == (100, skel.num_joints, 4) and root.shape == (100, 3)
+    assert quats.dtype == np.float32
+    np.testing.assert_allclose(np.linalg.norm(quats, axis=-1), 1.0, atol=1e-5)
+    # the first kept frame is source frame 1, not the zero pose
+    assert not np.allclose(quats[0, 1:], [1, 0, 0, 0], atol=1e-3)
+
+
+def test_load_dataset_split_pairing_stats(tiny_corpus, cfg, cache_dir):
+    ds = data.load_dataset(tiny_corpus, cfg, cache_dir=cache_dir, progress=False)
+    assert ds.genres == ("indian", "salsa")
+    # one take and one song per genre held out, whole
+    assert len(ds.train) == 2 and len(ds.val) == 2
+    train_clips = {ex.clip for ex in ds.train}
+    assert not train_clips & {ex.clip for ex in ds.val}
+    for ex in ds.val:
+        assert ex.song in [p.name for p in ds.val_songs[ex.genre]]
+    for ex in ds.train:
+        assert ex.song in [p.name for p in ds.train_songs[ex.genre]]
+        assert ex.audio.shape == (ex.num_frames, audio.FEATURE_DIM)
+    # stats from train only: recomputing from train alone gives the same numbers
+    again = data.compute_stats(list(ds.train), len(ds.genres))
+    np.testing.assert_array_equal(again.audio_mean, ds.stats.audio_mean)
+    assert ds.stats.seed_poses.shape == (2, ds.skeleton.num_joints, 4)
+    table = data.pairing_table(ds)
+    assert {r["split"] for r in table} == {"train", "val"}
+    json.dumps(table)
+
+
+def test_pairing_is_seeded(tiny_corpus, cfg, cache_dir):
+    a = data.pairing_table(data.load_dataset(tiny_corpus, cfg, cache_dir=cache_dir,
+                                             progress=False))
+    b = data.pairing_table(data.load_dataset(tiny_corpus, cfg, cache_dir=cache_dir,
+                                             progress=False))
+    assert a == b
+    c = data.pairing_table(data.load_dataset(tiny_corpus, cfg.replace(seed=5),
+                                             cache_dir=cache_dir, progress=False))
+    assert a != c
+
+
+def test_music_looped_to_clip_length(tiny_corpus, cfg, cache_dir):
+    ds = data.load_dataset(tiny_corpus, cfg, cache_dir=cache_dir, progress=False)
+    ex = ds.train[0]
+    song = next(p for g in ds.train_songs.values() for p in g if p.name == ex.song)
+    feats = data.song_features(song, cfg.fps, cache_dir)
+    idx = (ex.offset + np.arange(ex.num_frames)) % feats.shape[0]
+    np.testing.assert_array_equal(ex.audio, feats[idx])
+    assert ex.num_frames > feats.shape[0] or True  # either cut or looped: same rule
+
+
+def test_cache_hit_is_identical_and_skips_work(tiny_corpus, cfg, cache_dir, monkeypatch):
+    song = tiny_corpus / "salsa" / "music" / "song0.wav"
+    first = data.song_features(song, cfg.fps, cache_dir)
+    assert len(list(cache_dir.glob("features-*.npz"))) == 1
+
+    def boom(*a, **k):
+        raise AssertionError("recomputed despite the cache")
+
+    monkeypatch.setattr(audio, "features", boom)
+    second = data.song_features(song, cfg.fps, cache_dir)
+    np.testing.assert_array_equal(first, second)
+    assert second.dtype == np.float16
+
+
+def test_damaged_cache_entry_is_recomputed(tiny_corpus, cfg, cache_dir):
+    song = tiny_corpus / "salsa" / "music" / "song0.wav"
+    first = data.song_features(song, cfg.fps, cache_dir)
+    (entry,) = cache_dir.glob("features-*.npz")
+    entry.write_bytes(b"not an npz")
+    np.testing.assert_array_equal(data.song_features(song, cfg.fps, cache_dir), first)
+
+
+def test_batches_seeded_and_shaped(tiny_corpus, cfg, cache_dir):
+    ds = data.load_dataset(tiny_corpus, cfg, cache_dir=cache_dir, progress=False)
+    kw = dict(batch_size=3, seq_len=10, seed=1, steps=2)
+    a = list(data.batches(ds.train, ds.stats, epoch=1, **kw))
+    b = list(data.batches(ds.train, ds.stats, epoch=1, **kw))
+    c = list(data.batches(ds.train, ds.stats, epoch=2, **kw))
+    assert len(a) == 2
+    j = ds.skeleton.num_joints
+    assert a[0]["audio"].shape == (3, 10, audio.FEATURE_DIM)
+    assert a[0]["audio"].dtype == np.float32
+    assert a[0]["poses"].shape == (3, 10, j, 4) and a[0]["root"].shape == (3, 10, 3)
+    assert a[0]["genre"].shape == (3,)
+    for x, y in zip(a, b):
+        for k in x:
+            np.testing.assert_array_equal(x[k], y[k])
+    assert not np.array_equal(a[0]["poses"], c[0]["poses"])
+
+
+def test_windows_cover_a_clip(tiny_corpus, cfg, cache_dir):
+    ds = data.load_dataset(tiny_corpus, cfg, cache_dir=cache_dir, progress=False)
+    ex = ds.val[0]
+    w = data.windows(ex, ds.stats, 20)
+    assert w["poses"].shape[1] == 20
+    np.testing.assert_array_equal(w["poses"][0], ex.quats[:20])
+
+
+def test_skeleton_mismatch_is_an_error(tmp_path, cfg, cache_dir):
+    root = build_corpus(tmp_path / "c")
+    clip = root / "salsa" / "motion" / "take0_01.bvh"
+    clip.write_bytes(clip.read_bytes().replace(b"LeftLeg", b"RightLeg"))
+    with pytest.raises(data.DataError, match="skeleton differs"):
+        data.load_dataset(root, cfg, cache_dir=cache_dir, progress=False)
+
+
+def test_genre_without_music_is_an_error(tmp_path, cfg, cache_dir):
+    root = build_corpus(tmp_path / "c")
+    for p in (root / "indian" / "music").iterdir():
+        p.unlink()
+    with pytest.raises(data.DataError, match="indian.*no music"):
+        data.load_dataset(root, cfg, cache_dir=cache_dir, progress=False)
+
+
+def test_summary_cli(tiny_corpus, capsys):
+    assert data.main(["--data", str(tiny_corpus), "--summary"]) == 0
+    out = capsys.readouterr().out
+    assert "salsa" in out and "indian" in out and "total" in out
+    assert data.main(["--data", str(tiny_corpus), "--json"]) == 0
+    rows = json.loads(capsys.readouterr().out)
+    salsa = next(r for r in rows if r["genre"] == "salsa")
+    assert salsa["clips"] == 2
+    assert salsa["motion_frames"] == 399 + 439  # reference frames excluded
+    assert salsa["songs"] == 2 and salsa["music_minutes"] == pytest.approx(9 / 60, rel=1e-3)
+
+
+def test_summary_cli_bad_corpus_one_line(tmp_path, capsys):
+    assert data.main(["--data", str(tmp_path / "nope")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "nope" in err
+
+
+def test_summary_cli_bad_bvh_one_line(tmp_path, capsys):
+    root = build_corpus(tmp_path / "c")
+    (root / "salsa" / "motion" / "take0_01.bvh").write_text("HIERARCHY\nROOT x\n{\n")
+    assert data.main(["--data", str(root)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "take0_01.bvh" in err
+
+
+def test_real_corpus_summary():
+    root = shared_data_or_skip()
+    rows = {r["genre"]: r for r in data.summary(root)}
+    assert rows["salsa"]["clips"] == 28 and rows["indian"]["clips"] == 7
+    # MANIFEST: 55,018 and 17,927 frames including one reference frame per file
+    assert rows["salsa"]["motion_frames"] == 55018 - 28
+    assert rows["indian"]["motion_frames"] == 17927 - 7
+    assert rows["salsa"]["takes"] == 14

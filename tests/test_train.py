@@ -1,0 +1,165 @@
+"""End to end: a tiny training run, checkpoints, resume bit for bit, workdir rules, CLI."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from conftest import build_corpus
+from dancejax import bvh, checkpoint, losses, train_lib
+from dancejax.config import get_config
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def corpus(tmp_path_factory):
+    return build_corpus(tmp_path_factory.mktemp("corpus") / "c")
+
+
+@pytest.fixture(scope="module")
+def cache(tmp_path_factory):
+    return tmp_path_factory.mktemp("cache")
+
+
+@pytest.fixture(scope="module")
+def baseline(corpus, cache, tmp_path_factory):
+    """An uninterrupted 4-epoch tiny run (save and export every 2 epochs)."""
+    workdir = tmp_path_factory.mktemp("runs") / "base"
+    history = train_lib.train(get_config("tiny"), workdir, corpus, cache_dir=cache,
+                              progress=False, log=lambda s: None)
+    return workdir, history
+
+
+def test_run_writes_everything(baseline):
+    workdir, history = baseline
+    assert [h["epoch"] for h in history] == [1, 2, 3, 4]
+    assert checkpoint.Checkpointer(workdir).epochs() == [2, 4]
+    lines = (workdir / "history.jsonl").read_text().splitlines()
+    assert [json.loads(x) for x in lines] == history
+    for key in ("epoch", "step", "train_loss", "train_mse", "train_laban", "val_loss",
+                "val_mse", "val_laban", "lr", "seconds", "params_digest"):
+        assert key in history[-1]
+    assert history[-1]["step"] == 4 * 2
+    assert all(np.isfinite(h["train_loss"]) for h in history)
+    assert list((workdir / "tb").iterdir()), "no TensorBoard event file"
+    samples = sorted((workdir / "samples").glob("*.bvh"))
+    assert [p.name for p in samples] == ["epoch_0002.bvh", "epoch_0004.bvh"]
+    motion = bvh.read(samples[-1])
+    assert motion.num_joints == 4 and motion.frame_time == pytest.approx(1 / 30)
+    pairing = json.loads((workdir / "pairing.json").read_text())
+    assert {row["split"] for row in pairing} == {"train", "val"}
+
+
+def test_laban_every_4th_epoch_in_history(baseline):
+    _, history = baseline
+    # mse+laban-every-4: the total equals mse except on epoch 4
+    for h in history[:3]:
+        assert h["train_loss"] == pytest.approx(h["train_mse"], rel=1e-6)
+    assert history[3]["train_loss"] > history[3]["train_mse"]
+
+
+def test_resume_from_middle_epoch_is_bit_identical(baseline, corpus, cache, tmp_path):
+    base, history = baseline
+    workdir = tmp_path / "resumed"
+    shutil.copytree(base, workdir)
+    resumed = train_lib.train(None, workdir, corpus, resume_from=2, cache_dir=cache,
+                              progress=False, log=lambda s: None)
+    assert [h["epoch"] for h in resumed] == [1, 2, 3, 4]
+    assert resumed[-1]["params_digest"] == history[-1]["params_digest"]
+    assert resumed[2]["params_digest"] == history[2]["params_digest"]
+    # the later timeline was set aside, not deleted
+    assert list((workdir / "discarded").glob("*/checkpoints/4"))
+
+
+def test_resume_latest_with_more_epochs_and_new_lr(baseline, corpus, cache, tmp_path):
+    base, history = baseline
+    workdir = tmp_path / "more"
+    shutil.copytree(base, workdir)
+    out = train_lib.train(None, workdir, corpus, resume=True, epochs=6, lr=5e-4,
+                          cache_dir=cache, progress=False, log=lambda s: None)
+    assert [h["epoch"] for h in out] == [1, 2, 3, 4, 5, 6]
+    assert out[3]["params_digest"] == history[3]["params_digest"]
+    stored = json.loads((workdir / "config.json").read_text())
+    assert stored["lr"] == 5e-4 and stored["epochs"] == 6
+    assert checkpoint.Checkpointer(workdir).epochs() == [2, 4, 6]
+
+
+def test_workdir_of_another_run_is_refused(baseline, corpus, cache, tmp_path):
+    base, _ = baseline
+    workdir = tmp_path / "other"
+    shutil.copytree(base, workdir)
+    with pytest.raises(train_lib.TrainError, match="holds another run"):
+        train_lib.train(get_config("tiny", seed=3), workdir, corpus, cache_dir=cache,
+                        progress=False, log=lambda s: None)
+    # untouched
+    assert checkpoint.Checkpointer(workdir).epochs() == [2, 4]
+    out = train_lib.train(get_config("tiny", seed=3, epochs=2), workdir, corpus, force=True,
+                          cache_dir=cache, progress=False, log=lambda s: None)
+    assert len(out) == 2 and checkpoint.Checkpointer(workdir).epochs() == [2]
+
+
+def test_resume_errors(tmp_path, corpus, cache, baseline):
+    with pytest.raises(train_lib.TrainError, match="nothing to resume"):
+        train_lib.train(None, tmp_path / "empty", corpus, resume=True, cache_dir=cache,
+                        progress=False)
+    base, _ = baseline
+    with pytest.raises(train_lib.TrainError, match="no checkpoint of epoch 3; saved epochs: 2, 4"):
+        train_lib.train(None, base, corpus, resume_from=3, cache_dir=cache, progress=False)
+
+
+def test_non_finite_loss_stops_and_keeps_last_good_checkpoint(corpus, cache, tmp_path,
+                                                              monkeypatch):
+    real = losses.total_loss
+
+    def poisoned(pred, target, weights, fps, **kw):
+        total, terms = real(pred, target, weights, fps, **kw)
+        bad = jnp.where(weights["laban"] > 0, jnp.nan, 0.0)  # epoch 4 of mse+laban-every-4
+        return total + bad, terms
+
+    monkeypatch.setattr(train_lib.losses, "total_loss", poisoned)
+    workdir = tmp_path / "nan"
+    with pytest.raises(train_lib.TrainError, match="non-finite loss at epoch 4.*epoch 2"):
+        train_lib.train(get_config("tiny"), workdir, corpus, cache_dir=cache, progress=False,
+                        log=lambda s: None)
+    assert checkpoint.Checkpointer(workdir).epochs() == [2]
+
+
+def test_state_pieces():
+    cfg = get_config("tiny", num_joints=3, audio_dim=8)
+    keys = train_lib.root_keys(0)
+    graphdef, state = train_lib.create_state(cfg, keys["init"])
+    _, abstract = train_lib.abstract_state(cfg)
+    assert jax.tree.structure(state) == jax.tree.structure(abstract)
+    again = train_lib.create_state(cfg, keys["init"])[1]
+    assert train_lib.params_digest(state["params"]) == train_lib.params_digest(again["params"])
+    # keys are named and distinct; per-step keys differ
+    assert not np.array_equal(jax.random.key_data(keys["init"]),
+                              jax.random.key_data(keys["train"]))
+    k1, k2 = (train_lib.step_key(keys["train"], s) for s in (1, 2))
+    assert not np.array_equal(jax.random.key_data(k1), jax.random.key_data(k2))
+
+
+def test_train_cli_bad_corpus_is_one_line(tmp_path):
+    r = subprocess.run([sys.executable, str(REPO / "train.py"), "--data", str(tmp_path / "nope"),
+                        "--workdir", str(tmp_path / "w"), "--config", "tiny"],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2
+    assert r.stderr.strip().count("\n") == 0 and "nope" in r.stderr
+    assert "Traceback" not in r.stderr
+
+
+def test_train_cli_bad_preset_is_one_line(tmp_path, corpus):
+    r = subprocess.run([sys.executable, str(REPO / "train.py"), "--data", str(corpus),
+                        "--workdir", str(tmp_path / "w"), "--config", "huge"],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2 and "unknown preset 'huge'" in r.stderr
+    assert not (tmp_path / "w").exists()
