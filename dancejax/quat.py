@@ -418,9 +418,11 @@ def to_euler(q, order: str) -> jax.Array:
       ValueError: for an order not in :data:`EULER_ORDERS`.
 
     Method: Bernardes & Viollet (2022), "Quaternion to Euler angles conversion: a direct,
-    general and computationally efficient method" (as in scipy >= 1.11). The quaternion
-    is permuted (and, for Tait-Bryan orders, rotated by 45°) into ``(a, b, c, d)`` with
-    ``middle = 2·atan2(|(c, d)|, |(a, b)|)``, ``first ± third = 2·atan2(b, a) ± 2·atan2(d, c)``.
+    general and computationally efficient method", as in scipy's ``as_euler``. The
+    quaternion is permuted (and, for Tait-Bryan orders, rotated by 45°) into
+    ``(a, b, c, d)``; then ``middle = 2·atan2(|(c, d)|, |(a, b)|)`` and, with
+    ``s = atan2(b, a)``, ``d' = atan2(d, c)``: ``first = s + d'``, ``third = s - d'``
+    (``first`` times the permutation's sign for Tait-Bryan orders).
     """
     order = _check_order(order)
     q = _as_float(q)
