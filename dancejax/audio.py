@@ -57,8 +57,15 @@ _NEEDS_FFMPEG = frozenset({".m4a", ".aac", ".mp4", ".m4b", ".3gp", ".wma", ".web
 _WINDOW = (0.5 - 0.5 * np.cos(2.0 * np.pi * np.arange(N_FFT) / N_FFT)).astype(np.float32)
 
 
+SILENCE_PEAK = 1e-4  # a whole song whose peak stays below this (-80 dBFS) is silent
+
+
 class AudioError(ValueError):
     """Audio that cannot be used; the message is ``"<file>: <cause>"`` on one line."""
+
+
+class SilentAudioWarning(UserWarning):
+    """A song with no sound in it (digital silence): its features are all (near) zero."""
 
 
 # --------------------------------------------------------------------------------------
@@ -134,6 +141,18 @@ def _decode_cause(reason: str) -> str:
     return f"cannot decode audio (not a supported audio file: {reason.rstrip('.')})"
 
 
+def _looks_like_text(head: bytes) -> bool:
+    """Whether a file's first bytes are plain text. Every audio container starts with
+    binary header bytes (RIFF sizes, ID3 versions, the OggS and fLaC block headers)."""
+    try:
+        text = head.decode("utf-8")
+    except UnicodeDecodeError as e:
+        if e.start < len(head) - 3:  # not just a character cut by the 512-byte limit
+            return False
+        text = head[:e.start].decode("utf-8")
+    return all(c.isprintable() or c in "\t\r\n" for c in text)
+
+
 def _check_path(path: str) -> None:
     if not os.path.exists(path):
         raise AudioError(f"{path}: no such file")
@@ -141,6 +160,15 @@ def _check_path(path: str) -> None:
         raise AudioError(f"{path}: is a directory, not an audio file")
     if os.path.getsize(path) == 0:
         raise AudioError(f"{path}: file is empty (0 bytes)")
+    try:
+        with open(path, "rb") as f:
+            head = f.read(512)
+    except OSError as exc:
+        raise AudioError(f"{path}: cannot read ({exc.strerror or exc})") from None
+    # Checked before any decoder sees it: libsndfile's mp3 decoder prints "Note: Illegal
+    # Audio-MPEG-Header" lines straight to stderr for a text file named .mp3.
+    if _looks_like_text(head):
+        raise AudioError(f"{path}: is a text file, not audio")
 
 
 def _needs_ffmpeg(path: str) -> bool:
@@ -187,7 +215,11 @@ def _decode(path: str) -> tuple[np.ndarray, int]:
             y, native_sr = librosa.load(path, sr=None, mono=True, dtype=np.float32)
     except Exception:  # noqa: BLE001 - audioread/librosa raise many types
         raise AudioError(f"{path}: {_decode_cause(first)}") from None
-    return np.asarray(y, dtype=np.float32).reshape(-1), int(native_sr)
+    y = np.asarray(y, dtype=np.float32).reshape(-1)
+    if y.size == 0 or not native_sr or native_sr <= 0:
+        # ffmpeg "decodes" a header with no frames to 0 samples at 0 Hz.
+        raise AudioError(f"{path}: audio is empty (0 samples)")
+    return y, int(native_sr)
 
 
 def _resample(y: np.ndarray, orig_sr: int, target_sr: int) -> np.ndarray:
@@ -308,11 +340,17 @@ def features(path, fps: float = 30.0) -> np.ndarray:
     """``path`` -> ``(T, 6150)`` float32 STFT magnitudes, ``T = floor(N16 / 16000 * fps)``.
 
     ``load(path)`` followed by :func:`features_from_samples`; see there and the module
-    docstring for the layout. Raises AudioError (naming the file) on every failure.
+    docstring for the layout. Raises AudioError (naming the file) on every failure; warns
+    with :class:`SilentAudioWarning` when the whole song is silent (the features are then
+    zeros: usable, but there is nothing to follow).
     """
     path = os.fspath(path)
     fps = _check_fps(fps)
-    return _stft_features(load(path), fps, path)
+    y = load(path)
+    if not np.abs(y).max() >= SILENCE_PEAK:
+        warnings.warn(f"{path}: audio is silent (peak below -80 dBFS); there is no music "
+                      f"to dance to", SilentAudioWarning, stacklevel=2)
+    return _stft_features(y, fps, path)
 
 
 def _stft_features(y: np.ndarray, fps: float, name: str) -> np.ndarray:

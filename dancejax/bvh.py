@@ -272,11 +272,24 @@ def parse(text: str | bytes, source: str = "<string>") -> Motion:
             text = _decode(bytes(text), source)
         if not isinstance(text, str):
             raise BvhError(source, None, f"expected text, got {type(text).__name__}")
-        return _parse(text, source)
+        try:
+            return _parse(text, source)
+        except BvhError as e:
+            raise _with_truncation_hint(e, text) from None
     except BvhError:
         raise
     except Exception as e:  # safety net: never let another type escape a parse
         raise BvhError(source, None, f"cannot parse ({type(e).__name__}: {e})") from e
+
+
+def _with_truncation_hint(e: BvhError, text: str) -> BvhError:
+    """``e``, saying so when it is on the last line and the file ends inside that line."""
+    if e.line is None or "truncated" in e.cause or not text or text.endswith(("\n", "\r")):
+        return e
+    if e.line != text.replace("\r\n", "\n").replace("\r", "\n").count("\n") + 1:
+        return e
+    return BvhError(e.source, e.line, f"{e.cause} (the file ends inside this line: "
+                                      "truncated?)")
 
 
 def _decode(data: bytes, source: str) -> str:

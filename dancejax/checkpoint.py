@@ -33,6 +33,8 @@ import json
 import os
 import re
 import shutil
+import threading
+import time
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
@@ -298,7 +300,9 @@ class Checkpointer:
         """Save ``state`` (a pytree of arrays) and ``meta`` (see :func:`make_meta`) as
         ``epoch``; returns the step folder once it is committed.
 
-        Raises CheckpointError if the epoch exists already or the meta is invalid.
+        Raises CheckpointError if the epoch exists already, the meta is invalid or the save
+        fails (a full disk, say). A failed save leaves nothing behind: its writer threads are
+        waited for and its partial folder is removed; earlier epochs are never touched.
         """
         epoch = _check_epoch(epoch)
         step_dir = self.step_dir(epoch)
@@ -309,15 +313,40 @@ class Checkpointer:
             raise CheckpointError(f"{step_dir}: epoch {epoch} {state_word}")
         args = ocp.args.Composite(**{STATE_ITEM: ocp.args.StandardSave(state),
                                      META_ITEM: ocp.args.JsonSave(meta)})
+        threads_before = set(threading.enumerate())
         try:
             # force: save even when a higher epoch exists (Orbax would skip it silently).
             saved = self._manager.save(epoch, args=args, force=True)
             self._manager.wait_until_finished()
         except Exception as e:  # Orbax raises many types, some from its commit thread
+            self._discard_failed_save(epoch, threads_before)
             raise CheckpointError(f"{step_dir}: save failed ({_one_line(e)})") from e
         if not saved or not _is_complete(step_dir):
+            self._discard_failed_save(epoch, threads_before)
             raise CheckpointError(f"{step_dir}: save of epoch {epoch} did not complete")
         return step_dir
+
+    def _discard_failed_save(self, epoch: int, threads_before: set[threading.Thread],
+                             timeout_s: float = 60.0) -> None:
+        """After a failed save of ``epoch``: wait for the save's writer threads, then remove
+        what it wrote. When one item fails, Orbax raises at once while the threads writing
+        the other items go on (measured with orbax-checkpoint 0.12: ~0.1 s for a small
+        state); removing the folder under them would race. The folders are this save's
+        own: ``save`` refused to start when the epoch's folder existed."""
+        deadline = time.monotonic() + timeout_s
+        for thread in set(threading.enumerate()) - threads_before:
+            thread.join(max(deadline - time.monotonic(), 0.0))
+        for leftover in (self.directory / f"{epoch}{TMP_SUFFIX}", self.step_dir(epoch)):
+            if leftover.is_dir() and not _is_complete(leftover):
+                shutil.rmtree(leftover, ignore_errors=True)
+
+    def meta(self, epoch: int) -> dict[str, Any]:
+        """The validated meta of a complete ``epoch`` (no arrays are read)."""
+        epoch = _check_epoch(epoch)
+        if epoch not in self.epochs():
+            raise CheckpointError(f"{self.step_dir(epoch)}: no complete checkpoint for "
+                                  f"epoch {epoch}")
+        return _read_meta(self.step_dir(epoch))
 
     def restore(self, epoch: int, target: Any = None) -> tuple[Any, dict[str, Any]]:
         """``(state, meta)`` of ``epoch``, bit for bit.

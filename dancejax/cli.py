@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import warnings
 from typing import Any, Callable
 
 from dancejax import config as config_lib
@@ -35,11 +36,18 @@ def expected_errors() -> tuple[type[BaseException], ...]:
             data.DataError, checkpoint.CheckpointError, train_lib.TrainError, OSError)
 
 
+def _show_warning(message, category, filename, lineno, file=None, line=None) -> None:
+    print(f"warning: {message}", file=sys.stderr)
+
+
 def run(command: Callable[[argparse.Namespace], int | None], args: argparse.Namespace) -> int:
-    """Run ``command(args)``; expected errors become one line on stderr and exit code 2."""
+    """Run ``command(args)``; expected errors become one line on stderr and exit code 2.
+    Warnings (a silent song, say) are one ``warning: ...`` line each."""
     try:
         errors = expected_errors()
-        return int(command(args) or 0)
+        with warnings.catch_warnings():
+            warnings.showwarning = _show_warning
+            return int(command(args) or 0)
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
@@ -82,13 +90,46 @@ def train_command(args: argparse.Namespace) -> int:
     if resuming and args.force:
         raise UsageError("--force starts over; it cannot be combined with --resume")
     config = None if resuming else train_config(args)
+    if args.coordinator or args.num_processes or args.process_id is not None:
+        if not (args.coordinator and args.num_processes and args.process_id is not None):
+            raise UsageError("multi-host training needs --coordinator, --num-processes and "
+                             "--process-id together")
+        import jax
+
+        jax.distributed.initialize(args.coordinator, num_processes=args.num_processes,
+                                   process_id=args.process_id)
     history = train_lib.train(config, args.workdir, args.data, resume=args.resume,
                               resume_from=args.resume_from,
                               epochs=args.epochs if resuming else None,
                               lr=args.lr if resuming else None, force=args.force,
-                              cache_dir=args.cache, progress=not args.no_progress)
+                              cache_dir=args.cache, progress=not args.no_progress,
+                              devices=args.devices)
     if history:
         last = history[-1]
         print(f"done: epoch {last['epoch']}, step {last['step']}, "
               f"params_digest {last['params_digest'][:16]}")
+    return 0
+
+
+def sample_command(args: argparse.Namespace) -> int:
+    """``sample.py``: songs -> BVH files (+ plots, videos); see :func:`sample_lib.sample`."""
+    from pathlib import Path
+
+    from dancejax import sample_lib
+
+    try:
+        if args.out is not None:
+            if len(args.audio) != 1:
+                raise UsageError("--out names one file; for several songs use --out-dir")
+            outs = [Path(args.out)]
+        else:
+            outs = sample_lib.out_paths_for(args.audio, args.out_dir or ".")
+        sample_lib.sample(args.checkpoint, args.audio, outs, overwrite=args.overwrite,
+                          seed=args.seed, genre=args.genre, fps=args.fps,
+                          filter_order=args.filter_order, cutoff=args.cutoff, plot=args.plot,
+                          video=args.video)
+    except sample_lib.SampleError as e:
+        if args.debug:
+            raise
+        raise UsageError(str(e)) from None
     return 0

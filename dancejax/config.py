@@ -13,6 +13,8 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
+import os
 import types
 import typing
 from typing import Any
@@ -130,6 +132,8 @@ def _check_type(name: str, value: Any, hint: Any) -> Any:
     if hint is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise ConfigError(f"config key {name!r}: expected a number, got {value!r}")
+        if not math.isfinite(value):  # JSON text may hold NaN and Infinity
+            raise ConfigError(f"config key {name!r}: expected a finite number, got {value!r}")
         return float(value)
     if hint in (int, str, bool):
         if not isinstance(value, hint) or (hint is int and isinstance(value, bool)):
@@ -186,6 +190,20 @@ def _check_values(c: Config) -> None:
 def dumps(config: Config) -> str:
     """JSON text of ``config``."""
     return json.dumps(to_dict(config), indent=2, sort_keys=True) + "\n"
+
+
+def read(path: str | os.PathLike) -> Config:
+    """Read and validate a ``config.json``. Raises ConfigError naming ``path`` on any problem
+    (missing, unreadable, not UTF-8, not JSON, invalid)."""
+    try:
+        with open(path, encoding="utf-8") as f:
+            text = f.read()
+    except FileNotFoundError:
+        raise ConfigError(f"{path}: no such file") from None
+    except (OSError, UnicodeDecodeError) as e:
+        cause = e.strerror if isinstance(e, OSError) and e.strerror else str(e)
+        raise ConfigError(f"{path}: unreadable ({cause})") from None
+    return loads(text, os.fspath(path))
 
 
 def loads(text: str, source: str = "config") -> Config:

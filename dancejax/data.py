@@ -4,7 +4,7 @@ and a seeded iterator of training windows.
 Corpus layout (the bundled ``data/`` and a user's own corpus alike)::
 
     <root>/<genre>/motion/*.bvh | *.bvh.gz     dance motion capture, any frame rate
-    <root>/<genre>/music/*.wav|flac|ogg|mp3    music of that genre
+    <root>/<genre>/music/*.wav|flac|ogg|mp3    music of that genre (m4a, aac with ffmpeg)
 
 Motion capture has no recorded music (CMU captured none), so, as in the thesis, each clip is
 paired with a song of its own genre: the song's features are cut, or looped, to the clip's
@@ -34,16 +34,19 @@ import json
 import os
 import re
 import sys
+import warnings
 from pathlib import Path
 from typing import Iterator, Sequence
 
 import numpy as np
 
 from dancejax import audio, bvh, skeleton
-from dancejax.config import Config
+from dancejax.config import Config, ConfigError
 
 MOTION_SUFFIXES = (".bvh", ".bvh.gz")
-MUSIC_SUFFIXES = (".wav", ".flac", ".ogg", ".mp3")
+# m4a and aac decode only where ffmpeg is installed; without it they fail with a message
+# saying so (dancejax.audio), rather than being skipped without a word.
+MUSIC_SUFFIXES = (".wav", ".flac", ".ogg", ".mp3", ".m4a", ".aac")
 # Bump when the feature computation changes, so that old cache entries are not reused.
 FEATURE_VERSION = 1
 
@@ -82,11 +85,26 @@ def _stem(path: Path) -> str:
     return path.stem
 
 
+def _files(folder: Path, wanted, what: str) -> tuple[Path, ...]:
+    """The entries of ``folder`` whose lower-case names ``wanted`` accepts, sorted; a folder
+    among them is an error (it was given where a file belongs)."""
+    out = []
+    for p in folder.iterdir():
+        if not wanted(p.name.lower()):
+            continue
+        if p.is_dir():
+            raise DataError(f"{p}: is a folder, not {what}")
+        if p.is_file():
+            out.append(p)
+    return tuple(sorted(out))
+
+
 def discover(root: str | os.PathLike) -> Corpus:
     """Find genres and their motion and music files under ``root``.
 
     A genre is a sub-folder with a ``motion/`` folder holding at least one BVH file.
-    Raises DataError when ``root`` is missing, not a folder, or holds no genre.
+    Raises DataError when ``root`` is missing, not a folder, or holds no genre, and for a
+    folder named like a motion or music file (``motion/x.bvh/``): a file was meant.
     """
     root = Path(root)
     if not root.exists():
@@ -98,15 +116,13 @@ def discover(root: str | os.PathLike) -> Corpus:
         mdir = genre_dir / "motion"
         if not mdir.is_dir():
             continue
-        clips = tuple(sorted(p for p in mdir.iterdir()
-                             if p.is_file() and p.name.lower().endswith(MOTION_SUFFIXES)))
+        clips = _files(mdir, lambda name: name.endswith(MOTION_SUFFIXES), "a BVH file")
         if not clips:
             continue
         sdir = genre_dir / "music"
         songs = ()
         if sdir.is_dir():
-            songs = tuple(sorted(p for p in sdir.iterdir()
-                                 if p.is_file() and p.suffix.lower() in MUSIC_SUFFIXES))
+            songs = _files(sdir, lambda name: name.endswith(MUSIC_SUFFIXES), "a music file")
         motion[genre_dir.name] = clips
         music[genre_dir.name] = songs
     if not motion:
@@ -186,11 +202,26 @@ def song_features(path: str | os.PathLike, fps: float, cache_dir: Path | None) -
         except Exception:  # a damaged cache entry is recomputed, never trusted
             pass
     feats = audio.features(path, fps=fps).astype(np.float16)
-    entry.parent.mkdir(parents=True, exist_ok=True)
     tmp = entry.with_name(entry.name + f".tmp{os.getpid()}.npz")
-    np.savez(tmp, features=feats)
-    os.replace(tmp, entry)
+    try:  # written whole, then renamed: the cache never holds a partial entry
+        entry.parent.mkdir(parents=True, exist_ok=True)
+        np.savez(tmp, features=feats)
+        os.replace(tmp, entry)
+    except OSError as e:
+        _remove(tmp)
+        raise DataError(f"{entry}: cannot write the feature cache ({e.strerror or e}); "
+                        f"free some space or choose another folder with --cache") from None
+    except BaseException:
+        _remove(tmp)
+        raise
     return feats
+
+
+def _remove(path: Path) -> None:
+    try:
+        path.unlink()
+    except OSError:  # never there, or its folder cannot even be listed
+        pass
 
 
 # ----------------------------------------------------------------------------------------
@@ -306,8 +337,9 @@ def load_dataset(root: str | os.PathLike, config: Config, *,
 
     all_songs = [s for g in corpus.genres for s in corpus.music[g]]
     all_clips = [c for g in corpus.genres for c in corpus.motion[g]]
+    # disable=None: tqdm shows no bar when stderr is not a terminal (logs, pipes, tests).
     bar = tqdm(total=len(all_songs) + len(all_clips), desc="loading corpus", unit="file",
-               disable=not progress, leave=False)
+               disable=None if progress else True, leave=False)
     feats: dict[Path, np.ndarray] = {}
     for s in all_songs:
         feats[s] = song_features(s, config.fps, cache_dir)
@@ -458,7 +490,13 @@ def summary(root: str | os.PathLike, config: Config | None = None) -> list[dict]
             n = m.num_frames - (1 if has_reference_frame(m) else 0)
             frames += n
             seconds += n * m.frame_time
-        music_s = sum(audio.duration(s) for s in corpus.music[genre])
+        music_s = 0.0
+        for s in corpus.music[genre]:
+            song_s = audio.duration(s)
+            if song_s * config.fps < 1:
+                raise DataError(f"{s}: audio is too short ({1000 * song_s:.1f} ms is less than "
+                                f"one motion frame at {config.fps:g} fps)")
+            music_s += song_s
         rows.append(dict(genre=genre, clips=len(corpus.motion[genre]), takes=len(
             {take_of(p) for p in corpus.motion[genre]}), motion_frames=frames,
             motion_fps=round(1.0 / m.frame_time, 3), motion_minutes=seconds / 60.0,
@@ -502,21 +540,29 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if not (args.summary or args.prepare or args.json):
         args.summary = True
-    try:
-        if args.summary or args.json:
-            rows = summary(args.data)
-            print(json.dumps(rows, indent=2) if args.json else format_summary(rows))
-        if args.prepare:
-            cache = Path(args.cache) if args.cache else default_cache_dir()
-            ds = load_dataset(args.data, Config(), cache_dir=cache)
-            print(f"prepared {len(ds.train)} training and {len(ds.val)} validation clips; "
-                  f"features cached in {cache}")
-    except (DataError, bvh.BvhError, audio.AudioError, OSError) as e:
-        if args.debug:
-            raise
-        print(f"error: {e}", file=sys.stderr)
-        return 2
+    # Like every entry point (dancejax.cli.run): bad input is one line and exit code 2,
+    # --debug shows the traceback; warnings are one line too.
+    with warnings.catch_warnings():
+        warnings.showwarning = _show_warning
+        try:
+            if args.summary or args.json:
+                rows = summary(args.data)
+                print(json.dumps(rows, indent=2) if args.json else format_summary(rows))
+            if args.prepare:
+                cache = Path(args.cache) if args.cache else default_cache_dir()
+                ds = load_dataset(args.data, Config(), cache_dir=cache)
+                print(f"prepared {len(ds.train)} training and {len(ds.val)} validation "
+                      f"clips; features cached in {cache}")
+        except (DataError, bvh.BvhError, audio.AudioError, ConfigError, OSError) as e:
+            if args.debug:
+                raise
+            print(f"error: {(str(e).splitlines() or [type(e).__name__])[0]}", file=sys.stderr)
+            return 2
     return 0
+
+
+def _show_warning(message, category, filename, lineno, file=None, line=None) -> None:
+    print(f"warning: {message}", file=sys.stderr)
 
 
 if __name__ == "__main__":

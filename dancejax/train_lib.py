@@ -35,6 +35,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 from flax import nnx
+from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
 
 from dancejax import bvh, checkpoint, data, losses, skeleton
 from dancejax import config as config_lib
@@ -125,8 +126,20 @@ def _split_window(batch: dict) -> tuple[jax.Array, jax.Array, jax.Array, jax.Arr
     return batch["audio"][:, 1:], poses[:, 0], poses[:, 1:], batch["root"][:, 1:], batch["genre"]
 
 
-def make_steps(config: Config, graphdef: nnx.GraphDef, skel: skeleton.Skeleton | None = None
-               ) -> tuple[Callable, Callable]:
+def make_mesh(devices: int | None = None) -> Mesh:
+    """A 1-D mesh with axis ``data`` over the first ``devices`` devices (default: all,
+    across every process of a multi-host run)."""
+    available = jax.devices()
+    n = len(available) if devices is None else devices
+    if not 1 <= n <= len(available):
+        raise TrainError(f"--devices {n}: this run has {len(available)} device(s) "
+                         f"({available[0].platform}); on a CPU, "
+                         f"XLA_FLAGS=--xla_force_host_platform_device_count=N makes N")
+    return Mesh(np.asarray(available[:n]), ("data",))
+
+
+def make_steps(config: Config, graphdef: nnx.GraphDef, skel: skeleton.Skeleton | None = None,
+               mesh: Mesh | None = None) -> tuple[Callable, Callable]:
     """Jitted pure ``train_step(state, batch, key) -> (state, metrics)`` and
     ``eval_step(params, batch) -> metrics``.
 
@@ -134,23 +147,48 @@ def make_steps(config: Config, graphdef: nnx.GraphDef, skel: skeleton.Skeleton |
     ``loss_weights`` {"mse", "laban"} scalars for this epoch (arrays, so a change of weights
     between epochs does not recompile). Evaluation feeds back the model's own output only
     (generation from the window's first real pose), no dropout.
+
+    Data parallel: the batch is split along the mesh's ``data`` axis with ``shard_map``;
+    each device computes the gradient of its examples and one ``pmean`` averages the
+    gradients once per step (under plain jit the all-reduce landed inside the backward
+    time scan, once per time step). Parameters and optimizer state are replicated. Every
+    example draws its own randomness from ``fold_in(key, example index in the global
+    batch)``, so results do not depend on the number of devices.
     """
     tx = make_optimizer(config)
     fk_skel = skel if config.fk_weight > 0 else None
+    mesh = mesh or make_mesh(1)
 
-    def loss_fn(params, batch, key, deterministic):
-        audio, seed, target, root, genre = _split_window(batch)
+    def window_loss(params, window, weights, key, deterministic):
+        """Loss of one window (no batch axis); batched with vmap."""
+        window = jax.tree.map(lambda x: x[None], window)
+        audio, seed, target, root, genre = _split_window(window)
         model = merge(graphdef, params)
         pred, _ = model(audio, seed, None if deterministic else target, key=key, genre=genre,
                         deterministic=deterministic)
-        total, terms = losses.total_loss(pred, target, batch["loss_weights"], config.fps,
-                                         skel=fk_skel, root_pos=root,
-                                         fk_weight=config.fk_weight)
+        total, terms = losses.total_loss(pred, target, weights, config.fps, skel=fk_skel,
+                                         root_pos=root, fk_weight=config.fk_weight)
         return total, dict(terms, loss=total)
+
+    def batch_loss(params, windows, weights, keys):
+        totals, terms = jax.vmap(window_loss, in_axes=(None, 0, None, 0, None))(
+            params, windows, weights, keys, False)
+        return totals.mean(), jax.tree.map(jnp.mean, terms)
+
+    def shard_grads(params, windows, weights, keys):
+        grads, terms = jax.grad(batch_loss, has_aux=True)(params, windows, weights, keys)
+        return jax.lax.pmean((grads, terms), "data")
+
+    sharded = jax.shard_map(shard_grads, mesh=mesh,
+                            in_specs=(P(), P("data"), P(), P("data")), out_specs=P(),
+                            check_vma=False)  # zero LSTM carries are device-invariant
 
     @jax.jit
     def train_step(state: State, batch: dict, key: jax.Array) -> tuple[State, dict]:
-        grads, terms = jax.grad(loss_fn, has_aux=True)(state["params"], batch, key, False)
+        windows = {k: v for k, v in batch.items() if k != "loss_weights"}
+        batch_size = windows["poses"].shape[0]
+        keys = jax.vmap(jax.random.fold_in, in_axes=(None, 0))(key, jnp.arange(batch_size))
+        grads, terms = sharded(state["params"], windows, batch["loss_weights"], keys)
         updates, opt_state = tx.update(grads, state["opt_state"], state["params"])
         params = optax.apply_updates(state["params"], updates)
         metrics = dict(terms, grad_norm=optax.tree.norm(grads))
@@ -158,10 +196,33 @@ def make_steps(config: Config, graphdef: nnx.GraphDef, skel: skeleton.Skeleton |
 
     @jax.jit
     def eval_step(params: dict, batch: dict) -> dict:
-        _, terms = loss_fn(params, batch, None, True)
-        return terms
+        audio, seed, target, root, genre = _split_window(batch)
+        pred, _ = merge(graphdef, params)(audio, seed, None, genre=genre, deterministic=True)
+        total, terms = losses.total_loss(pred, target, batch["loss_weights"], config.fps,
+                                         skel=fk_skel, root_pos=root,
+                                         fk_weight=config.fk_weight)
+        return dict(terms, loss=total)
 
     return train_step, eval_step
+
+
+def shard_batch(batch: dict, mesh: Mesh) -> dict:
+    """Place a global batch (NumPy, identical on every process) on the mesh, split along
+    ``data``; each process hands over only the rows its own devices hold."""
+    data_sharding = NamedSharding(mesh, P("data"))
+    out = {}
+    for k, v in batch.items():
+        if k == "loss_weights":
+            out[k] = v
+            continue
+        if jax.process_count() == 1:
+            out[k] = jax.device_put(v, data_sharding)
+        else:
+            n, pid = jax.process_count(), jax.process_index()
+            rows = v.shape[0] // n
+            out[k] = jax.make_array_from_process_local_data(
+                data_sharding, v[pid * rows:(pid + 1) * rows], v.shape)
+    return out
 
 
 def step_key(train_key: jax.Array, step: int) -> jax.Array:
@@ -199,9 +260,64 @@ def _write_text_atomic(path: Path, text: str) -> None:
 
 
 def _read_history(path: Path) -> list[dict]:
+    """The records of ``history.jsonl``. A last line cut short (the process was killed while
+    writing it) is dropped; any other unreadable line is an error."""
     if not path.exists():
         return []
-    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+    lines = [x for x in path.read_text(encoding="utf-8", errors="replace").splitlines()
+             if x.strip()]
+    records = []
+    for i, line in enumerate(lines):
+        try:
+            record = json.loads(line)
+        except json.JSONDecodeError:
+            record = None
+        if not (isinstance(record, dict) and isinstance(record.get("epoch"), int)):
+            if i == len(lines) - 1:
+                break
+            raise TrainError(f"{path}: line {i + 1} is not an epoch record; the history is "
+                             f"damaged (move it away to resume without it)")
+        records.append(record)
+    return records
+
+
+def check_workdir(workdir: Path) -> None:
+    """Fail early (before the slow corpus loading) when ``workdir`` cannot be a folder to
+    write in: it is a file, a file is where a parent folder should be, or it is not
+    writable. Creates nothing."""
+    if workdir.exists() and not workdir.is_dir():
+        raise TrainError(f"{workdir}: the workdir exists and is not a folder")
+    existing = workdir
+    while not existing.exists() and existing != existing.parent:
+        existing = existing.parent
+    if not existing.is_dir():
+        raise TrainError(f"{workdir}: cannot create the workdir: {existing} is a file")
+    if not os.access(existing, os.W_OK | os.X_OK):
+        raise TrainError(f"{workdir}: cannot write the workdir: {existing} is not writable")
+
+
+def check_resume_corpus(workdir: Path, epoch: int, dataset: data.Dataset,
+                        data_root: str | os.PathLike) -> None:
+    """A resumed run must be fed the corpus it was trained on: the same skeleton (joint
+    names and hierarchy) and the same genres as its checkpoint of ``epoch``."""
+    with checkpoint.Checkpointer(workdir) as ckpt:
+        _, skel_dict, _, genres, _ = checkpoint.parse_meta(ckpt.meta(epoch))
+    names, parents = list(skel_dict.get("names", [])), list(skel_dict.get("parents", []))
+    corpus_names = list(dataset.skeleton.names)
+    where = f"{data_root}: does not match the run in {workdir}"
+    fix = "resume with the run's corpus, or start a new run in another --workdir"
+    if len(corpus_names) != len(names):
+        raise TrainError(f"{where}: its skeleton has {len(corpus_names)} joints, the run's "
+                         f"has {len(names)}; {fix}")
+    for j, (a, b) in enumerate(zip(corpus_names, names)):
+        if a != b:
+            raise TrainError(f"{where}: joint {j} is {a!r} in the corpus but {b!r} in the "
+                             f"run's skeleton; {fix}")
+    if list(dataset.skeleton.parents) != parents:
+        raise TrainError(f"{where}: the joint hierarchy (parents) differs; {fix}")
+    if list(dataset.genres) != genres:
+        raise TrainError(f"{where}: its genres ({', '.join(dataset.genres)}) differ from the "
+                         f"run's ({', '.join(genres)}); {fix}")
 
 
 def resume_config(workdir: Path, *, resume_from: int | None, epochs: int | None,
@@ -211,7 +327,7 @@ def resume_config(workdir: Path, *, resume_from: int | None, epochs: int | None,
     cfg_path = workdir / "config.json"
     if not cfg_path.exists():
         raise TrainError(f"{workdir}: nothing to resume (no config.json)")
-    run_config = config_lib.loads(cfg_path.read_text(), str(cfg_path))
+    run_config = config_lib.read(cfg_path)
     saved = checkpoint.Checkpointer(workdir).epochs()
     if not saved:
         raise TrainError(f"{workdir}: nothing to resume (no complete checkpoint)")
@@ -265,18 +381,26 @@ def train(config: Config | None, workdir: str | os.PathLike, data_root: str | os
           *, resume: bool = False, resume_from: int | None = None, epochs: int | None = None,
           lr: float | None = None, force: bool = False,
           cache_dir: str | os.PathLike | None = None, progress: bool = True,
-          log: Callable[[str], None] = print) -> list[dict]:
+          devices: int | None = None, log: Callable[[str], None] = print) -> list[dict]:
     """Train a new run in ``workdir`` on the corpus at ``data_root``, or resume one.
 
     Resuming (``resume`` or ``resume_from``) takes the run's stored config (``config`` is
-    ignored) with ``epochs`` and ``lr`` replaced if given. Returns the history (one dict per
-    epoch of the whole run).
+    ignored) with ``epochs`` and ``lr`` replaced if given. ``devices``: how many devices
+    share each batch (default: all; see :func:`make_steps`); in a multi-host run (after
+    ``jax.distributed.initialize``) only process 0 writes logs and samples. Returns the
+    history (one dict per epoch of the whole run).
     """
     from tensorboardX import SummaryWriter
     from tqdm.auto import tqdm
 
     workdir = Path(workdir).absolute()
     cache = Path(cache_dir) if cache_dir else data.default_cache_dir()
+    check_workdir(workdir)
+    mesh = make_mesh(devices)
+    lead = jax.process_index() == 0  # only the lead process writes logs and samples
+    if config is not None and config.batch_size % mesh.size:
+        raise TrainError(f"batch size {config.batch_size} does not split over "
+                         f"{mesh.size} devices")
     start_epoch = None
     if resume or resume_from is not None:
         config, start_epoch = resume_config(workdir, resume_from=resume_from, epochs=epochs,
@@ -286,15 +410,24 @@ def train(config: Config | None, workdir: str | os.PathLike, data_root: str | os
     elif epochs is not None:
         config = config.replace(epochs=epochs)
     dataset = data.load_dataset(data_root, config, cache_dir=cache, progress=progress)
+    if start_epoch is not None:  # before anything in the workdir is rewritten
+        check_resume_corpus(workdir, start_epoch, dataset, data_root)
     config = config.replace(num_joints=dataset.skeleton.num_joints,
                             num_genres=len(dataset.genres),
                             audio_dim=int(dataset.train[0].audio.shape[1]))
-    workdir.mkdir(parents=True, exist_ok=True)
-    if start_epoch is None:
+    if config.batch_size % mesh.size:
+        raise TrainError(f"batch size {config.batch_size} does not split over "
+                         f"{mesh.size} devices")
+    try:
+        workdir.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise TrainError(f"{workdir}: cannot create the workdir ({e.strerror or e})") from None
+    if start_epoch is None and lead:
         check_fresh_workdir(workdir, config, force=force)
-    _write_text_atomic(workdir / "config.json", config_lib.dumps(config))
-    _write_text_atomic(workdir / "pairing.json",
-                       json.dumps(data.pairing_table(dataset), indent=1) + "\n")
+    if lead:
+        _write_text_atomic(workdir / "config.json", config_lib.dumps(config))
+        _write_text_atomic(workdir / "pairing.json",
+                           json.dumps(data.pairing_table(dataset), indent=1) + "\n")
 
     keys = root_keys(config.seed)
     ckpt = checkpoint.Checkpointer(workdir)
@@ -302,24 +435,31 @@ def train(config: Config | None, workdir: str | os.PathLike, data_root: str | os
                                 {k: v for k, v in vars(dataset.stats).items()},
                                 list(dataset.genres),
                                 info={"data_digest": data_digest(data_root)})
+    replicated = NamedSharding(mesh, P())
     if start_epoch is None:
         graphdef, state = create_state(config, keys["init"])
         history: list[dict] = []
     else:
-        set_aside_later_epochs(workdir, ckpt, start_epoch, log)
+        if lead:
+            set_aside_later_epochs(workdir, ckpt, start_epoch, log)
         graphdef, target = abstract_state(config)
+        target = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype,
+                                                             sharding=replicated), target)
         state, _ = ckpt.restore(start_epoch, target)
         history = [h for h in _read_history(workdir / "history.jsonl")
                    if h["epoch"] <= start_epoch]
         log(f"resuming from epoch {start_epoch} (step {int(state['step'])})"
             + (f" with lr {config.lr:g}" if lr is not None else ""))
-    _write_text_atomic(workdir / "history.jsonl", "".join(json.dumps(h) + "\n" for h in history))
+    state = jax.device_put(state, replicated)
+    if lead:
+        _write_text_atomic(workdir / "history.jsonl",
+                           "".join(json.dumps(h) + "\n" for h in history))
 
-    train_step, eval_step = make_steps(config, graphdef, dataset.skeleton)
+    train_step, eval_step = make_steps(config, graphdef, dataset.skeleton, mesh)
     schedule = make_schedule(config, config.epochs * config.steps_per_epoch)
     val_examples = dataset.val or dataset.train[:1]
     val_batches = [data.windows(ex, dataset.stats, config.seq_len + 1) for ex in val_examples]
-    writer = SummaryWriter(str(workdir / "tb"))
+    writer = SummaryWriter(str(workdir / "tb")) if lead else None
     first = (start_epoch or 0) + 1
     try:
         for epoch in range(first, config.epochs + 1):
@@ -330,10 +470,10 @@ def train(config: Config | None, workdir: str | os.PathLike, data_root: str | os
                                     seq_len=config.seq_len + 1, seed=config.seed, epoch=epoch,
                                     steps=config.steps_per_epoch),
                        total=config.steps_per_epoch, desc=f"epoch {epoch}/{config.epochs}",
-                       disable=not progress, leave=False)
+                       disable=not (progress and lead), leave=False)
             for batch in bar:
                 step = int(state["step"])
-                batch["loss_weights"] = weights
+                batch = shard_batch(dict(batch, loss_weights=weights), mesh)
                 state, metrics = train_step(state, batch, step_key(keys["train"], step))
                 metrics = jax.device_get(metrics)
                 if not all(math.isfinite(float(v)) for v in metrics.values()):
@@ -354,21 +494,30 @@ def train(config: Config | None, workdir: str | os.PathLike, data_root: str | os
             record["seconds"] = round(time.time() - t0, 3)
             record["params_digest"] = params_digest(state["params"])
             history.append(record)
-            with open(workdir / "history.jsonl", "a") as f:
-                f.write(json.dumps(record) + "\n")
-            for k, v in record.items():
-                if k not in ("epoch", "step", "params_digest"):
-                    writer.add_scalar(k.replace("_", "/", 1), v, epoch)
-            writer.flush()
+            if lead:
+                with open(workdir / "history.jsonl", "a") as f:
+                    f.write(json.dumps(record) + "\n")
+                for k, v in record.items():
+                    if k not in ("epoch", "step", "params_digest"):
+                        writer.add_scalar(k.replace("_", "/", 1), v, epoch)
+                writer.flush()
             if epoch % config.save_every == 0 or epoch == config.epochs:
                 ckpt.save(epoch, state, dict(meta, info=dict(meta["info"], epoch=epoch)))
-            if epoch % config.export_every == 0 or epoch == config.epochs:
+            if lead and (epoch % config.export_every == 0 or epoch == config.epochs):
                 export_sample(workdir / "samples" / f"epoch_{epoch:04d}.bvh", config, graphdef,
                               state["params"], dataset, val_examples[0])
-            log(f"epoch {epoch}: train loss {record.get('train_loss', float('nan')):.4f}, "
+            (log if lead else (lambda _: None))(f"epoch {epoch}: train loss {record.get('train_loss', float('nan')):.4f}, "
                 f"val loss {record.get('val_loss', float('nan')):.4f} ({record['seconds']:.1f}s)")
+    except (OSError, checkpoint.CheckpointError) as e:  # a full disk, a vanished folder, ...
+        saved = ckpt.epochs()
+        what = str(e) if isinstance(e, checkpoint.CheckpointError) or e.filename else (
+            f"{workdir}: {e}")
+        raise TrainError(f"{' '.join(what.split())}; training stopped; the checkpoints "
+                         f"already saved are intact (last: "
+                         f"{'epoch ' + str(saved[-1]) if saved else 'none'})") from e
     finally:
-        writer.close()
+        if writer is not None:
+            writer.close()
         ckpt.close()
     return history
 

@@ -127,7 +127,8 @@ def test_stereo_is_averaged(tmp_path):
     left_only = audio.features(write(tmp_path / "l.wav", np.stack([x, 0 * x], 1), 44100))
     mono = audio.features(write(tmp_path / "m.wav", x, 44100))
     np.testing.assert_allclose(left_only, 0.5 * mono, atol=0.05)
-    cancel = audio.features(write(tmp_path / "c.flac", np.stack([x, -x], 1), 44100))
+    with pytest.warns(audio.SilentAudioWarning):  # the two channels cancel out
+        cancel = audio.features(write(tmp_path / "c.flac", np.stack([x, -x], 1), 44100))
     assert np.abs(cancel).max() < 1e-3 * np.abs(mono).max()
 
 
@@ -197,7 +198,8 @@ def test_click_at_a_known_time(tmp_path):
 
 def test_silence_gives_finite_zeros(tmp_path):
     path = write(tmp_path / "silence.ogg", np.zeros(2 * 44100), 44100)
-    x = audio.features(path)
+    with pytest.warns(audio.SilentAudioWarning, match=r"silence\.ogg: audio is silent"):
+        x = audio.features(path)
     assert x.shape == (60, 6150) and np.isfinite(x).all() and np.abs(x).max() < 1e-6
     y = audio.load(path)
     assert np.all(audio.onset_strength(y) == 0)
@@ -240,7 +242,8 @@ def test_error_messages_say_why(tmp_path):
         "missing.flac": "no such file",
         "adir.wav": "directory",
         "empty.wav": "empty",
-        "notes.mp3": "cannot decode",
+        "notes.mp3": "is a text file, not audio",
+        "noise.ogg": "cannot decode",
         "zero.wav": "audio is empty",
     }
     for name, cause in causes.items():

@@ -1,0 +1,551 @@
+"""Evaluation figures for generated dance: pure NumPy functions on joint positions.
+
+Everything here takes joint world positions ``pos (T, J, 3)`` (from :func:`positions`) at a
+frame rate ``fps``, in the skeleton's units, with **Y up** (as in the BVH files), and
+returns plain NumPy values. Nothing here knows about models, checkpoints or the corpus;
+``dancejax.evaluate`` puts the pieces together.
+
+The figures and where they come from:
+
+* :func:`kinetic_features`: the AIST++ kinetic features (Li et al. 2021, ``KineticFeatures``
+  in ``aist_plusplus_final``; the same code is Bailando's ``extract_kinetic_features``):
+  per joint the average horizontal and vertical kinetic energy and the average energy
+  expenditure, ``(3 J,)``. :func:`fid` (Fréchet distance) and :func:`diversity` (mean
+  pairwise distance) on them, after :func:`zscore` by the real windows, are FID_k and Div_k.
+* :func:`joint_speed`, :func:`jerk`, :func:`hip_flips`, :func:`frozen_windows`.
+* :func:`canonical_windows` + :func:`novelty`: is a generated window a near-copy of a
+  training window?
+* :func:`motion_beats` + :func:`beat_align_score`: Bailando's Beat Align Score.
+* :func:`classifier_features`, :func:`fit_classifier`, :func:`predict`,
+  :func:`leave_one_clip_out_accuracy`: a small motion-genre classifier (multinomial
+  logistic regression, full-batch gradient descent in NumPy).
+
+Every division and square root guards its singular point (a still pose, a single window,
+an empty list): the figures stay finite, or are NaN only where the docstring says so.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+from typing import NamedTuple
+
+import jax
+import numpy as np
+import scipy.linalg
+import scipy.ndimage
+import scipy.signal
+
+from dancejax import skeleton as skeleton_lib
+
+__all__ = [
+    "Classifier", "NoveltyResult", "beat_align_score", "canonical_windows",
+    "classifier_features", "diversity", "fid", "fit_classifier", "frozen_windows",
+    "heading_angle", "hip_flips", "jerk", "joint_speed", "kinetic_features",
+    "leave_one_clip_out_accuracy", "motion_beats", "novelty", "positions", "predict",
+    "predict_proba", "typical_distance", "windows", "zscore", "zscore_stats",
+]
+
+_FK_CHUNK = 2048  # frames per jitted forward-kinematics call: one compiled shape
+
+
+# ----------------------------------------------------------------------------------------
+# Positions and windows
+
+
+@functools.lru_cache(maxsize=8)
+def _fk(skel: skeleton_lib.Skeleton):
+    return jax.jit(functools.partial(skeleton_lib.forward_kinematics, skel))
+
+
+def positions(skel: skeleton_lib.Skeleton, root, quats) -> np.ndarray:
+    """Joint world positions ``(T, J, 3)`` float32 of ``root (T, 3)``, ``quats (T, J, 4)``.
+
+    :func:`dancejax.skeleton.forward_kinematics`, run in chunks of a fixed size (the last
+    one edge-padded) so that clips of every length share one compiled program.
+    """
+    root = np.asarray(root, np.float32)
+    quats = np.asarray(quats, np.float32)
+    if quats.ndim != 3 or quats.shape[1:] != (skel.num_joints, 4):
+        raise ValueError(f"quats: expected (T, {skel.num_joints}, 4), got {quats.shape}")
+    if root.shape != (quats.shape[0], 3):
+        raise ValueError(f"root: expected ({quats.shape[0]}, 3), got {root.shape}")
+    n = quats.shape[0]
+    out = np.empty((n, skel.num_joints, 3), np.float32)
+    fk = _fk(skel)
+    for start in range(0, n, _FK_CHUNK):
+        r, q = root[start:start + _FK_CHUNK], quats[start:start + _FK_CHUNK]
+        kept = q.shape[0]
+        if kept < _FK_CHUNK:
+            pad = _FK_CHUNK - kept
+            r = np.pad(r, ((0, pad), (0, 0)), mode="edge")
+            q = np.pad(q, ((0, pad), (0, 0), (0, 0)), mode="edge")
+        out[start:start + kept] = np.asarray(fk(r, q))[:kept]
+    return out
+
+
+def windows(x: np.ndarray, length: int, stride: int) -> np.ndarray:
+    """Every whole window of ``length`` frames, ``stride`` apart: ``(T, ...)`` ->
+    ``(N, length, ...)`` with ``N = (T - length) // stride + 1`` (0 when ``T < length``).
+
+    A copy, not a view.
+    """
+    x = np.asarray(x)
+    if length < 1 or stride < 1:
+        raise ValueError(f"length and stride must be positive, got {length}, {stride}")
+    n = (x.shape[0] - length) // stride + 1 if x.shape[0] >= length else 0
+    idx = np.arange(n)[:, None] * stride + np.arange(length)[None, :]
+    return x[idx.reshape(-1)].reshape(n, length, *x.shape[1:])
+
+
+# ----------------------------------------------------------------------------------------
+# Speed, jerk, flips, freezing
+
+
+def _check_pos(pos, min_frames: int = 1) -> np.ndarray:
+    pos = np.asarray(pos, np.float64)
+    if pos.ndim != 3 or pos.shape[-1] != 3:
+        raise ValueError(f"pos: expected (T, J, 3), got {pos.shape}")
+    if pos.shape[0] < min_frames:
+        raise ValueError(f"pos: needs at least {min_frames} frames, got {pos.shape[0]}")
+    return pos
+
+
+def joint_speed(pos, fps: float) -> np.ndarray:
+    """Mean over joints of each joint's speed: ``(T, J, 3)`` -> ``(T - 1,)``, units/s.
+
+    ``mean_j |p[t+1, j] - p[t, j]| * fps``.
+    """
+    pos = _check_pos(pos, 1)
+    return np.linalg.norm(np.diff(pos, axis=0), axis=-1).mean(axis=-1) * fps
+
+
+def jerk(pos, fps: float) -> np.ndarray:
+    """Mean over joints of the jerk's magnitude: ``(T, J, 3)`` -> ``(T - 3,)``, units/s³.
+
+    Third finite difference ``|p[t+3] - 3 p[t+2] + 3 p[t+1] - p[t]| * fps³``.
+    """
+    pos = _check_pos(pos, 1)
+    return np.linalg.norm(np.diff(pos, n=3, axis=0), axis=-1).mean(axis=-1) * fps ** 3
+
+
+def hip_flips(root_quats, threshold_deg: float = 90.0) -> int:
+    """Frames where the root turns more than ``threshold_deg`` from the previous frame.
+
+    ``root_quats (T, 4)`` wxyz: the root joint's (global = local) rotation per frame. The
+    turn between frames is the geodesic angle ``2 arccos |<q[t], q[t+1]>|`` (so ``q`` and
+    ``-q``, the same rotation, are no turn). Returns the count (an int >= 0).
+    """
+    q = np.asarray(root_quats, np.float64)
+    if q.ndim != 2 or q.shape[-1] != 4:
+        raise ValueError(f"root_quats: expected (T, 4), got {q.shape}")
+    q = q / np.maximum(np.linalg.norm(q, axis=-1, keepdims=True), 1e-12)
+    dot = np.clip(np.abs(np.sum(q[1:] * q[:-1], axis=-1)), 0.0, 1.0)  # arccos domain
+    angle = np.degrees(2.0 * np.arccos(dot))
+    return int(np.sum(angle > threshold_deg))
+
+
+def frozen_windows(pos, fps: float, real_speed: float, frac: float = 0.1,
+                   window_s: float = 1.0) -> int:
+    """Number of non-overlapping ``window_s`` windows whose mean joint speed is under
+    ``frac * real_speed`` (``real_speed``: mean joint speed of real motion, units/s).
+
+    The speed series :func:`joint_speed` (``T - 1`` values) is cut into whole windows of
+    ``round(window_s * fps)`` values; a partial last window is not counted.
+    """
+    speed = joint_speed(pos, fps)
+    size = max(int(round(window_s * fps)), 1)
+    n = speed.shape[0] // size
+    if n == 0:
+        return 0
+    means = speed[:n * size].reshape(n, size).mean(axis=1)
+    return int(np.sum(means < frac * real_speed))
+
+
+# ----------------------------------------------------------------------------------------
+# AIST++ kinetic features, FID_k, Div_k
+
+
+def _window_mean(x: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """Mean of ``x[lo[i] : hi[i] + 1]`` along axis 0 for each i (``hi >= lo``)."""
+    c = np.concatenate([np.zeros((1, *x.shape[1:])), np.cumsum(x, axis=0)], axis=0)
+    count = (hi - lo + 1).reshape(-1, *([1] * (x.ndim - 1)))
+    return (c[hi + 1] - c[lo]) / count
+
+
+def kinetic_features(pos, fps: float, sliding_window: int = 2) -> np.ndarray:
+    """AIST++ kinetic features of one motion: ``(T, J, 3)`` -> ``(3 J,)`` float64.
+
+    Per joint, in this order: average horizontal kinetic energy, average vertical kinetic
+    energy, average energy expenditure (AIST++ ``extract_kinetic_features``, Y up):
+
+    * velocity at frame ``i = 1 .. T-1``: the mean of the frame differences
+      ``(p[k] - p[k-1]) * fps`` for ``k`` in ``[i - w, i + w] ∩ [1, T - 1]``
+      (``w = sliding_window``);
+    * horizontal KE = mean over ``i`` of ``|v_xz|²``, vertical KE = mean of ``v_y²``
+      (AIST++ has no factor 1/2; it would vanish in the z-scoring anyway);
+    * energy expenditure = mean over ``i`` of ``|a|``, ``a`` the mean of the second
+      differences ``(p[k+1] - 2 p[k] + p[k-1]) * fps²`` for ``k`` in
+      ``[i - w, i + w] ∩ [1, T - 2]``. (AIST++'s code divides only ``p[k-1]`` by the frame
+      time in its first velocity, an operator-precedence slip; this is the intended
+      formula, as in later copies of that code.)
+
+    A still pose gives all zeros. Needs ``T >= 3``.
+    """
+    pos = _check_pos(pos, 3)
+    t = pos.shape[0]
+    w = int(sliding_window)
+    i = np.arange(1, t)
+    d = np.diff(pos, axis=0) * fps  # d[k-1] = (p[k] - p[k-1]) * fps, k = 1 .. T-1
+    lo, hi = np.maximum(i - w, 1), np.minimum(i + w, t - 1)
+    v = _window_mean(d, lo - 1, hi - 1)  # (T-1, J, 3)
+    ke_h = np.mean(v[..., 0] ** 2 + v[..., 2] ** 2, axis=0)
+    ke_v = np.mean(v[..., 1] ** 2, axis=0)
+    acc = np.diff(pos, n=2, axis=0) * fps ** 2  # acc[k-1] is centred on frame k = 1 .. T-2
+    lo, hi = np.maximum(i - w, 1), np.minimum(i + w, t - 2)
+    hi = np.maximum(hi, lo)  # i = T-1 with w = 0 has no second difference: use the last
+    a = _window_mean(acc, lo - 1, hi - 1)
+    energy = np.mean(np.linalg.norm(a, axis=-1), axis=0)
+    return np.stack([ke_h, ke_v, energy], axis=-1).reshape(-1)
+
+
+def zscore_stats(real_feats) -> tuple[np.ndarray, np.ndarray]:
+    """``(mean (D,), std (D,))`` of real feature rows ``(N, D)``; std floored at 1e-8.
+
+    Bailando's ``normalize``: both sets are z-scored by the real (ground-truth) rows.
+    """
+    x = np.asarray(real_feats, np.float64)
+    if x.ndim != 2 or x.shape[0] < 1:
+        raise ValueError(f"real_feats: expected (N >= 1, D), got {x.shape}")
+    return x.mean(axis=0), np.maximum(x.std(axis=0), 1e-8)
+
+
+def zscore(feats, stats: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
+    """``(N, D)`` -> ``(N, D)`` float64 ``(x - mean) / std`` with :func:`zscore_stats`."""
+    mean, std = stats
+    return (np.asarray(feats, np.float64) - mean) / std
+
+
+def _cov(x: np.ndarray) -> np.ndarray:
+    if x.shape[0] < 2:  # np.cov of one row is NaN (ddof=1): a single sample has no spread
+        return np.zeros((x.shape[1], x.shape[1]))
+    return np.atleast_2d(np.cov(x, rowvar=False))
+
+
+def fid(feats_a, feats_b, eps: float = 1e-6) -> float:
+    """Fréchet distance between Gaussians fitted to ``(N, D)`` and ``(M, D)`` rows.
+
+    ``|mu_a - mu_b|² + tr(S_a + S_b - 2 (S_a S_b)^½)``, with ``eps * I`` added to both
+    covariances (with fewer rows than dimensions the covariances are singular and the
+    matrix square root is ill-conditioned: the ridge keeps it finite) and the real part of
+    ``scipy.linalg.sqrtm`` taken. One row gives a zero covariance. Clipped at 0 (rounding
+    can make an identical pair slightly negative).
+    """
+    a, b = np.asarray(feats_a, np.float64), np.asarray(feats_b, np.float64)
+    if a.ndim != 2 or b.ndim != 2 or a.shape[1] != b.shape[1] or not len(a) or not len(b):
+        raise ValueError(f"fid: expected (N >= 1, D) and (M >= 1, D), got {a.shape} and "
+                         f"{b.shape}")
+    ridge = eps * np.eye(a.shape[1])
+    sa, sb = _cov(a) + ridge, _cov(b) + ridge
+    diff = a.mean(0) - b.mean(0)
+    covmean = scipy.linalg.sqrtm(sa @ sb)
+    if not np.all(np.isfinite(covmean)):  # pragma: no cover - the ridge makes this rare
+        covmean = scipy.linalg.sqrtm((sa + 1e-3 * np.eye(a.shape[1]))
+                                     @ (sb + 1e-3 * np.eye(a.shape[1])))
+    value = diff @ diff + np.trace(sa) + np.trace(sb) - 2.0 * np.trace(np.real(covmean))
+    return float(max(value, 0.0))
+
+
+def diversity(feats) -> float:
+    """Div_k: mean Euclidean distance over all pairs of distinct rows of ``(N, D)``.
+
+    NaN for fewer than two rows.
+    """
+    x = np.asarray(feats, np.float64)
+    if x.ndim != 2:
+        raise ValueError(f"feats: expected (N, D), got {x.shape}")
+    n = x.shape[0]
+    if n < 2:
+        return float("nan")
+    sq = np.sum(x * x, axis=1)
+    d2 = np.maximum(sq[:, None] + sq[None, :] - 2.0 * x @ x.T, 0.0)
+    iu = np.triu_indices(n, k=1)
+    return float(np.mean(np.sqrt(d2[iu])))
+
+
+# ----------------------------------------------------------------------------------------
+# Novelty
+
+
+def heading_angle(root_quats) -> np.ndarray:
+    """The root's heading about the vertical (Y) axis, radians: ``(..., 4)`` -> ``(...)``.
+
+    The twist of the rotation about Y (swing-twist decomposition): ``2 atan2(y, w)``.
+    Undefined only for a root lying exactly on its side (``w = y = 0``), where it is 0.
+    """
+    q = np.asarray(root_quats, np.float64)
+    return 2.0 * np.arctan2(q[..., 2], q[..., 0])
+
+
+def canonical_windows(pos_windows, root_quats) -> np.ndarray:
+    """Root-relative, heading-aligned windows: ``(N, F, J, 3)`` -> ``(N, F, J, 3)`` float32.
+
+    Each frame's root joint (joint 0) position is subtracted from all its joints (root
+    translation removed), and the whole window is rotated about Y by minus the heading of
+    its first frame's root (``root_quats (N, 4)``, or ``(N, F, 4)`` of which frame 0 is
+    used), so that every window starts facing the same way; turning within the window is
+    kept.
+    """
+    w = np.asarray(pos_windows, np.float64)
+    if w.ndim != 4 or w.shape[-1] != 3:
+        raise ValueError(f"pos_windows: expected (N, F, J, 3), got {w.shape}")
+    q = np.asarray(root_quats, np.float64)
+    if q.ndim == 3:
+        q = q[:, 0]
+    if q.shape != (w.shape[0], 4):
+        raise ValueError(f"root_quats: expected ({w.shape[0]}, 4) or (N, F, 4), got {q.shape}")
+    rel = w - w[:, :, :1]
+    theta = heading_angle(q)
+    c, s = np.cos(theta)[:, None, None], np.sin(theta)[:, None, None]
+    x, y, z = rel[..., 0], rel[..., 1], rel[..., 2]
+    # R_y(-theta) v: undoes a rotation by theta about Y (x' = c x - s z, z' = s x + c z).
+    out = np.stack([c * x - s * z, y, s * x + c * z], axis=-1)
+    return out.astype(np.float32)
+
+
+def _nn_distances(query: np.ndarray, ref: np.ndarray, query_groups=None, ref_groups=None,
+                  block: int = 512) -> np.ndarray:
+    """RMS joint distance from each query row to its nearest ref row (excluding refs of
+    the same group when groups are given). ``(N, D)``, ``(M, D)`` -> ``(N,)``; inf when
+    no ref row is allowed."""
+    dim = query.shape[1] // 3  # distances are per joint and frame: divide by F * J
+    # float32 products (the reference is tens of thousands of windows): the cancellation
+    # error in |a|² + |b|² - 2ab is ~1e-7 of |a|², i.e. ~0.01 units of RMS distance,
+    # far below any threshold used here; an exact copy still comes out near 0.
+    ref = ref.astype(np.float32)
+    ref_sq = np.sum(ref.astype(np.float64) ** 2, axis=1)
+    out = np.empty(query.shape[0])
+    for start in range(0, query.shape[0], block):
+        qb = query[start:start + block].astype(np.float32)
+        cross = (qb @ ref.T).astype(np.float64)
+        d2 = np.sum(qb.astype(np.float64) ** 2, axis=1)[:, None] + ref_sq[None, :] - 2.0 * cross
+        if query_groups is not None:
+            same = query_groups[start:start + block, None] == ref_groups[None, :]
+            d2 = np.where(same, np.inf, d2)
+        out[start:start + block] = np.sqrt(np.maximum(d2.min(axis=1), 0.0) / dim)
+    return out
+
+
+def typical_distance(train_windows, clip_ids, queries=None) -> float:
+    """Median over (query) windows of the RMS joint distance to the nearest window of a
+    *different* clip: the typical nearest-neighbour distance between real clips.
+
+    ``train_windows (M, F, J, 3)`` as for :func:`novelty`, ``clip_ids (M,)``; ``queries``:
+    indices of the windows to take the median over (default all; a subset, e.g. one
+    window per second, costs less and estimates the same median). Raises ValueError with
+    fewer than two clips.
+    """
+    train = np.asarray(train_windows, np.float32)
+    ids = np.asarray(clip_ids)
+    if len(np.unique(ids)) < 2:
+        raise ValueError("novelty: the typical distance needs windows of two clips")
+    q = np.arange(len(train)) if queries is None else np.asarray(queries, np.int64)
+    flat = train.reshape(len(train), -1)
+    return float(np.median(_nn_distances(flat[q], flat, ids[q], ids)))
+
+
+class NoveltyResult(NamedTuple):
+    """What :func:`novelty` found."""
+
+    score: float  # share of generated windows that are not near-copies, in [0, 1]
+    nn_distance: np.ndarray  # (N,) RMS joint distance of each generated window to its NN
+    threshold: float  # frac * typical
+    typical: float  # median NN distance between windows of different real clips
+
+
+def novelty(gen_windows, train_windows, clip_ids, *, frac: float = 0.3,
+            typical: float | None = None) -> NoveltyResult:
+    """Share of generated windows that are not near-copies of any training window.
+
+    Args:
+      gen_windows: ``(N, F, J, 3)`` generated windows, from :func:`canonical_windows`.
+      train_windows: ``(M, F, J, 3)`` training windows, likewise (dense in time, e.g. a
+        stride of a few frames, so that a replay is near one of them).
+      clip_ids: ``(M,)`` the real clip (or take) of each training window.
+      frac: a generated window nearer than ``frac * typical`` to its nearest training
+        window counts as a copy.
+      typical: the typical nearest-neighbour distance; by default the median, over
+        training windows, of the distance to the nearest window of a *different* clip.
+
+    Distances are RMS joint distances, ``sqrt(mean_{f,j} |a_fj - b_fj|²)``, in position
+    units. Returns a :class:`NoveltyResult`; score NaN for ``N == 0``.
+    """
+    gen = np.asarray(gen_windows, np.float32)
+    train = np.asarray(train_windows, np.float32)
+    if gen.ndim != 4 or train.ndim != 4 or gen.shape[1:] != train.shape[1:]:
+        raise ValueError(f"novelty: expected (N, F, J, 3) and (M, F, J, 3) alike, got "
+                         f"{gen.shape} and {train.shape}")
+    ids = np.asarray(clip_ids)
+    if ids.shape != (train.shape[0],):
+        raise ValueError(f"clip_ids: expected ({train.shape[0]},), got {ids.shape}")
+    g = gen.reshape(gen.shape[0], -1)
+    t = train.reshape(train.shape[0], -1)
+    if typical is None:
+        typical = typical_distance(train, ids)
+    threshold = frac * float(typical)
+    if g.shape[0] == 0:
+        return NoveltyResult(float("nan"), np.zeros(0), threshold, float(typical))
+    nn = _nn_distances(g, t)
+    return NoveltyResult(float(np.mean(nn >= threshold)), nn, threshold, float(typical))
+
+
+# ----------------------------------------------------------------------------------------
+# Beats
+
+
+def motion_beats(pos, fps: float, sigma_frames: float = 2.5) -> np.ndarray:
+    """Kinematic beats in seconds: local minima of the Gaussian-smoothed joint speed.
+
+    Bailando's ``calc_db``: mean joint speed (:func:`joint_speed`), smoothed with
+    ``scipy.ndimage.gaussian_filter1d(sigma)``, beats at its strict local minima
+    (``scipy.signal.argrelextrema(np.less)``). Bailando smooths with sigma 5 frames at
+    60 fps; the default 2.5 frames at 30 fps is the same time (1/12 s). Speed sample ``k``
+    lies between frames ``k`` and ``k + 1``: its time is ``(k + 0.5) / fps``.
+    ``(T, J, 3)`` -> ``(num_beats,)`` float64; empty for a still pose.
+    """
+    speed = joint_speed(pos, fps)
+    if speed.shape[0] < 3:
+        return np.zeros(0)
+    smooth = scipy.ndimage.gaussian_filter1d(speed, sigma_frames)
+    (idx,) = scipy.signal.argrelextrema(smooth, np.less)
+    return (idx + 0.5) / fps
+
+
+def beat_align_score(music_beats_s, motion_beats_s, sigma_frames: float = 3.0,
+                     fps: float = 30.0) -> float:
+    """Bailando's Beat Align Score: ``1/|B_m| Σ_{b in B_m} exp(-min_{d in B_d} (b - d)² /
+    (2 σ²))``, times in frames at ``fps``, ``σ = sigma_frames``.
+
+    The mean runs over the **music** beats ``B_m`` (each looks for its nearest dance beat
+    ``B_d``), exactly as Bailando's ``BA(music_beats, motion_beats)`` code does and as its
+    paper's numbers were computed (the AIST++/FACT paper writes the sum over kinematic
+    beats instead). In this direction a dance that moves on few of the music's beats
+    scores low; a dance that stops (no dance beats) scores 0.
+
+    Both arguments in seconds, any order. NaN when there is no music beat.
+    """
+    m = np.sort(np.asarray(music_beats_s, np.float64).reshape(-1)) * fps
+    d = np.sort(np.asarray(motion_beats_s, np.float64).reshape(-1)) * fps
+    if m.size == 0:
+        return float("nan")
+    if d.size == 0:
+        return 0.0
+    i = np.clip(np.searchsorted(d, m), 1, max(d.size - 1, 1))
+    near = np.minimum(np.abs(m - d[i - 1]), np.abs(m - d[np.minimum(i, d.size - 1)]))
+    return float(np.mean(np.exp(-near ** 2 / (2.0 * sigma_frames ** 2))))
+
+
+# ----------------------------------------------------------------------------------------
+# Genre classifier
+
+
+def classifier_features(pos, fps: float) -> np.ndarray:
+    """Features of one motion window for the genre classifier: ``(T, J, 3)`` -> ``(5 J,)``.
+
+    Per joint: ``log(1 + k)`` of its three :func:`kinetic_features` ``k`` (the energies are
+    heavy-tailed; the log makes a window twice as energetic one step away, not ten), and
+    the mean and standard deviation of its root-relative height (posture: how low the
+    dancer goes, how much the arms rise).
+    """
+    pos = _check_pos(pos, 3)
+    k = np.log1p(kinetic_features(pos, fps).reshape(-1, 3))
+    height = pos[..., 1] - pos[:, :1, 1]
+    return np.concatenate([k, height.mean(0)[:, None], height.std(0)[:, None]],
+                          axis=1).reshape(-1)
+
+
+@dataclasses.dataclass(frozen=True)
+class Classifier:
+    """Multinomial logistic regression on z-scored features.
+
+    mean, std: (D,) the training rows' statistics; weights (D, C); bias (C,).
+    """
+
+    mean: np.ndarray
+    std: np.ndarray
+    weights: np.ndarray
+    bias: np.ndarray
+
+
+def _softmax(z: np.ndarray) -> np.ndarray:
+    z = z - z.max(axis=1, keepdims=True)
+    e = np.exp(z)
+    return e / e.sum(axis=1, keepdims=True)
+
+
+def fit_classifier(feats, labels, num_classes: int, *, l2: float = 1e-2, steps: int = 500,
+                   lr: float = 0.5) -> Classifier:
+    """Fit multinomial logistic regression by full-batch gradient descent.
+
+    Args:
+      feats: ``(N, D)`` feature rows (e.g. :func:`classifier_features` of real windows).
+      labels: ``(N,)`` ints in ``[0, num_classes)``.
+      l2: weight decay on the weights (not the bias). Classes are weighted by the inverse
+        of their frequency, so a genre with few windows is not simply outvoted.
+
+    The loss is convex and the features z-scored, so a fixed step size converges; the
+    result is deterministic (zero initialisation, no randomness).
+    """
+    x = np.asarray(feats, np.float64)
+    y = np.asarray(labels, np.int64)
+    if x.ndim != 2 or y.shape != (x.shape[0],) or x.shape[0] == 0:
+        raise ValueError(f"fit_classifier: expected (N >= 1, D) and (N,), got {x.shape}, "
+                         f"{y.shape}")
+    if y.min() < 0 or y.max() >= num_classes:
+        raise ValueError(f"labels must lie in [0, {num_classes}), got {y.min()}..{y.max()}")
+    mean, std = zscore_stats(x)
+    x = (x - mean) / std
+    onehot = np.eye(num_classes)[y]
+    counts = np.maximum(onehot.sum(0), 1.0)
+    sample_w = (x.shape[0] / (num_classes * counts))[y]
+    sample_w = sample_w / sample_w.sum()
+    w = np.zeros((x.shape[1], num_classes))
+    b = np.zeros(num_classes)
+    for _ in range(steps):
+        grad_z = (_softmax(x @ w + b) - onehot) * sample_w[:, None]
+        w -= lr * (x.T @ grad_z + l2 * w)
+        b -= lr * grad_z.sum(0)
+    return Classifier(mean=mean, std=std, weights=w, bias=b)
+
+
+def predict_proba(clf: Classifier, feats) -> np.ndarray:
+    """``(N, D)`` -> ``(N, C)`` class probabilities."""
+    x = (np.asarray(feats, np.float64) - clf.mean) / clf.std
+    return _softmax(x @ clf.weights + clf.bias)
+
+
+def predict(clf: Classifier, feats) -> np.ndarray:
+    """``(N, D)`` -> ``(N,)`` int64 most likely class."""
+    return np.argmax(predict_proba(clf, feats), axis=1)
+
+
+def leave_one_clip_out_accuracy(feats, labels, clip_ids, num_classes: int,
+                                **fit_kwargs) -> float:
+    """Share of windows classified right by a classifier fit without their clip.
+
+    For each distinct ``clip_ids`` value, fit on every other clip's windows and predict
+    this clip's; pass take ids rather than clip ids where clips of one take (two partners)
+    are alike. ``(N, D)``, ``(N,)``, ``(N,)`` -> accuracy over all N windows.
+    """
+    x = np.asarray(feats, np.float64)
+    y = np.asarray(labels, np.int64)
+    ids = np.asarray(clip_ids)
+    if len(np.unique(ids)) < 2:
+        raise ValueError("leave-one-clip-out needs at least two clips")
+    right = 0
+    for clip in np.unique(ids):
+        held = ids == clip
+        clf = fit_classifier(x[~held], y[~held], num_classes, **fit_kwargs)
+        right += int(np.sum(predict(clf, x[held]) == y[held]))
+    return right / x.shape[0]
+

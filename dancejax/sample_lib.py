@@ -1,0 +1,551 @@
+"""Sampling: songs -> dances as BVH files (what ``sample.py`` runs).
+
+Per song::
+
+    audio file --audio.features--> raw STFT magnitudes (T, A), T = floor(duration * 30)
+      --normalise per chunk (data.normalize_audio, the training statistics)-->
+      --model: audio encoder + lax.scan over one chunk, carrying LSTM states and last pose-->
+      unit quaternions (T, J, 4)
+      --hemisphere continuity--> Euler angles in each joint's own channel order, continuous
+      in time (no ±180° or gimbal jumps) --zero-phase Butterworth low-pass--> BVH
+
+What is fixed here, and why:
+
+* **Frames.** The output has exactly as many frames as the song has motion frames at the
+  model's rate: ``floor(duration * 30)`` (see :mod:`dancejax.audio`). ``fps_out=120``
+  slerps those frames up to ``4 * T`` frames (the last ones hold the last pose).
+* **Root.** The model predicts joint rotations only, no root translation: every frame's
+  root position is the training clips' mean root position (``stats.root_mean``), so the
+  dancer dances on the spot.
+* **Seed pose.** Generation starts from the genre's stored seed pose
+  (``stats.seed_poses[genre]``, a real first frame of that genre's training data).
+  ``seed=0`` uses it as it is; any other seed rotates each of its joints by a small random
+  rotation (about 5°, from ``jax.random.key(seed)``), which gives another dance on the
+  same song. The model itself is deterministic.
+* **Genre.** ``genre=None`` means genre 0 (the first in the checkpoint's list), with a
+  note when that choice matters; the checkpoint's statistics hold no per-genre audio
+  centroids, so the genre is not guessed from the music.
+* **Chunks.** The scan runs ``chunk_size`` frames at a time (default 1024), every song of
+  the batch padded to the same chunk grid, so one compiled shape serves every song
+  length, device memory stays bounded for a 10-minute song, and only one chunk of
+  normalised float32 features exists at a time. The model is causal, so the result equals
+  one unrolled scan (up to float rounding).
+* **Filter.** ``filter_order`` (default 2) Butterworth low-pass at ``cutoff`` Hz (default
+  6 Hz: dance motion lives well below that, the model's frame-to-frame jitter above),
+  run forwards and backwards (``scipy.signal.sosfiltfilt``: zero phase, so no lag; the
+  magnitude response is squared, -6 dB at the cutoff). ``cutoff=0`` turns it off. It
+  acts on the continuous Euler angles, so a rotation through ±180° is no jump for it.
+* **Files.** Every output path is checked (writable, not there unless ``overwrite``)
+  before any computation; files are written to a temporary name and renamed, so there
+  is never a half-written BVH, and nothing is written when anything fails first.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+import tempfile
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import scipy.signal
+from flax import nnx
+
+from dancejax import audio, bvh, checkpoint, data, quat, skeleton, train_lib, viz
+from dancejax.config import Config
+
+__all__ = ["DEFAULT_CHUNK", "DEFAULT_CUTOFF_HZ", "DEFAULT_FILTER_ORDER", "Loaded",
+           "SampleError", "check_filter", "continuous_euler", "frozen_after",
+           "generate_poses", "genre_id", "load_model", "lowpass", "out_paths_for", "sample",
+           "seed_pose", "to_motion"]
+
+DEFAULT_CHUNK = 1024  # frames per compiled scan chunk (34 s at 30 fps)
+DEFAULT_CUTOFF_HZ = 6.0
+DEFAULT_FILTER_ORDER = 2
+SEED_JITTER_DEG = 3.0  # per-axis std of the seed-pose rotation for seed != 0 (~5° in all)
+FREEZE_DEG_S = 1.0  # mean joint angular speed below which a dance counts as standing still
+FREEZE_SECONDS = 5.0  # ... for at least this long at the end of the song
+
+
+class SampleError(ValueError):
+    """Sampling cannot start or go on: a bad output path, setting, genre or song."""
+
+
+# ----------------------------------------------------------------------------------------
+# The model
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Loaded:
+    """A checkpoint ready for generation.
+
+    params is a pure nested dict with the structure of :func:`train_lib.init_model`'s.
+    """
+
+    path: Path
+    config: Config
+    graphdef: nnx.GraphDef
+    params: dict
+    skeleton: skeleton.Skeleton
+    stats: data.Stats
+    genres: tuple[str, ...]
+    info: dict[str, Any]
+
+    @property
+    def fps(self) -> float:
+        return self.config.fps
+
+    @property
+    def has_genre_embedding(self) -> bool:
+        return self.config.genre_embedding > 0
+
+
+def _key_str(entry: Any) -> str:
+    for attr in ("key", "idx", "name"):  # DictKey, SequenceKey, GetAttrKey / FlattenedIndexKey
+        if hasattr(entry, attr):
+            return str(getattr(entry, attr))
+    return str(entry)  # pragma: no cover
+
+
+def _flat(tree: Any) -> list[tuple[tuple[str, ...], Any]]:
+    """Leaves by key path with every key as a string (Orbax's restore without a target
+    turns the int keys of ``nnx.List`` entries into strings)."""
+    leaves = jax.tree_util.tree_flatten_with_path(tree)[0]
+    return [(tuple(_key_str(k) for k in path), leaf) for path, leaf in leaves]
+
+
+def _abstract_params(config: Config) -> tuple[nnx.GraphDef, dict]:
+    box = {}
+
+    def build():
+        graphdef, params = train_lib.init_model(config, jax.random.key(0))
+        box["graphdef"] = graphdef
+        return params
+
+    abstract = jax.eval_shape(build)
+    return box["graphdef"], abstract
+
+
+def _match_params(abstract: dict, loaded: Any, where: str) -> dict:
+    """``loaded``'s arrays in ``abstract``'s structure; CheckpointError on any mismatch."""
+    found = {path: leaf for path, leaf in _flat(loaded)}
+    if len(found) != len(_flat(loaded)):  # pragma: no cover - two keys stringify alike
+        raise checkpoint.CheckpointError(f"{where}: ambiguous parameter names")
+    leaves, treedef = jax.tree_util.tree_flatten_with_path(abstract)
+    out = []
+    for path, spec in leaves:
+        key = tuple(_key_str(k) for k in path)
+        name = "/".join(key)
+        if key not in found:
+            raise checkpoint.CheckpointError(
+                f"{where}: parameter {name} is missing: the arrays do not match the "
+                f"checkpoint's config")
+        arr = np.asarray(found.pop(key))
+        if arr.shape != tuple(spec.shape):
+            raise checkpoint.CheckpointError(
+                f"{where}: parameter {name} has shape {arr.shape} but the checkpoint's "
+                f"config needs {tuple(spec.shape)}: the arrays belong to another model or "
+                f"skeleton")
+        if not np.all(np.isfinite(arr)):
+            raise checkpoint.CheckpointError(f"{where}: parameter {name} has non-finite values")
+        out.append(jnp.asarray(arr, spec.dtype))
+    if found:
+        extra = ", ".join("/".join(k) for k in sorted(found)[:3])
+        raise checkpoint.CheckpointError(f"{where}: unexpected parameter(s) {extra}: the "
+                                         f"arrays do not match the checkpoint's config")
+    return jax.tree_util.tree_unflatten(treedef, out)
+
+
+def load_model(path: str | os.PathLike) -> Loaded:
+    """The model of a checkpoint: an exported folder, one epoch's step folder, a
+    ``checkpoints`` folder or a training workdir (its latest complete epoch).
+
+    Raises :class:`dancejax.checkpoint.CheckpointError`, naming ``path``, for a missing or
+    damaged checkpoint, a skeleton that disagrees with the config, or arrays whose names or
+    shapes disagree with the model the config describes.
+    """
+    where = os.fspath(path)
+    tree, meta = checkpoint.load(path)
+    config, skel_dict, stats, genres, info = checkpoint.parse_meta(meta)
+    try:
+        skel = skeleton.Skeleton.from_dict(skel_dict)
+    except ValueError as e:
+        raise checkpoint.CheckpointError(f"{where}: bad skeleton in meta ({e})") from None
+    if skel.num_joints != config.num_joints:
+        raise checkpoint.CheckpointError(
+            f"{where}: its skeleton has {skel.num_joints} joints but its model was built for "
+            f"{config.num_joints}")
+    params = tree["params"] if isinstance(tree, dict) and "params" in tree else tree
+    graphdef, abstract = _abstract_params(config)
+    params = _match_params(abstract, params, where)
+    return Loaded(path=Path(where), config=config, graphdef=graphdef, params=params,
+                  skeleton=skel, stats=data.Stats(**stats), genres=tuple(genres), info=info)
+
+
+def genre_id(loaded: Loaded, name: str | None) -> int:
+    """Index of genre ``name`` (exact, else case-insensitive); ``None`` means 0."""
+    if name is None:
+        return 0
+    if name in loaded.genres:
+        return loaded.genres.index(name)
+    lower = [g.lower() for g in loaded.genres]
+    if name.lower() in lower:
+        return lower.index(name.lower())
+    raise SampleError(f"unknown genre {name!r}; this model knows {', '.join(loaded.genres)}")
+
+
+def seed_pose(loaded: Loaded, genre: int, seed: int = 0) -> np.ndarray:
+    """The pose generation starts from, ``(J, 4)``: the genre's stored seed pose, rotated
+    per joint by a small random rotation from ``jax.random.key(seed)`` unless seed is 0."""
+    pose = np.asarray(loaded.stats.seed_poses[genre], np.float32)
+    if seed == 0:
+        return pose
+    rotvec = jax.random.normal(jax.random.key(seed), pose.shape[:-1] + (3,))
+    jitter = quat.exp(rotvec * math.radians(SEED_JITTER_DEG))
+    return np.asarray(quat.normalize(quat.mul(pose, jitter)), np.float32)
+
+
+def _unroll_chunk(graphdef, params, audio_chunk, pose, carry, genre):
+    model = train_lib.merge(graphdef, params)
+    return model(audio_chunk, pose, genre=genre, deterministic=True, carry=carry)
+
+
+_unroll_chunk_jit = jax.jit(_unroll_chunk, static_argnums=0)
+
+
+def generate_poses(loaded: Loaded, features_list: Sequence[np.ndarray], *,
+                   genre_ids: Sequence[int] | None = None, seed: int = 0,
+                   chunk_size: int = DEFAULT_CHUNK) -> list[np.ndarray]:
+    """Dance for several songs at once: one batch of B = ``len(features_list)``.
+
+    Args:
+      loaded: from :func:`load_model`.
+      features_list: per song its raw features ``(T_i, A)`` (:func:`dancejax.audio.features`,
+        float16 or float32; normalised here, one chunk at a time).
+      genre_ids: per song a genre index (default 0 each). It picks the seed pose and, if
+        the model has a genre embedding, the conditioning.
+      seed: see :func:`seed_pose`.
+      chunk_size: frames per compiled scan; every song is padded to a multiple of it.
+
+    Returns:
+      per song ``(T_i, J, 4)`` float32 unit quaternions; song ``i`` alone gives the same
+      frames as song ``i`` in a batch (up to float rounding).
+    """
+    cfg = loaded.config
+    feats = list(features_list)
+    if not feats:
+        raise ValueError("features_list is empty")
+    for i, f in enumerate(feats):
+        if f.ndim != 2 or f.shape[1] != cfg.audio_dim or f.shape[0] < 1:
+            raise ValueError(f"features_list[{i}]: expected (T >= 1, {cfg.audio_dim}), "
+                             f"got {f.shape}")
+    if isinstance(chunk_size, bool) or not isinstance(chunk_size, int) or chunk_size < 1:
+        raise ValueError(f"chunk_size must be a positive int, got {chunk_size!r}")
+    bsz = len(feats)
+    genres = np.zeros(bsz, np.int32) if genre_ids is None else np.asarray(genre_ids, np.int32)
+    if genres.shape != (bsz,) or genres.min() < 0 or genres.max() >= len(loaded.genres):
+        raise ValueError(f"genre_ids: expected {bsz} indices in [0, {len(loaded.genres)}), "
+                         f"got {genre_ids!r}")
+    lengths = [int(f.shape[0]) for f in feats]
+    total = max(lengths)
+    model = train_lib.merge(loaded.graphdef, loaded.params)
+    carry = model.init_carry(bsz)
+    pose = jnp.asarray(np.stack([seed_pose(loaded, int(g), seed) for g in genres]))
+    genre = jnp.asarray(genres) if loaded.has_genre_embedding else None
+    out = np.empty((bsz, total, cfg.num_joints, 4), np.float32)
+    raw = np.zeros((bsz, chunk_size, cfg.audio_dim), np.float32)
+    for start in range(0, total, chunk_size):
+        raw[:] = 0.0  # past a song's end: padding, never kept (the model is causal)
+        for b, f in enumerate(feats):
+            piece = f[start:start + chunk_size]
+            raw[b, :len(piece)] = piece
+        chunk = data.normalize_audio(raw, loaded.stats)  # (B, chunk, A) float32
+        poses, (carry, pose) = _unroll_chunk_jit(loaded.graphdef, loaded.params, chunk, pose,
+                                                 carry, genre)
+        kept = min(chunk_size, total - start)
+        out[:, start:start + kept] = np.asarray(poses[:, :kept])
+    return [out[b, :n].copy() for b, n in enumerate(lengths)]
+
+
+# ----------------------------------------------------------------------------------------
+# Quaternions -> BVH
+
+
+def check_filter(fps: float, order: int, cutoff: float) -> None:
+    """SampleError unless ``cutoff`` is 0 (off) or in (0, fps / 2) and ``order`` >= 0."""
+    if isinstance(order, bool) or not isinstance(order, (int, np.integer)) or order < 0:
+        raise SampleError(f"filter order must be a non-negative integer, got {order!r}")
+    if not (isinstance(cutoff, (int, float, np.number)) and math.isfinite(cutoff)
+            and cutoff >= 0):
+        raise SampleError(f"cutoff must be a non-negative number of Hz, got {cutoff!r}")
+    if cutoff > 0 and order > 0 and cutoff >= fps / 2:
+        raise SampleError(f"cutoff {cutoff:g} Hz must be below half the frame rate "
+                          f"({fps / 2:g} Hz at {fps:g} fps); 0 turns the filter off")
+
+
+def lowpass(x, fps: float, cutoff: float = DEFAULT_CUTOFF_HZ,
+            order: int = DEFAULT_FILTER_ORDER) -> np.ndarray:
+    """Zero-phase Butterworth low-pass along axis 0 of ``x (T, ...)``, float64.
+
+    ``sosfiltfilt`` with odd extension at both ends; for clips shorter than its default
+    padding the padding shrinks to ``T - 1`` frames. ``cutoff == 0``, ``order == 0`` or
+    ``T < 2`` returns ``x`` unchanged.
+    """
+    x = np.asarray(x, np.float64)
+    check_filter(fps, order, cutoff)
+    if cutoff == 0 or order == 0 or x.shape[0] < 2:
+        return x.copy()
+    sos = scipy.signal.butter(order, cutoff, btype="low", fs=fps, output="sos")
+    ntaps = 2 * len(sos) + 1 - min(int((sos[:, 2] == 0).sum()), int((sos[:, 5] == 0).sum()))
+    padlen = min(3 * ntaps, x.shape[0] - 1)  # sosfiltfilt's default, or what fits
+    return scipy.signal.sosfiltfilt(sos, x, axis=0, padlen=padlen)
+
+
+def _wrap(d: np.ndarray) -> np.ndarray:
+    return np.remainder(d + 180.0, 360.0) - 180.0
+
+
+def _continuous_triples(angles: np.ndarray) -> np.ndarray:
+    """``(T, n, 3)`` Tait-Bryan angles (degrees) of n joints -> the same rotations as a
+    path without jumps: per frame the solution (a, b, c) or (a+180, 180-b, c+180) nearest
+    the previous frame's, then each channel unwrapped (period 360)."""
+    alt = np.stack([angles[..., 0] + 180.0, 180.0 - angles[..., 1], angles[..., 2] + 180.0],
+                   axis=-1)
+    cand = np.stack([angles, alt])  # (2, T, n, 3)
+
+    def dist(i, k):  # (T-1, n): from solution i at t-1 to solution k at t
+        return np.sum(_wrap(cand[k, 1:] - cand[i, :-1]) ** 2, axis=-1)
+
+    next_from_0 = (dist(0, 1) < dist(0, 0)).astype(np.int64)  # ties: stay
+    next_from_1 = 1 - (dist(1, 0) < dist(1, 1)).astype(np.int64)
+    # Frames where some branch would switch are rare (passes near gimbal lock); walk
+    # only those, every other frame keeps the previous frame's branch.
+    special = np.flatnonzero(((next_from_0 != 0) | (next_from_1 != 1)).any(axis=1))
+    branch = np.zeros(angles.shape[:2], np.int64)
+    state = np.zeros(angles.shape[1], np.int64)
+    last = 0
+    for r in special:
+        branch[last:r + 1] = state
+        state = np.where(state == 0, next_from_0[r], next_from_1[r])
+        last = r + 1
+    branch[last:] = state
+    chosen = np.where(branch[..., None] == 1, alt, angles)
+    return np.unwrap(chosen, period=360.0, axis=0)
+
+
+def continuous_euler(skel: skeleton.Skeleton, values: np.ndarray) -> np.ndarray:
+    """BVH channel values ``(F, C)`` with every joint's rotation channels made continuous
+    in time (no ±360° steps, no gimbal flips); same rotations. A copy, float64."""
+    values = np.array(values, np.float64)
+    for j, (chans, sl) in enumerate(zip(skel.channels, skel.channel_slices)):
+        cols = [sl.start + i for i, c in enumerate(chans) if c.endswith("rotation")]
+        if len(cols) == 3:
+            values[:, cols] = _continuous_triples(values[:, None, cols])[:, 0]
+        elif cols:
+            values[:, cols] = np.unwrap(values[:, cols], period=360.0, axis=0)
+    return values
+
+
+def _rotation_columns(skel: skeleton.Skeleton) -> list[int]:
+    return [sl.start + i for chans, sl in zip(skel.channels, skel.channel_slices)
+            for i, c in enumerate(chans) if c.endswith("rotation")]
+
+
+def _make_continuous(q: np.ndarray) -> np.ndarray:
+    """:func:`dancejax.quat.make_continuous` along axis 0, in NumPy: the same rule
+    (``s[t] = s[t-1] * sign(q[t] . q[t-1])``, a dot of 0 counts as +1) without compiling
+    a program for every clip length."""
+    flips = np.sum(q[1:] * q[:-1], axis=-1) < 0  # (T-1, J)
+    odd = np.concatenate([np.zeros((1, *flips.shape[1:]), bool),
+                          np.cumsum(flips, axis=0) % 2 == 1])
+    return np.where(odd[..., None], -q, q)
+
+
+def to_motion(loaded: Loaded, quats, *, fps_out: float | None = None,
+              filter_order: int = DEFAULT_FILTER_ORDER,
+              cutoff: float = DEFAULT_CUTOFF_HZ) -> bvh.Motion:
+    """Generated ``quats (T, J, 4)`` at the model's rate -> a BVH Motion of the training
+    skeleton at ``fps_out`` (default the model's rate; 120 gives ``4 T`` frames).
+
+    Hemisphere continuity; optional slerp resampling; Euler angles in each joint's own
+    channel order, continuous in time (:func:`continuous_euler`); then :func:`lowpass`
+    on every rotation channel. The root stays at ``stats.root_mean``.
+    """
+    fps_in = float(loaded.config.fps)
+    fps_out = fps_in if fps_out is None else float(fps_out)
+    if not (math.isfinite(fps_out) and fps_out > 0):
+        raise SampleError(f"fps must be positive, got {fps_out!r}")
+    check_filter(fps_out, filter_order, cutoff)
+    q = np.asarray(quats, np.float32)
+    num = loaded.skeleton.num_joints
+    if q.ndim != 3 or q.shape[1:] != (num, 4) or q.shape[0] < 1:
+        raise ValueError(f"quats: expected (T >= 1, {num}, 4), got {q.shape}")
+    if not np.all(np.isfinite(q)):
+        raise ValueError("quats: non-finite values")
+    q = _make_continuous(q)
+    root = np.repeat(np.asarray(loaded.stats.root_mean, np.float32)[None], len(q), axis=0)
+    if fps_out != fps_in:
+        frames = max(1, math.floor(len(q) * fps_out / fps_in + 1e-9))
+        root, q = skeleton.resample(root, q, fps_in, fps_out)
+        if len(q) < frames:  # the last source frame's span: hold it
+            pad = frames - len(q)
+            root = np.concatenate([root, np.repeat(root[-1:], pad, axis=0)])
+            q = np.concatenate([q, np.repeat(q[-1:], pad, axis=0)])
+        root, q = root[:frames], q[:frames]
+    motion = skeleton.pose_to_motion(loaded.skeleton, root, q, 1.0 / fps_out)
+    values = continuous_euler(loaded.skeleton, motion.values)
+    cols = _rotation_columns(loaded.skeleton)
+    if cols:
+        values[:, cols] = lowpass(values[:, cols], fps_out, cutoff, filter_order)
+    return dataclasses.replace(motion, values=values)
+
+
+def frozen_after(quats, fps: float, *, threshold: float = FREEZE_DEG_S,
+                 min_seconds: float = FREEZE_SECONDS) -> float | None:
+    """Seconds from which a dance stands still to its end (mean joint angular speed below
+    ``threshold`` deg/s, 1-s moving average) if that lasts ``min_seconds`` or more; else
+    None. A model that settles into a fixed pose shows up here."""
+    q = np.asarray(quats)
+    if len(q) < 3 or len(q) / fps < min_seconds:
+        return None
+    speed = viz.angular_dynamics(q, fps)[0].mean(axis=1)  # (T-1,)
+    width = max(1, int(round(fps)))
+    smooth = np.convolve(speed, np.ones(width) / width, mode="same")
+    moving = np.flatnonzero(smooth >= threshold)
+    start = 0.0 if not len(moving) else (moving[-1] + 1) / fps
+    return start if len(q) / fps - start >= min_seconds else None
+
+
+# ----------------------------------------------------------------------------------------
+# Files
+
+
+def _base(path: Path) -> str:
+    name = path.name
+    for suffix in (".bvh.gz", ".bvh"):
+        if name.lower().endswith(suffix) and len(name) > len(suffix):
+            return name[:-len(suffix)]
+    return path.stem or name
+
+
+def out_paths_for(audio_paths: Sequence[str | os.PathLike], out_dir: str | os.PathLike
+                  ) -> list[Path]:
+    """``out_dir/<song stem>.bvh`` per song; SampleError when two songs share a stem."""
+    outs = [Path(out_dir) / f"{Path(a).stem}.bvh" for a in audio_paths]
+    seen: dict[Path, Path] = {}
+    for a, o in zip(audio_paths, outs):
+        if o in seen:
+            raise SampleError(f"{seen[o]} and {a} would both be written to {o}; give the "
+                              f"songs distinct names")
+        seen[o] = Path(a)
+    return outs
+
+
+def _extras(out: Path, plot: bool, video: bool) -> tuple[Path | None, Path | None]:
+    base = _base(out)
+    return (out.with_name(base + ".png") if plot else None,
+            out.with_name(base + viz.video_suffix()) if video else None)
+
+
+def _check_writable(paths: Sequence[Path], overwrite: bool) -> None:
+    """Every path can be created (its folder exists or can be made, and takes a file) and
+    is not there already unless ``overwrite``. Probes with a temporary file, removed at
+    once (permission bits alone say nothing for root or a read-only file system)."""
+    resolved = [Path(os.path.abspath(p)) for p in paths]
+    for p, r in zip(paths, resolved):
+        if resolved.count(r) > 1:
+            raise SampleError(f"{p}: named twice as an output")
+        if r.is_dir():
+            raise SampleError(f"{p}: is a folder, not a file")
+        if r.exists() and not overwrite:
+            raise SampleError(f"{p}: exists; pass --overwrite to replace it")
+        folder = r.parent
+        while not folder.exists() and folder != folder.parent:
+            folder = folder.parent
+        if not folder.is_dir():
+            raise SampleError(f"{p}: cannot be written ({folder} is not a folder)")
+        try:
+            fd, probe = tempfile.mkstemp(dir=folder, prefix=".dancejax-probe-")
+            os.close(fd)
+            os.unlink(probe)
+        except OSError as e:
+            raise SampleError(f"{p}: cannot be written ({e.strerror or e})") from None
+
+
+def sample(checkpoint_path: str | os.PathLike, audio_paths: Sequence[str | os.PathLike],
+           out_paths: Sequence[str | os.PathLike], *, overwrite: bool = False, seed: int = 0,
+           genre: str | None = None, fps: float | None = None,
+           filter_order: int = DEFAULT_FILTER_ORDER, cutoff: float = DEFAULT_CUTOFF_HZ,
+           plot: bool = False, video: bool = False, chunk_size: int = DEFAULT_CHUNK,
+           log: Callable[[str], None] = print) -> list[Path]:
+    """Dance to every song in ``audio_paths``, one BVH per song at ``out_paths``.
+
+    ``plot`` adds ``<name>.png`` (:func:`dancejax.viz.plot_dynamics`), ``video`` adds
+    ``<name>.mp4`` with the music (or ``<name>.gif`` without ffmpeg) beside each BVH.
+    Everything that can be checked is checked before any computation (outputs, settings,
+    checkpoint, genre, that each song opens); nothing is written if that fails. Returns
+    every path written, in order.
+    """
+    audio_paths = [Path(p) for p in audio_paths]
+    out_paths = [Path(p) for p in out_paths]
+    if not audio_paths:
+        raise SampleError("no song given")
+    if len(audio_paths) != len(out_paths):
+        raise SampleError(f"{len(audio_paths)} song(s) but {len(out_paths)} output path(s)")
+    if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed < 2**31:
+        raise SampleError(f"seed must be an integer in [0, 2**31), got {seed!r}")
+    extras = [_extras(o, plot, video) for o in out_paths]
+    _check_writable(out_paths + [e for pair in extras for e in pair if e is not None],
+                    overwrite)
+    if fps is not None and not (math.isfinite(fps) and fps > 0):
+        raise SampleError(f"fps must be positive, got {fps!r}")
+    if fps is not None:
+        check_filter(fps, filter_order, cutoff)
+    for p in audio_paths:
+        audio.duration(p)  # opens each song (AudioError) before anything is computed
+    loaded = load_model(checkpoint_path)
+    fps_out = float(fps or loaded.fps)
+    check_filter(fps_out, filter_order, cutoff)
+    if loaded.config.audio_dim != audio.FEATURE_DIM:
+        raise SampleError(f"{checkpoint_path}: the model takes {loaded.config.audio_dim} "
+                          f"audio values per frame, dancejax.audio makes {audio.FEATURE_DIM}")
+    gid = genre_id(loaded, genre)
+    if genre is None and loaded.has_genre_embedding and len(loaded.genres) > 1:
+        log(f"note: no --genre given; dancing {loaded.genres[gid]!r} (the model knows "
+            f"{', '.join(loaded.genres)})")
+    elif genre is not None and not loaded.has_genre_embedding:
+        log(f"note: this model has no genre conditioning; --genre {loaded.genres[gid]} only "
+            f"picks its seed pose")
+
+    feats = [data.song_features(p, loaded.fps, None) for p in audio_paths]  # float16
+    quats = generate_poses(loaded, feats, genre_ids=[gid] * len(feats), seed=seed,
+                           chunk_size=chunk_size)
+    del feats
+    written: list[Path] = []
+    for song, out, q, (plot_path, video_path) in zip(audio_paths, out_paths, quats, extras):
+        motion = to_motion(loaded, q, fps_out=fps_out, filter_order=filter_order,
+                           cutoff=cutoff)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        written.append(bvh.write(motion, out, overwrite=overwrite))
+        log(f"wrote {out} ({motion.num_frames} frames at {fps_out:g} fps, "
+            f"{len(q) / loaded.fps:.2f} s)")
+        still = frozen_after(q, loaded.fps)
+        if still is not None:
+            log(f"warning: {out}: the dance stands still from {still:.1f} s on (the model "
+                f"settled into a fixed pose)")
+        if plot_path is not None:
+            written.append(viz.plot_dynamics(motion, plot_path, overwrite=overwrite,
+                                             title=f"{song.name}: {loaded.genres[gid]}"))
+            log(f"wrote {plot_path}")
+        if video_path is not None:
+            positions = skeleton.motion_positions(motion)
+            written.append(viz.render_video(
+                loaded.skeleton, positions, video_path, fps_out, audio_path=song,
+                overwrite=overwrite))
+            log(f"wrote {video_path}")
+    return written

@@ -1,0 +1,294 @@
+"""What people look at: dynamics plots and a stick-figure video of a dance.
+
+* :func:`angular_dynamics`: per joint the magnitude of angular velocity (deg/s),
+  acceleration (deg/s²) and jerk (deg/s³) of its local rotation, by finite differences.
+* :func:`plot_dynamics`: those three as rows of one PNG, for chosen joints (default the
+  hip and the left forearm, as in the thesis's figures). matplotlib, Agg backend.
+* :func:`render_video`: a stick figure, front view turned 30° about the vertical axis.
+  ``.mp4`` through ffmpeg (frames drawn with Pillow and piped to it; the music muxed in
+  when an audio file is given), or ``.gif`` with Pillow alone (no music, no ffmpeg).
+  :func:`video_suffix` says which one this machine can make.
+
+Every file is written to a temporary sibling first and renamed into place.
+"""
+
+from __future__ import annotations
+
+import os
+import secrets
+import shutil
+import subprocess
+from collections.abc import Sequence
+from pathlib import Path
+
+import jax
+import numpy as np
+
+from dancejax import bvh, quat, skeleton
+
+__all__ = ["DEFAULT_JOINTS", "GIF_FPS", "GIF_MAX_SECONDS", "angular_dynamics", "find_joints",
+           "plot_dynamics", "render_video", "video_suffix"]
+
+DEFAULT_JOINTS = ("hip", "lForeArm")  # the thesis's figures (CMU names)
+# Other skeletons' names for the default joints (matched case-insensitively).
+_ALIASES = {"hip": ("hips", "pelvis", "root", "mixamorig:hips"),
+            "lforearm": ("leftforearm", "l_forearm", "leftlowerarm", "mixamorig:leftforearm",
+                         "lelbow", "leftelbow")}
+GIF_FPS = 10.0  # a GIF holds every frame in memory: fewer frames per second ...
+GIF_MAX_SECONDS = 60.0  # ... and at most the first minute
+
+_angular_velocity = jax.jit(quat.angular_velocity, static_argnames=("axis", "exact"))
+
+
+def _tmp_sibling(path: Path) -> Path:
+    return path.with_name(f".{path.name}.{secrets.token_hex(4)}.tmp{path.suffix}")
+
+
+def _finish(tmp: Path, path: Path, overwrite: bool) -> Path:
+    if not overwrite and path.exists():
+        tmp.unlink(missing_ok=True)
+        raise FileExistsError(17, "file exists; pass --overwrite to replace it", str(path))
+    os.replace(tmp, path)
+    return path
+
+
+# ----------------------------------------------------------------------------------------
+# Dynamics
+
+
+def angular_dynamics(quats, fps: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Magnitudes of angular velocity, acceleration and jerk of each joint's local rotation.
+
+    Args:
+      quats: ``(F, J, 4)`` unit quaternions (wxyz), F >= 2.
+      fps: frames per second.
+
+    Returns:
+      ``speed (F-1, J)`` deg/s, ``accel (F-2, J)`` deg/s², ``jerk (F-3, J)`` deg/s³ (empty
+      where the clip is too short): norms of ω = :func:`dancejax.quat.angular_velocity`
+      (exact form) and of its first and second finite differences.
+    """
+    q = np.asarray(quats, np.float32)
+    if q.ndim != 3 or q.shape[-1] != 4 or q.shape[0] < 2:
+        raise ValueError(f"quats: expected (F >= 2, J, 4), got {q.shape}")
+    # Padded to a power of two (repeating the last frame) so that clips of every length
+    # share a few compiled programs; the padding only adds zero rates at the end.
+    size = max(16, 1 << (q.shape[0] - 1).bit_length())
+    padded = np.pad(q, [(0, size - q.shape[0]), (0, 0), (0, 0)], mode="edge")
+    omega = np.asarray(_angular_velocity(padded, 1.0 / fps, axis=0, exact=True), np.float64)
+    omega = np.degrees(omega[:q.shape[0] - 1])  # (F-1, J, 3)
+    alpha = np.diff(omega, axis=0) * fps
+    jerk = np.diff(alpha, axis=0) * fps
+    return (np.linalg.norm(omega, axis=-1), np.linalg.norm(alpha, axis=-1),
+            np.linalg.norm(jerk, axis=-1))
+
+
+def find_joints(names: Sequence[str], wanted: Sequence[str]) -> list[int]:
+    """Indices of ``wanted`` joints: exact name, else case-insensitive, else a known alias
+    (``hip`` = ``Hips``, ``lForeArm`` = ``LeftForeArm``, ...). Raises ValueError naming
+    the joints that are not there."""
+    lower = [n.lower() for n in names]
+    out, missing = [], []
+    for w in wanted:
+        if w in names:
+            out.append(list(names).index(w))
+            continue
+        candidates = (w.lower(), *_ALIASES.get(w.lower(), ()))
+        hit = next((lower.index(c) for c in candidates if c in lower), None)
+        if hit is None:
+            missing.append(w)
+        else:
+            out.append(hit)
+    if missing:
+        shown = ", ".join(names[:12]) + (", ..." if len(names) > 12 else "")
+        raise ValueError(f"no joint named {', '.join(map(repr, missing))} in this skeleton "
+                         f"({shown})")
+    return out
+
+
+def plot_dynamics(motion: bvh.Motion, path: str | os.PathLike, *,
+                  joints: Sequence[str] | None = None, title: str | None = None,
+                  overwrite: bool = False) -> Path:
+    """PNG of angular velocity, acceleration and jerk over time (rows) for ``joints``.
+
+    ``joints=None`` means :data:`DEFAULT_JOINTS`, and where the skeleton has neither of
+    them, the root and the joint that moves most. Returns the path written.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")  # no display; must come before pyplot is imported
+    import matplotlib.pyplot as plt
+
+    path = Path(path)
+    _, quats = skeleton.motion_to_pose(motion)
+    fps = motion.fps
+    speed, accel, jerk = angular_dynamics(quats, fps)
+    names = list(motion.names)
+    if joints is None:
+        try:
+            idx = find_joints(names, DEFAULT_JOINTS)
+        except ValueError:
+            rest = speed[:, 1:].mean(0) if speed.size else np.zeros(0)
+            idx = [0] + ([1 + int(np.argmax(rest))] if rest.size else [])
+    else:
+        idx = find_joints(names, joints)
+
+    fig, axes = plt.subplots(3, 1, figsize=(9, 6.5), sharex=True, dpi=100)
+    rows = ((speed, "angular velocity\n(deg/s)"), (accel, "angular acceleration\n(deg/s²)"),
+            (jerk, "jerk\n(deg/s³)"))
+    for k, (ax, (values, label)) in enumerate(zip(axes, rows)):
+        t = (np.arange(values.shape[0]) + 1 + k / 2) / fps  # centred differences
+        for j in idx:
+            ax.plot(t, values[:, j], lw=0.8, label=names[j])
+        ax.set_ylabel(label)
+        ax.grid(alpha=0.3)
+    axes[0].legend(loc="upper right", fontsize="small")
+    axes[-1].set_xlabel("time (s)")
+    fig.suptitle(title or f"{motion.num_frames} frames at {fps:g} fps")
+    fig.tight_layout()
+    tmp = _tmp_sibling(path)
+    try:
+        fig.savefig(tmp, format="png")
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    finally:
+        plt.close(fig)
+    return _finish(tmp, path, overwrite)
+
+
+# ----------------------------------------------------------------------------------------
+# Video
+
+
+def video_suffix() -> str:
+    """``".mp4"`` where ffmpeg is installed, else ``".gif"``."""
+    return ".mp4" if shutil.which("ffmpeg") else ".gif"
+
+
+def _projector(positions: np.ndarray, size: int, up_axis: int):
+    """Orthographic view turned 30° about the vertical axis, fitted to every frame."""
+    horiz = [a for a in range(3) if a != up_axis]
+    c, s = np.cos(np.radians(30)), np.sin(np.radians(30))
+    u = positions[..., horiz[0]] * c + positions[..., horiz[1]] * s
+    v = positions[..., up_axis]
+    lo = np.array([np.nanmin(u), np.nanmin(v)])
+    hi = np.array([np.nanmax(u), np.nanmax(v)])
+    centre, extent = (lo + hi) / 2, max(float(np.max(hi - lo)), 1e-6)
+    scale = 0.85 * size / extent
+
+    def project(p: np.ndarray) -> np.ndarray:  # (J, 3) -> (J, 2) pixels, y down
+        pu = p[:, horiz[0]] * c + p[:, horiz[1]] * s
+        x = size / 2 + (pu - centre[0]) * scale
+        y = size / 2 - (p[:, up_axis] - centre[1]) * scale
+        return np.stack([x, y], axis=-1)
+
+    return project
+
+
+def _is_left(name: str) -> bool:
+    """``lForeArm``, ``LeftArm``, ``mixamorig:LeftHand``, ``l_knee`` are left."""
+    name = name.split(":")[-1]
+    return name.lower().startswith("left") or (len(name) > 1 and name[0] == "l"
+                                               and (name[1].isupper() or name[1] == "_"))
+
+
+def _frames(skel: skeleton.Skeleton, positions: np.ndarray, size: int, stride: int):
+    from PIL import Image, ImageDraw
+
+    project = _projector(positions, size, up_axis=1)  # BVH: Y up
+    bones = [(j, p) for j, p in enumerate(skel.parents) if p >= 0]
+    ground = float(project(positions[:1, :1].reshape(1, 3)).reshape(2)[1])
+    floor_y = min(size - 4, ground + 0.42 * size)
+    width = max(2, size // 120)
+    for f in range(0, positions.shape[0], stride):
+        img = Image.new("RGB", (size, size), (250, 250, 247))
+        draw = ImageDraw.Draw(img)
+        draw.line([(0, floor_y), (size, floor_y)], fill=(200, 200, 200), width=1)
+        xy = project(positions[f])
+        for j, p in bones:
+            colour = (200, 60, 50) if _is_left(skel.names[j]) else (40, 80, 160)
+            draw.line([tuple(xy[p]), tuple(xy[j])], fill=colour, width=width)
+        r = width + 1
+        x0, y0 = xy[0]
+        draw.ellipse([x0 - r, y0 - r, x0 + r, y0 + r], fill=(30, 30, 30))
+        yield img
+
+
+def render_video(skel: skeleton.Skeleton, positions, path: str | os.PathLike, fps: float, *,
+                 audio_path: str | os.PathLike | None = None, size: int = 320,
+                 stride: int | None = None, max_frames: int | None = None,
+                 overwrite: bool = False) -> Path:
+    """Stick-figure animation of ``positions (F, J, 3)`` (world units, Y up) at ``fps``.
+
+    The format follows ``path``'s suffix: ``.mp4`` needs ffmpeg (H.264; ``audio_path``
+    muxed in as AAC, cut to the video's length); ``.gif`` uses Pillow only, at about
+    :data:`GIF_FPS` frames per second and at most :data:`GIF_MAX_SECONDS` seconds (a GIF
+    keeps every frame in memory); an ``.mp4`` at no more than about 30 frames per second.
+    ``stride`` (every n-th frame; overrides those rates) and ``max_frames`` (of the input)
+    make it faster, e.g. for tests. ``size``: width and height in pixels.
+    Returns the path written.
+    """
+    path = Path(path)
+    positions = np.asarray(positions, np.float32)
+    if positions.ndim != 3 or positions.shape[1:] != (skel.num_joints, 3) or not len(positions):
+        raise ValueError(f"positions: expected (F >= 1, {skel.num_joints}, 3), "
+                         f"got {positions.shape}")
+    suffix = path.suffix.lower()
+    if suffix not in (".mp4", ".gif"):
+        raise ValueError(f"{path}: a video must end in .mp4 or .gif")
+    if not overwrite and path.exists():
+        raise FileExistsError(17, "file exists; pass --overwrite to replace it", str(path))
+    if stride is None:
+        stride = max(1, round(fps / (GIF_FPS if suffix == ".gif" else 30.0)))
+    if max_frames is None and suffix == ".gif":
+        max_frames = int(GIF_MAX_SECONDS * fps)
+    if max_frames is not None:
+        positions = positions[:max_frames]
+    size += size % 2  # H.264 with yuv420p wants even sizes
+    out_fps = fps / stride
+    tmp = _tmp_sibling(path)
+    try:
+        if suffix == ".gif":
+            _write_gif(_frames(skel, positions, size, stride), tmp, out_fps)
+        else:
+            _write_mp4(_frames(skel, positions, size, stride), tmp, out_fps, size, audio_path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    return _finish(tmp, path, overwrite)
+
+
+def _write_gif(frames, path: Path, fps: float) -> None:
+    from PIL import Image
+
+    # Palette images keep each frame at 1 byte per pixel in memory.
+    images = [im.convert("P", palette=Image.Palette.ADAPTIVE, colors=16) for im in frames]
+    images[0].save(path, format="GIF", save_all=True, append_images=images[1:],
+                   duration=round(1000 / fps), loop=0)
+
+
+def _write_mp4(frames, path: Path, fps: float, size: int,
+               audio_path: str | os.PathLike | None) -> None:
+    ffmpeg = shutil.which("ffmpeg")
+    if ffmpeg is None:
+        raise RuntimeError("ffmpeg is not installed: write a .gif instead")
+    cmd = [ffmpeg, "-loglevel", "error", "-y", "-f", "rawvideo", "-pix_fmt", "rgb24",
+           "-s", f"{size}x{size}", "-r", f"{fps:.6f}", "-i", "-"]
+    if audio_path is not None:
+        cmd += ["-i", os.fspath(audio_path), "-map", "0:v:0", "-map", "1:a:0",
+                "-c:a", "aac", "-b:a", "128k", "-shortest"]
+    cmd += ["-c:v", "libx264", "-preset", "veryfast", "-pix_fmt", "yuv420p",
+            "-movflags", "+faststart", "-f", "mp4", os.fspath(path)]
+    proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stderr=subprocess.PIPE)
+    try:
+        for im in frames:
+            proc.stdin.write(im.tobytes())
+        proc.stdin.close()
+    except BrokenPipeError:
+        pass
+    finally:
+        err = proc.stderr.read().decode(errors="replace")
+        proc.wait()
+    if proc.returncode != 0:
+        raise OSError(f"{path}: ffmpeg failed ({' '.join(err.split())[:300] or proc.returncode})")

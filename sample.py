@@ -1,0 +1,46 @@
+"""Dance to music: python sample.py --audio song.mp3 --out dance.bvh [--checkpoint RUN].
+
+Kept short on purpose: flags -> sample_lib.sample. See README.md, "Sampling".
+"""
+
+import argparse
+import sys
+from pathlib import Path
+
+from dancejax import cli
+from dancejax.sample_lib import DEFAULT_CUTOFF_HZ, DEFAULT_FILTER_ORDER
+
+DEFAULT_CHECKPOINT = Path(__file__).resolve().parent / "models" / "default"
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description="Generate a dance (BVH) for each song.")
+    p.add_argument("--audio", nargs="+", required=True, metavar="PATH",
+                   help="songs: wav, flac, ogg or mp3")
+    out = p.add_mutually_exclusive_group()
+    out.add_argument("--out", metavar="FILE", help="the BVH file (one song; .bvh or .bvh.gz)")
+    out.add_argument("--out-dir", metavar="DIR",
+                     help="folder for DIR/<song name>.bvh (default: the current folder)")
+    p.add_argument("--checkpoint", default=str(DEFAULT_CHECKPOINT),
+                   help="exported model, step folder, checkpoints folder or training workdir "
+                        "(default: the bundled models/default)")
+    p.add_argument("--genre", help="dance in this genre (default: the model's first)")
+    p.add_argument("--seed", type=int, default=0,
+                   help="0: the genre's seed pose; other values: a slightly varied one")
+    p.add_argument("--fps", type=int, choices=(30, 120), help="BVH frame rate (default 30)")
+    p.add_argument("--filter-order", type=int, default=DEFAULT_FILTER_ORDER,
+                   help="Butterworth low-pass order (default %(default)s)")
+    p.add_argument("--cutoff", type=float, default=DEFAULT_CUTOFF_HZ,
+                   help="low-pass cutoff in Hz, 0 = no filter (default %(default)s)")
+    p.add_argument("--overwrite", action="store_true", help="replace existing output files")
+    p.add_argument("--plot", action="store_true",
+                   help="also NAME.png: angular velocity, acceleration, jerk")
+    p.add_argument("--video", action="store_true",
+                   help="also NAME.mp4 with the music (NAME.gif without ffmpeg)")
+    p.add_argument("--debug", action="store_true", help="show tracebacks")
+    args = p.parse_args(argv)
+    return cli.run(cli.sample_command, args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,123 @@
+"""End to end: a tiny trained checkpoint, evaluated on its validation songs."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from conftest import build_corpus
+from dancejax import evaluate, train_lib
+from dancejax.config import get_config
+
+LONG = 150  # frames of the frozen test (13000 in real use)
+
+
+@pytest.fixture(scope="module")
+def corpus(tmp_path_factory):
+    # 10-s clips (300 frames at 30 fps: a few 4-s windows each) and 7- and 8-s songs
+    # (make_song fails on lengths that cut its last click short, e.g. 9 s at 80 bpm).
+    return build_corpus(tmp_path_factory.mktemp("corpus") / "c", clips_per_genre=3,
+                        frames=1200, song_seconds=7.0)
+
+
+@pytest.fixture(scope="module")
+def cache(tmp_path_factory):
+    return tmp_path_factory.mktemp("cache")
+
+
+@pytest.fixture(scope="module")
+def workdir(corpus, cache, tmp_path_factory):
+    wd = tmp_path_factory.mktemp("runs") / "tiny"
+    train_lib.train(get_config("tiny", epochs=2), wd, corpus, cache_dir=cache, progress=False,
+                    log=lambda s: None)
+    return wd
+
+
+@pytest.fixture(scope="module")
+def results(workdir, corpus, cache, tmp_path_factory):
+    out = tmp_path_factory.mktemp("eval") / "results.json"
+    argv = ["--checkpoint", str(workdir), "--data", str(corpus), "--out", str(out),
+            "--long-frames", str(LONG), "--cache", str(cache), "--quiet",
+            "--baseline-checkpoint", str(workdir)]
+    return out, argv
+
+
+def test_cli_prints_table_and_writes_json(results, capsys):
+    out, argv = results
+    assert evaluate.main(argv) == 0
+    printed = capsys.readouterr().out
+    header = printed.splitlines()[0].split()
+    assert header == list(evaluate.COLUMNS)
+    for word in ("salsa", "indian", "model (epoch 2)", "replica (plain MSE)", "mean pose",
+                 "real clip", "real clips"):
+        assert word in printed
+    res = json.loads(out.read_text())
+    assert set(res["genres"]) == {"salsa", "indian"}
+    for g, genre in res["genres"].items():
+        model = genre["rows"]["model"]
+        for key in ("genre_accuracy", "fid_k", "div_k", "speed_ratio", "jerk_ratio",
+                    "hip_flips", "frozen", "novelty", "beat_align"):
+            assert key in model
+        assert 0.0 <= model["genre_accuracy"] <= 1.0
+        assert model["frozen_frames"] == LONG  # the long generation, not the song
+        assert model["frozen_windows"] == (LONG - 1) // 30
+        mean = genre["rows"]["mean pose"]
+        assert mean["speed_ratio"] == 0.0 and mean["frozen"] == mean["frozen_windows"]
+        assert mean["beat_align"] in (0.0, None)
+        real = genre["rows"]["real clip"]
+        assert real["novelty"] == pytest.approx(1.0)  # held out: not a copy of training
+        assert genre["rows"]["replica"]["fid_k"] == pytest.approx(model["fid_k"])
+        assert genre["real clips"]["clips"] >= 1
+    assert 0.0 <= res["classifier"]["leave_one_take_out_accuracy"] <= 1.0
+
+
+def test_cli_refuses_to_overwrite(results, capsys):
+    out, argv = results
+    if not out.exists():
+        out.write_text("{}")
+    code = evaluate.main(argv)
+    assert code == 2
+    assert "exists; pass --overwrite" in capsys.readouterr().err
+
+
+def test_cli_bad_checkpoint_is_one_line(tmp_path, corpus, capsys):
+    code = evaluate.main(["--checkpoint", str(tmp_path / "nope"), "--data", str(corpus),
+                          "--out", str(tmp_path / "r.json")])
+    err = capsys.readouterr().err
+    assert code == 2 and err.count("\n") == 1 and "nope" in err
+    assert not (tmp_path / "r.json").exists()
+
+
+def test_songs_genre_from_folder_and_unknown_genre(workdir, corpus, cache, tmp_path, capsys):
+    song = corpus / "salsa" / "music" / "song0.wav"
+    res = evaluate.evaluate(workdir, corpus, songs=[song], long_frames=0, cache_dir=cache)
+    assert list(res["genres"]) == ["salsa"]
+    assert res["genres"]["salsa"]["rows"]["replica"] == "not given"
+    assert any("training songs" in n for n in res["notes"]) or res["notes"] == []
+    code = evaluate.main(["--checkpoint", str(workdir), "--data", str(corpus), "--songs",
+                          str(song), "--song-genre", "tango", "--out", str(tmp_path / "r.json"),
+                          "--quiet", "--cache", str(cache)])
+    assert code == 2 and "tango" in capsys.readouterr().err
+
+
+def test_table_formats_missing_values():
+    row = {"genre_accuracy": float("nan"), "fid_k": 1.0, "div_k": None, "speed_ratio": 0.5,
+           "jerk_ratio": 0.5, "hip_flips": 0, "hip_flips_raw": 2, "frozen": 1,
+           "frozen_windows": 3, "novelty": None, "beat_align": None}
+    spread = {"median": 1.0, "min": 0.5, "max": 2.0}
+    res = {"epoch": None, "genres": {"g": {"rows": {"model": row, "replica": "not given"},
+                                           "real clips": {"clips": 2,
+                                                          "genre_accuracy_loto": 0.9,
+                                                          "fid_k": spread, "div_k": 1.0,
+                                                          "speed_ratio": spread,
+                                                          "jerk_ratio": spread,
+                                                          "hip_flips": 0, "frozen": 0}}}}
+    text = evaluate.format_table(res)
+    lines = text.splitlines()
+    assert len({len(line) for line in lines[:2]}) == 1  # header and rule align
+    assert "0 (raw 2)" in text and "1/3" in text and "not given" in text
+    assert "1.0 (0.5-2.0)" in text
+    assert json.dumps(evaluate.json_ready({"a": np.float32(np.nan), "b": [np.int64(3)]}),
+                      allow_nan=False) == '{"a": null, "b": [3]}'

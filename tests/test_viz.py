@@ -1,0 +1,97 @@
+"""Dynamics plots and stick-figure videos (gif always; mp4 with music where ffmpeg is)."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from conftest import make_bvh_text, make_song
+from dancejax import bvh, quat, skeleton, viz
+
+
+@pytest.fixture(scope="module")
+def motion():
+    return bvh.parse(make_bvh_text(61, seed=5, fps=30.0))
+
+
+def test_angular_dynamics_of_a_steady_spin():
+    t = np.arange(40) / 30
+    angles = np.stack([90 * t, 0 * t, 0 * t], -1)  # 90 deg/s about Z
+    q = np.asarray(quat.from_euler(angles, "ZXY"))[:, None]
+    speed, accel, jerk = viz.angular_dynamics(q, 30.0)
+    assert speed.shape == (39, 1) and accel.shape == (38, 1) and jerk.shape == (37, 1)
+    np.testing.assert_allclose(speed, 90.0, rtol=1e-3)
+    assert np.abs(accel).max() < 1.0 and np.abs(jerk).max() < 50.0
+    with pytest.raises(ValueError, match="expected"):
+        viz.angular_dynamics(q[:1], 30.0)
+
+
+def test_find_joints():
+    names = ["mixamorig:Hips", "Spine", "LeftForeArm", "lHand"]
+    assert viz.find_joints(names, ["hip", "lForeArm"]) == [0, 2]
+    assert viz.find_joints(names, ["spine", "lHand"]) == [1, 3]
+    with pytest.raises(ValueError, match="no joint named 'tail'"):
+        viz.find_joints(names, ["tail"])
+
+
+def test_plot_dynamics_png(motion, tmp_path):
+    out = viz.plot_dynamics(motion, tmp_path / "d.png")  # no hip/lForeArm: root + busiest
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    with Image.open(out) as im:
+        assert im.size[0] > 400 and im.size[1] > 300
+    chosen = viz.plot_dynamics(motion, tmp_path / "e.png", joints=["Spine", "LeftLeg"])
+    assert chosen.stat().st_size > 10_000
+    with pytest.raises(FileExistsError):
+        viz.plot_dynamics(motion, out)
+    with pytest.raises(ValueError, match="no joint named"):
+        viz.plot_dynamics(motion, tmp_path / "f.png", joints=["lForeArm"])
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["d.png", "e.png"]
+
+
+def test_render_gif(motion, tmp_path):
+    skel = skeleton.Skeleton.from_motion(motion)
+    positions = skeleton.motion_positions(motion)
+    out = viz.render_video(skel, positions, tmp_path / "d.gif", 30.0, size=96, max_frames=40)
+    with Image.open(out) as im:
+        assert im.format == "GIF" and im.n_frames == 40 // 3 + 1  # ~10 fps
+        assert im.size == (96, 96)
+        frames = []
+        for k in range(im.n_frames):
+            im.seek(k)
+            frames.append(np.asarray(im.convert("L"), np.int16))
+    assert np.abs(frames[0] - frames[-1]).max() > 0  # it moves
+    with pytest.raises(ValueError, match=".mp4 or .gif"):
+        viz.render_video(skel, positions, tmp_path / "d.avi", 30.0)
+    with pytest.raises(FileExistsError):
+        viz.render_video(skel, positions, out, 30.0)
+    assert viz.video_suffix() == (".mp4" if shutil.which("ffmpeg") else ".gif")
+
+
+@pytest.mark.skipif(shutil.which("ffmpeg") is None or shutil.which("ffprobe") is None,
+                    reason="ffmpeg is not installed (apt-get install ffmpeg): mp4 video not "
+                           "tested")
+def test_render_mp4_with_music(motion, tmp_path):
+    skel = skeleton.Skeleton.from_motion(motion)
+    positions = skeleton.motion_positions(motion)  # 61 frames: 2.03 s
+    song = tmp_path / "song.wav"
+    make_song(song, 3.0, seed=1)
+    out = viz.render_video(skel, positions, tmp_path / "d.mp4", 30.0, size=96,
+                           audio_path=song)
+    probe = subprocess.run(["ffprobe", "-v", "error", "-show_entries",
+                            "stream=codec_type,nb_frames:format=duration", "-of", "json",
+                            str(out)], capture_output=True, text=True, check=True)
+    info = json.loads(probe.stdout)
+    kinds = sorted(s["codec_type"] for s in info["streams"])
+    assert kinds == ["audio", "video"]
+    video = next(s for s in info["streams"] if s["codec_type"] == "video")
+    assert int(video["nb_frames"]) == 61
+    assert float(info["format"]["duration"]) == pytest.approx(61 / 30, abs=0.1)
+    silent = viz.render_video(skel, positions, tmp_path / "s.mp4", 30.0, size=96, stride=2)
+    assert silent.stat().st_size > 1000
+    assert not [p for p in Path(tmp_path).iterdir() if p.name.startswith(".")]
