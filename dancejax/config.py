@@ -88,8 +88,9 @@ _PRESETS: dict[str, dict[str, Any]] = {
         seq_len=120,
         epochs=100,
     ),
-    # Smaller, so that it trains on 2 CPU cores in about an hour.
-    "default": dict(),
+    # Smaller, so that it trains on 2 CPU cores in about an hour; Laban on every epoch
+    # (EXPERIMENTS.md: it moved more than the thesis's every-4th-epoch schedule).
+    "default": dict(loss="mse+laban", epochs=40),
     # For tests: seconds on a CPU.
     "tiny": dict(
         encoder_sizes=(32, 16),

@@ -3,7 +3,8 @@
 Per song::
 
     audio file --audio.features--> raw STFT magnitudes (T, A), T = floor(duration * 30)
-      --normalise per chunk (data.normalize_audio, the training statistics)-->
+      --normalise per chunk (log1p, z-score with the training statistics, as
+        data.normalize_audio; inside the compiled chunk, so it runs fused on all cores)-->
       --model: audio encoder + lax.scan over one chunk, carrying LSTM states and last pose-->
       unit quaternions (T, J, 4)
       --hemisphere continuity--> Euler angles in each joint's own channel order, continuous
@@ -210,9 +211,16 @@ def seed_pose(loaded: Loaded, genre: int, seed: int = 0) -> np.ndarray:
     return np.asarray(quat.normalize(quat.mul(pose, jitter)), np.float32)
 
 
-def _unroll_chunk(graphdef, params, audio_chunk, pose, carry, genre):
+def _unroll_chunk(graphdef, params, raw_chunk, audio_mean, audio_std, pose, carry, genre):
+    """One chunk of raw features ``(B, C, A)`` -> the model's poses and final state.
+
+    The normalisation (:func:`dancejax.data.normalize_audio`'s formula) runs here, in the
+    compiled program, rather than in NumPy on the host: one fused pass on every core
+    instead of three single-threaded ones, about 10% of the time of a batch of 16 songs.
+    """
+    audio = (jnp.log1p(raw_chunk.astype(jnp.float32)) - audio_mean) / audio_std
     model = train_lib.merge(graphdef, params)
-    return model(audio_chunk, pose, genre=genre, deterministic=True, carry=carry)
+    return model(audio, pose, genre=genre, deterministic=True, carry=carry)
 
 
 _unroll_chunk_jit = jax.jit(_unroll_chunk, static_argnums=0)
@@ -258,15 +266,18 @@ def generate_poses(loaded: Loaded, features_list: Sequence[np.ndarray], *,
     pose = jnp.asarray(np.stack([seed_pose(loaded, int(g), seed) for g in genres]))
     genre = jnp.asarray(genres) if loaded.has_genre_embedding else None
     out = np.empty((bsz, total, cfg.num_joints, 4), np.float32)
-    raw = np.zeros((bsz, chunk_size, cfg.audio_dim), np.float32)
+    # Raw features travel as they are (float16 from data.song_features: half the bytes).
+    raw_dtype = np.float16 if all(f.dtype == np.float16 for f in feats) else np.float32
+    raw = np.zeros((bsz, chunk_size, cfg.audio_dim), raw_dtype)
+    mean = jnp.asarray(loaded.stats.audio_mean, jnp.float32)
+    std = jnp.asarray(loaded.stats.audio_std, jnp.float32)
     for start in range(0, total, chunk_size):
         raw[:] = 0.0  # past a song's end: padding, never kept (the model is causal)
         for b, f in enumerate(feats):
             piece = f[start:start + chunk_size]
             raw[b, :len(piece)] = piece
-        chunk = data.normalize_audio(raw, loaded.stats)  # (B, chunk, A) float32
-        poses, (carry, pose) = _unroll_chunk_jit(loaded.graphdef, loaded.params, chunk, pose,
-                                                 carry, genre)
+        poses, (carry, pose) = _unroll_chunk_jit(loaded.graphdef, loaded.params, raw, mean,
+                                                 std, pose, carry, genre)
         kept = min(chunk_size, total - start)
         out[:, start:start + kept] = np.asarray(poses[:, :kept])
     return [out[b, :n].copy() for b, n in enumerate(lengths)]
