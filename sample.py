@@ -8,7 +8,7 @@ import sys
 from pathlib import Path
 
 from dancejax import cli
-from dancejax.sample_lib import DEFAULT_CUTOFF_HZ, DEFAULT_FILTER_ORDER
+from dancejax.sample_lib import DEFAULT_CUTOFF_HZ, DEFAULT_FILTER_ORDER, enable_compilation_cache
 
 DEFAULT_CHECKPOINT = Path(__file__).resolve().parent / "models" / "default"
 
@@ -43,4 +43,7 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
+    # As a program only (not for callers of main(), such as the tests): compiled programs
+    # persist on disk, so a second run loads the chunk scan instead of compiling it.
+    enable_compilation_cache()
     sys.exit(main())

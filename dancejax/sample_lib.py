@@ -61,9 +61,9 @@ from dancejax import audio, bvh, checkpoint, data, quat, skeleton, train_lib, vi
 from dancejax.config import Config
 
 __all__ = ["DEFAULT_CHUNK", "DEFAULT_CUTOFF_HZ", "DEFAULT_FILTER_ORDER", "Loaded",
-           "SampleError", "check_filter", "continuous_euler", "frozen_after",
-           "generate_poses", "genre_id", "load_model", "lowpass", "out_paths_for", "sample",
-           "seed_pose", "to_motion"]
+           "SampleError", "check_filter", "continuous_euler", "enable_compilation_cache",
+           "frozen_after", "generate_poses", "genre_id", "load_model", "lowpass",
+           "out_paths_for", "sample", "seed_pose", "to_motion"]
 
 DEFAULT_CHUNK = 1024  # frames per compiled scan chunk (34 s at 30 fps)
 DEFAULT_CUTOFF_HZ = 6.0
@@ -75,6 +75,29 @@ FREEZE_SECONDS = 5.0  # ... for at least this long at the end of the song
 
 class SampleError(ValueError):
     """Sampling cannot start or go on: a bad output path, setting, genre or song."""
+
+
+def enable_compilation_cache(cache_dir: str | os.PathLike | None = None) -> Path | None:
+    """Keep compiled XLA programs on disk, so that the next process skips compiling them.
+
+    ``sample.py`` calls this at start-up (never at import: a library must not change a
+    program's JAX settings). The folder is ``cache_dir``, else ``<feature cache>/jax``
+    (``$DANCEJAX_CACHE``, else ``~/.cache/dancejax``: :func:`dancejax.data.default_cache_dir`).
+    Every compilation is kept, however short (the chunk scan takes seconds; the many
+    small ones add up too). A cache the user set up (``JAX_COMPILATION_CACHE_DIR``) is
+    kept as it is. Returns the folder, or None when it cannot be created (then nothing
+    is cached and nothing fails).
+    """
+    if jax.config.jax_compilation_cache_dir:
+        return Path(jax.config.jax_compilation_cache_dir)
+    path = Path(cache_dir) if cache_dir is not None else data.default_cache_dir() / "jax"
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError:  # a read-only home, say: run without the cache
+        return None
+    jax.config.update("jax_compilation_cache_dir", str(path))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+    return path
 
 
 # ----------------------------------------------------------------------------------------

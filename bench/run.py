@@ -1,0 +1,654 @@
+"""dancejax's benchmarks, beside its PyTorch peer: one JSON line per figure on stdout.
+
+    python bench/run.py                                  # every figure (about 10 minutes)
+    python bench/run.py --only gen_fps_thesis_b1,ratio_gen_thesis_b1
+    python bench/run.py --list                           # the names, with their goals
+
+Each line is ``{"name": ..., "value": ..., "unit": ...}`` plus, where it helps, ``goal``
+and ``met`` (the issue's targets), ``note`` (what exactly was run) and the raw times.
+``--only`` runs just the jobs that make the named figures (a ratio runs both of its
+sides) and prints every figure those jobs make. Progress goes to stderr. BENCHMARKS.md
+explains each figure, the machine it was measured on and the limits it runs into.
+
+What is timed:
+
+* ``gen_fps_<preset>_b<B>``: ``sample_lib.generate_poses`` (what ``sample.py`` runs: raw
+  float16 features in, 1024-frame compiled chunks, quaternions back in NumPy) for B songs
+  of ``--frames`` frames, random parameters of the preset; generated frames (B x frames)
+  per second, median of ``--repeats`` runs after a warm-up run. ``compile_gen_*_s`` is
+  the warm-up run's time less the median run's.
+* ``train_fps_<preset>``: ``train_lib.make_steps``'s jitted step, set up as
+  ``train_lib.train`` does (replicated state, sharded batch), on random windows; frames
+  (batch x seq_len) per second, median of ``--train-steps`` steps after two warm-up
+  steps. ``compile_train_*_s`` likewise.
+* ``peer_*``: ``bench/torch_peer.py`` in a subprocess, with as many torch threads as XLA
+  uses here (the cores of this process's affinity mask); ``ratio_*`` = dancejax / peer.
+* ``cold_sample_s``: wall time of a fresh ``python sample.py`` on a 3-minute song, the
+  second of two runs (``cold_sample_first_s``: the first, with an empty compilation
+  cache). ``sample_peak_mb``: the peak resident memory of ``sample.py`` on a 10-minute
+  song. Both use ``models/default`` when it is there, else a random ``default``-preset
+  model exported to a temporary folder (the ``note`` says which).
+* ``prep_first_s`` / ``prep_cached_s``: ``python -m dancejax.data --prepare`` on the whole
+  corpus with an empty feature cache, then again.
+* ``profile_*``: where generation time goes (thesis preset): the audio encoder's share,
+  the recurrence's time per step and the weight bandwidth and FLOP rate it reaches.
+  ``roofline_*``: what the cores reach on a bare matrix-vector chain (bytes) and a large
+  matrix product (FLOPs), to hold those against.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+import os
+import platform
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Callable, Iterator
+
+REPO = Path(__file__).resolve().parents[1]
+PEER = REPO / "bench" / "torch_peer.py"
+SONG = REPO / "data" / "salsa" / "music" / "kmacleod_Cuban_Sandwich.ogg"  # 195 s
+BUNDLED_MODEL = REPO / "models" / "default"
+NUM_JOINTS = 43
+AUDIO_DIM = 6150
+GENRES = ("indian", "salsa")
+CHUNK = 1024  # sample_lib.DEFAULT_CHUNK
+
+
+def cpu_threads() -> int:
+    """Cores this process may use: XLA's CPU client sizes its thread pool by them, and the
+    peer gets as many torch threads."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # pragma: no cover - not Linux
+        return os.cpu_count() or 1
+
+
+def log(msg: str) -> None:
+    print(f"[bench {time.strftime('%H:%M:%S')}] {msg}", file=sys.stderr, flush=True)
+
+
+def figure(name: str, value, unit: str, **extra) -> dict:
+    if isinstance(value, float):
+        value = round(value, 4 if abs(value) < 10 else 1)
+    return {"name": name, "value": value, "unit": unit, **extra}
+
+
+@dataclasses.dataclass
+class Options:
+    frames: int = 3000
+    repeats: int = 5
+    train_steps: int = 5
+    threads: int = 1
+    peer_python: str = sys.executable
+    tmp: Path = Path(".")
+    results: dict = dataclasses.field(default_factory=dict)  # name -> value, for ratios
+
+
+# ----------------------------------------------------------------------------------------
+# dancejax: generation and training
+
+
+def _skeleton():
+    from dancejax import bvh, skeleton
+
+    clip = REPO / "data" / "salsa" / "motion" / "cmu60_01.bvh.gz"
+    motion = bvh.read(clip)
+    return skeleton.Skeleton.from_motion(motion), motion
+
+
+def _random_model(preset: str):
+    """A sample_lib.Loaded of the preset with random parameters (speed does not depend on
+    their values), the corpus skeleton and neutral statistics."""
+    import jax
+    import numpy as np
+
+    from dancejax import data, sample_lib, train_lib
+    from dancejax.config import get_config
+
+    cfg = get_config(preset, num_joints=NUM_JOINTS, num_genres=len(GENRES),
+                     audio_dim=AUDIO_DIM)
+    graphdef, params = train_lib.init_model(cfg, jax.random.key(0))
+    skel, _ = _skeleton()
+    seed = np.zeros((len(GENRES), NUM_JOINTS, 4), np.float32)
+    seed[..., 0] = 1.0
+    stats = data.Stats(audio_mean=np.full(AUDIO_DIM, 0.5, np.float32),
+                       audio_std=np.full(AUDIO_DIM, 1.5, np.float32),
+                       root_mean=np.zeros(3, np.float32), root_std=np.ones(3, np.float32),
+                       seed_poses=seed)
+    return sample_lib.Loaded(path=Path(f"<random {preset}>"), config=cfg, graphdef=graphdef,
+                             params=params, skeleton=skel, stats=stats, genres=GENRES,
+                             info={})
+
+
+def _raw_features(frames: int):
+    """Raw STFT-magnitude-like features (frames, 6150) float16, as data.song_features."""
+    import numpy as np
+
+    rng = np.random.default_rng(0)
+    return rng.gamma(1.0, 3.0, size=(frames, AUDIO_DIM)).astype(np.float16)
+
+
+def _time_runs(fn: Callable[[], object], repeats: int) -> tuple[float, list[float]]:
+    """(first call's seconds, the next ``repeats`` calls' seconds)."""
+    t0 = time.perf_counter()
+    fn()
+    first = time.perf_counter() - t0
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return first, times
+
+
+def job_gen(preset: str, batch: int) -> Callable[[Options], Iterator[dict]]:
+    def run(opt: Options) -> Iterator[dict]:
+        from dancejax import sample_lib
+
+        loaded = _random_model(preset)
+        feats = _raw_features(opt.frames)
+        songs = [feats] * batch  # the same song B times: the work does not depend on it
+        first, times = _time_runs(
+            lambda: sample_lib.generate_poses(loaded, songs, chunk_size=CHUNK), opt.repeats)
+        med = statistics.median(times)
+        fps = batch * opt.frames / med
+        note = (f"sample_lib.generate_poses, {batch} x {opt.frames} frames, chunks of "
+                f"{CHUNK}, random {preset} parameters, median of {opt.repeats}")
+        yield figure(f"gen_fps_{preset}_b{batch}", fps, "frames/s", note=note,
+                     times_s=[round(t, 4) for t in times], threads=opt.threads)
+        yield figure(f"compile_gen_{preset}_b{batch}_s", max(first - med, 0.0), "s",
+                     note="first call less a steady one (trace, lower, XLA compile)")
+    return run
+
+
+def _random_batch(cfg, batch: int, seq_len: int):
+    import numpy as np
+
+    rng = np.random.default_rng(0)
+    q = rng.normal(size=(batch, seq_len + 1, NUM_JOINTS, 4)).astype(np.float32)
+    q /= np.linalg.norm(q, axis=-1, keepdims=True)
+    return {"audio": rng.normal(size=(batch, seq_len + 1, AUDIO_DIM)).astype(np.float32),
+            "poses": q, "root": np.zeros((batch, seq_len + 1, 3), np.float32),
+            "genre": np.zeros(batch, np.int32)}
+
+
+def job_train(preset: str, name: str, batched: bool = False
+              ) -> Callable[[Options], Iterator[dict]]:
+    """``batched``: a diagnostic; the same model and loss called once on the whole batch
+    with one key, instead of make_steps's vmap over per-example losses (whose keys come
+    from each example's index). It shows what that vmap costs; it is not how dancejax
+    trains."""
+    def run(opt: Options) -> Iterator[dict]:
+        import jax
+        import optax
+        from jax.sharding import NamedSharding, PartitionSpec as P
+
+        from dancejax import losses, train_lib
+        from dancejax.config import get_config
+
+        cfg = get_config(preset, num_joints=NUM_JOINTS, num_genres=len(GENRES),
+                         audio_dim=AUDIO_DIM)
+        if name.endswith("_b32"):
+            cfg = cfg.replace(batch_size=32, seq_len=120)
+        keys = train_lib.root_keys(cfg.seed)
+        mesh = train_lib.make_mesh(1)
+        graphdef, state = train_lib.create_state(cfg, keys["init"])
+        state = jax.device_put(state, NamedSharding(mesh, P()))
+        weights = train_lib.weights_for(cfg, 4)  # every loss term on (arrays: same program)
+        batch = train_lib.shard_batch(dict(_random_batch(cfg, cfg.batch_size, cfg.seq_len),
+                                           loss_weights=weights), mesh)
+        if not batched:
+            step, _ = train_lib.make_steps(cfg, graphdef, None, mesh)
+        else:
+            tx = train_lib.make_optimizer(cfg)
+
+            def loss_fn(params, b, key):
+                audio, seed, target, root, genre = train_lib._split_window(b)
+                pred, _ = train_lib.merge(graphdef, params)(audio, seed, target, key=key,
+                                                            genre=genre)
+                return losses.total_loss(pred, target, b["loss_weights"], cfg.fps)
+
+            @jax.jit
+            def step(state, b, key):
+                grads, terms = jax.grad(loss_fn, has_aux=True)(state["params"], b, key)
+                updates, opt_state = tx.update(grads, state["opt_state"], state["params"])
+                return {"params": optax.apply_updates(state["params"], updates),
+                        "opt_state": opt_state, "step": state["step"] + 1}, terms
+
+        box = {"state": state, "i": 0}
+
+        def one_step():
+            box["state"], metrics = step(box["state"], batch,
+                                         train_lib.step_key(keys["train"], box["i"]))
+            box["i"] += 1
+            jax.block_until_ready(metrics)
+
+        t0 = time.perf_counter()
+        one_step()
+        first = time.perf_counter() - t0
+        second_t0 = time.perf_counter()
+        one_step()  # a second warm-up: a recompile here would show, not pollute the median
+        second = time.perf_counter() - second_t0
+        times = []
+        for _ in range(opt.train_steps):
+            t0 = time.perf_counter()
+            one_step()
+            times.append(time.perf_counter() - t0)
+        med = statistics.median(times)
+        frames = cfg.batch_size * cfg.seq_len
+        note = (f"{'ONE batched call, one key (diagnostic, not the training semantics)' if batched else 'train_lib.make_steps'}"  # noqa: E501
+                f", {preset} preset, batch {cfg.batch_size} x {cfg.seq_len} frames, loss "
+                f"{cfg.loss}, median of {opt.train_steps} steps")
+        yield figure(name, frames / med, "frames/s", note=note,
+                     step_s=[round(t, 4) for t in times], second_step_s=round(second, 4),
+                     threads=opt.threads)
+        if not batched:
+            yield figure(f"compile_{name.replace('_fps', '')}_s", max(first - med, 0.0), "s",
+                         note="first step less a steady one")
+    return run
+
+
+# ----------------------------------------------------------------------------------------
+# Where generation time goes
+
+
+def _param_bytes_and_macs(loaded) -> dict:
+    """Per generated frame at batch 1: bytes of the weights the recurrence reads (every LSTM
+    kernel and the head) and multiply-adds of the encoder and of the recurrence."""
+    import numpy as np
+    import jax
+
+    flat = jax.tree_util.tree_flatten_with_path(loaded.params)[0]
+    out = {"recurrent_bytes": 0, "recurrent_macs": 0, "encoder_macs": 0}
+    for path, leaf in flat:
+        name = "/".join(str(getattr(k, "key", getattr(k, "idx", k))) for k in path)
+        size = int(np.prod(leaf.shape))
+        is_kernel = name.endswith("kernel")
+        if name.startswith("encoder"):
+            out["encoder_macs"] += size if is_kernel else 0
+        else:
+            out["recurrent_bytes"] += size * leaf.dtype.itemsize
+            out["recurrent_macs"] += size if is_kernel else 0
+    return out
+
+
+def job_profile(preset: str, batch: int) -> Callable[[Options], Iterator[dict]]:
+    def run(opt: Options) -> Iterator[dict]:
+        import jax
+        import jax.numpy as jnp
+        import numpy as np
+
+        from dancejax import sample_lib, train_lib
+
+        loaded = _random_model(preset)
+        raw = np.stack([_raw_features(CHUNK)] * batch)
+        mean = jnp.asarray(loaded.stats.audio_mean)
+        std = jnp.asarray(loaded.stats.audio_std)
+        model = train_lib.merge(loaded.graphdef, loaded.params)
+        carry = model.init_carry(batch)
+        pose = jnp.asarray(loaded.stats.seed_poses[np.zeros(batch, int)])
+
+        def whole():
+            out = sample_lib._unroll_chunk_jit(loaded.graphdef, loaded.params, raw, mean, std,
+                                               pose, carry, None)
+            jax.block_until_ready(out)
+
+        @jax.jit
+        def encode_only(params, raw):
+            audio = (jnp.log1p(raw.astype(jnp.float32)) - mean) / std
+            return train_lib.merge(loaded.graphdef, params).encode(audio)
+
+        def encoder():
+            encode_only(loaded.params, raw).block_until_ready()
+
+        _, t_whole = _time_runs(whole, opt.repeats)
+        _, t_enc = _time_runs(encoder, opt.repeats)
+        whole_s, enc_s = min(t_whole), min(t_enc)  # min: the least disturbed run of each
+        scan_s = max(whole_s - enc_s, 1e-9)
+        cost = _param_bytes_and_macs(loaded)
+        tag = f"{preset}_b{batch}"
+        note = f"one {CHUNK}-frame chunk x {batch}, min of {opt.repeats}"
+        yield figure(f"profile_gen_{tag}_encoder_share", 100.0 * enc_s / whole_s, "%",
+                     note=note + "; normalisation + audio MLP over all frames",
+                     encoder_s=round(enc_s, 4), chunk_s=round(whole_s, 4))
+        yield figure(f"profile_gen_{tag}_step_us", 1e6 * scan_s / CHUNK, "us/step",
+                     note="the recurrence (chunk less encoder) per time step")
+        yield figure(f"profile_gen_{tag}_weight_gbps", cost["recurrent_bytes"] * CHUNK
+                     / scan_s / 1e9, "GB/s",
+                     note=f"{cost['recurrent_bytes'] / 1e6:.1f} MB of LSTM + head weights "
+                          f"read per step")
+        yield figure(f"profile_gen_{tag}_gflops", 2 * batch * CHUNK * (
+            cost["recurrent_macs"] + cost["encoder_macs"]) / whole_s / 1e9, "GFLOP/s",
+                     note=f"{2 * cost['recurrent_macs'] / 1e6:.1f} MFLOP recurrence + "
+                          f"{2 * cost['encoder_macs'] / 1e6:.1f} MFLOP encoder per frame")
+    return run
+
+
+def job_roofline(opt: Options) -> Iterator[dict]:
+    """What this machine's cores reach on the two kinds of work generation is made of: a
+    matrix-vector product whose weights must stream in every step (batch 1: bytes), and a
+    large matrix product (the audio encoder, big batches: FLOPs), f32 and bf16 inputs."""
+    import jax
+    import jax.numpy as jnp
+
+    def matvec_gbps(megabytes: float) -> float:
+        n = 2000
+        k = int(megabytes * 1e6 / 4 / n)
+        w = jax.random.normal(jax.random.key(0), (k, n))
+        reps = max(10, int(3e9 / (4 * k * n)))
+
+        @jax.jit
+        def chain(w, x):  # each product needs the previous one, as in the recurrence
+            def body(h, _):
+                return h + 1e-6 * (h @ w)[:, :1], None
+            return jax.lax.scan(body, x, None, length=reps)[0]
+
+        x = jnp.ones((1, k))
+        _, times = _time_runs(lambda: chain(w, x).block_until_ready(), 3)
+        return 4 * k * n * reps / min(times) / 1e9
+
+    def gemm_gflops(dtype) -> float:
+        m, k, n = 3840, AUDIO_DIM, 1200  # the encoder's first layer on a 32 x 120 batch
+        x = jax.random.normal(jax.random.key(1), (m, k))
+        w = jax.random.normal(jax.random.key(2), (k, n))
+        f = jax.jit(lambda x, w: jnp.dot(x.astype(dtype), w.astype(dtype),
+                                         preferred_element_type=jnp.float32))
+        _, times = _time_runs(lambda: f(x, w).block_until_ready(), 5)
+        return 2 * m * k * n / min(times) / 1e9
+
+    for mb in (31.1, 256.0):
+        yield figure(f"roofline_matvec_{int(mb)}mb_gbps", matvec_gbps(mb), "GB/s",
+                     note=f"a chain of (1 x K) @ (K x 2000) f32 products, {mb:g} MB of "
+                          f"weights (31 MB: one thesis generation step), best of 3")
+    for name, dtype in (("f32", jnp.float32), ("bf16", jnp.bfloat16)):
+        yield figure(f"roofline_gemm_{name}_gflops", gemm_gflops(dtype), "GFLOP/s",
+                     note=f"(3840 x 6150) @ (6150 x 1200), {name} inputs, f32 accumulation, "
+                          f"best of 5")
+
+
+# ----------------------------------------------------------------------------------------
+# The peer
+
+
+def job_peer(name: str) -> Callable[[Options], Iterator[dict]]:
+    def run(opt: Options) -> Iterator[dict]:
+        cmd = [opt.peer_python, str(PEER), "--only", name[len("peer_"):], "--threads",
+               str(opt.threads), "--frames", str(opt.frames), "--repeats", str(opt.repeats),
+               "--train-steps", str(opt.train_steps)]
+        r = subprocess.run(cmd, capture_output=True, text=True)
+        lines = [json.loads(x) for x in r.stdout.splitlines() if x.startswith("{")]
+        if r.returncode != 0 or not lines:
+            why = (r.stderr.strip().splitlines() or ["no output"])[-1]
+            if "No module named 'torch'" in r.stderr:
+                why = "torch is not installed: pip install -e '.[bench]' (a CPU build)"
+            yield figure(name, None, "frames/s", note=f"peer failed: {why}")
+            return
+        yield from lines
+    return run
+
+
+def job_ratio(name: str, ours: str, peer: str, goal: float
+              ) -> Callable[[Options], Iterator[dict]]:
+    def run(opt: Options) -> Iterator[dict]:
+        a, b = opt.results.get(ours), opt.results.get(peer)
+        value = a / b if a and b else None
+        yield figure(name, value, "x", goal=f">= {goal:g}",
+                     met=None if value is None else value >= goal,
+                     note=f"{ours} / {peer}")
+    return run
+
+
+# ----------------------------------------------------------------------------------------
+# Whole programs: cold sample.py, its peak memory, data preparation
+
+
+def _song(seconds: float, tmp: Path) -> Path:
+    """``SONG`` cut or looped to exactly ``seconds`` as a wav at its own rate and channels
+    (a 10-minute song is then as heavy to decode as a real one)."""
+    import numpy as np
+    import soundfile as sf
+
+    out = tmp / f"song_{int(seconds)}s.wav"
+    if out.exists():
+        return out
+    y, sr = sf.read(str(SONG), dtype="float32", always_2d=True)
+    n = int(round(seconds * sr))
+    reps = math.ceil(n / len(y))
+    with sf.SoundFile(str(out), "w", samplerate=sr, channels=y.shape[1],
+                      subtype="PCM_16") as f:
+        for _ in range(reps):  # in blocks: one huge write is what crashed before
+            take = min(len(y), n)
+            f.write(y[:take])
+            n -= take
+    return out
+
+
+def _model_for_sample(tmp: Path) -> tuple[Path, str]:
+    """models/default if bundled, else a random default-preset model exported once."""
+    if BUNDLED_MODEL.is_dir():
+        return BUNDLED_MODEL, "models/default (bundled)"
+    path = tmp / "random-default"
+    if not path.exists():
+        import jax
+
+        from dancejax import checkpoint, skeleton, train_lib
+        from dancejax.config import get_config
+
+        skel, motion = _skeleton()
+        root, quats = skeleton.motion_to_pose(motion)
+        cfg = get_config("default", num_joints=skel.num_joints, num_genres=len(GENRES),
+                         audio_dim=AUDIO_DIM)
+        _, params = train_lib.init_model(cfg, jax.random.key(0))
+        stats = {"audio_mean": [0.5] * AUDIO_DIM, "audio_std": [1.5] * AUDIO_DIM,
+                 "root_mean": root.mean(axis=0), "root_std": [1.0, 1.0, 1.0],
+                 "seed_poses": [quats[1]] * len(GENRES)}
+        import numpy as np
+
+        stats = {k: np.asarray(v, np.float32) for k, v in stats.items()}
+        meta = checkpoint.make_meta(cfg, skel.to_dict(), stats, list(GENRES),
+                                    info={"note": "random parameters, for bench/run.py"})
+        checkpoint.export(path, params, meta)
+    return path, "random default-preset model (models/default is not there yet)"
+
+
+def _run_sample(model: Path, song: Path, out: Path, env: dict) -> tuple[float, float, str]:
+    """(wall seconds, peak RSS in MB, stderr tail) of one ``python sample.py``."""
+    cmd = [sys.executable, str(REPO / "sample.py"), "--checkpoint", str(model), "--audio",
+           str(song), "--out", str(out), "--overwrite"]
+    with tempfile.TemporaryFile("w+") as err, tempfile.TemporaryFile("w+") as so:
+        t0 = time.perf_counter()
+        proc = subprocess.Popen(cmd, stdout=so, stderr=err, env=env, cwd=str(REPO))
+        _, status, usage = os.wait4(proc.pid, 0)  # this child's own rusage
+        wall = time.perf_counter() - t0
+        proc.returncode = os.waitstatus_to_exitcode(status)
+        err.seek(0)
+        tail = err.read()[-500:]
+    if proc.returncode != 0:
+        raise RuntimeError(f"sample.py exited {proc.returncode}: {tail}")
+    return wall, usage.ru_maxrss / 1024.0, tail  # ru_maxrss is in KiB on Linux
+
+
+def job_cold_sample(opt: Options) -> Iterator[dict]:
+    model, which = _model_for_sample(opt.tmp)
+    song = _song(180.0, opt.tmp)
+    env = dict(os.environ, DANCEJAX_CACHE=str(opt.tmp / "sample-cache"))  # empty at first
+    env.pop("JAX_COMPILATION_CACHE_DIR", None)
+    first, _, _ = _run_sample(model, song, opt.tmp / "cold1.bvh", env)
+    second, peak, _ = _run_sample(model, song, opt.tmp / "cold2.bvh", env)
+    note = f"python sample.py on a 180 s song (wav), {which}"
+    yield figure("cold_sample_first_s", first, "s", note=note + "; empty compilation cache")
+    yield figure("cold_sample_s", second, "s", goal="<= 15", met=second <= 15,
+                 note=note + "; compilation cache filled by the first run", peak_mb=round(peak))
+
+
+def job_sample_peak(opt: Options) -> Iterator[dict]:
+    model, which = _model_for_sample(opt.tmp)
+    song = _song(600.0, opt.tmp)
+    env = dict(os.environ, DANCEJAX_CACHE=str(opt.tmp / "sample-cache"))
+    wall, peak, _ = _run_sample(model, song, opt.tmp / "peak.bvh", env)
+    yield figure("sample_peak_mb", peak, "MB", goal="<= 2048", met=peak <= 2048,
+                 note=f"peak RSS (ru_maxrss) of python sample.py on a 600 s song (wav, "
+                      f"the source's rate and channels), {which}", wall_s=round(wall, 2))
+
+
+def job_prep(opt: Options) -> Iterator[dict]:
+    cache = opt.tmp / "prep-cache"
+    cmd = [sys.executable, "-m", "dancejax.data", "--data", str(REPO / "data"), "--prepare",
+           "--cache", str(cache)]
+    times = []
+    for _ in range(2):
+        t0 = time.perf_counter()
+        r = subprocess.run(cmd, capture_output=True, text=True, cwd=str(REPO))
+        times.append(time.perf_counter() - t0)
+        if r.returncode != 0:
+            raise RuntimeError(f"dancejax.data --prepare exited {r.returncode}: "
+                               f"{r.stderr[-500:]}")
+    note = "python -m dancejax.data --data data --prepare --cache <empty folder>"
+    yield figure("prep_first_s", times[0], "s", goal="<= 60", met=times[0] <= 60, note=note)
+    yield figure("prep_cached_s", times[1], "s", goal="<= 5", met=times[1] <= 5,
+                 note=note + ", run again")
+
+
+# ----------------------------------------------------------------------------------------
+# The table of jobs
+
+
+@dataclasses.dataclass(frozen=True)
+class Job:
+    makes: tuple[str, ...]
+    run: Callable[[Options], Iterator[dict]]
+    needs: tuple[str, ...] = ()  # figures (of other jobs) it reads
+
+
+def _gen(preset: str, b: int) -> Job:
+    return Job((f"gen_fps_{preset}_b{b}", f"compile_gen_{preset}_b{b}_s"), job_gen(preset, b))
+
+
+def _profile(preset: str, b: int) -> Job:
+    tag = f"{preset}_b{b}"
+    return Job(tuple(f"profile_gen_{tag}_{x}"
+                     for x in ("encoder_share", "step_us", "weight_gbps", "gflops")),
+               job_profile(preset, b))
+
+
+# In this order, so that each ratio's two sides are measured one right after the other.
+JOBS: tuple[Job, ...] = (
+    _gen("thesis", 1),
+    Job(("peer_gen_fps_thesis_b1",), job_peer("peer_gen_fps_thesis_b1")),
+    Job(("ratio_gen_thesis_b1",), job_ratio("ratio_gen_thesis_b1", "gen_fps_thesis_b1",
+                                            "peer_gen_fps_thesis_b1", 3.0),
+        needs=("gen_fps_thesis_b1", "peer_gen_fps_thesis_b1")),
+    _gen("thesis", 16),
+    Job(("peer_gen_fps_thesis_b16",), job_peer("peer_gen_fps_thesis_b16")),
+    Job(("ratio_gen_thesis_b16",), job_ratio("ratio_gen_thesis_b16", "gen_fps_thesis_b16",
+                                             "peer_gen_fps_thesis_b16", 2.0),
+        needs=("gen_fps_thesis_b16", "peer_gen_fps_thesis_b16")),
+    Job(("train_fps_thesis_b32", "compile_train_thesis_b32_s"),
+        job_train("thesis", "train_fps_thesis_b32")),
+    Job(("peer_train_fps_thesis_b32",), job_peer("peer_train_fps_thesis_b32")),
+    Job(("ratio_train_thesis_b32",), job_ratio("ratio_train_thesis_b32", "train_fps_thesis_b32",
+                                               "peer_train_fps_thesis_b32", 2.0),
+        needs=("train_fps_thesis_b32", "peer_train_fps_thesis_b32")),
+    _gen("default", 1),
+    _gen("default", 16),
+    Job(("train_fps_default", "compile_train_default_s"),
+        job_train("default", "train_fps_default")),
+    Job(("train_fps_thesis_b32_batched",),
+        job_train("thesis", "train_fps_thesis_b32_batched", batched=True)),
+    _profile("thesis", 1),
+    _profile("thesis", 16),
+    Job(("roofline_matvec_31mb_gbps", "roofline_matvec_256mb_gbps", "roofline_gemm_f32_gflops",
+         "roofline_gemm_bf16_gflops"), job_roofline),
+    Job(("cold_sample_first_s", "cold_sample_s"), job_cold_sample),
+    Job(("sample_peak_mb",), job_sample_peak),
+    Job(("prep_first_s", "prep_cached_s"), job_prep),
+)
+NAMES = tuple(n for job in JOBS for n in job.makes)
+
+
+def select(only: str | None) -> list[Job]:
+    """The jobs that make the figures named in ``only`` (comma-separated), and the jobs
+    those read from; all jobs for None. ValueError names unknown names."""
+    if not only:
+        return list(JOBS)
+    wanted = {w.strip() for w in only.split(",") if w.strip()}
+    unknown = sorted(wanted - set(NAMES))
+    if unknown:
+        raise ValueError(f"unknown figure(s): {', '.join(unknown)}; see --list")
+    need = set(wanted)
+    for job in JOBS:
+        if need & set(job.makes):
+            need |= set(job.needs)
+    return [job for job in JOBS if need & set(job.makes)]
+
+
+def machine_line(opt: Options) -> dict:
+    cpu = platform.processor() or platform.machine()
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    cpu = line.split(":", 1)[1].strip()
+                    break
+    except OSError:  # pragma: no cover - not Linux
+        pass
+    import jax
+
+    try:
+        load = [round(x, 2) for x in os.getloadavg()]
+    except OSError:  # pragma: no cover
+        load = None
+    return figure("machine", opt.threads, "threads", cpu=cpu, cpu_count=os.cpu_count(),
+                  loadavg=load, python=platform.python_version(), jax=jax.__version__,
+                  frames=opt.frames, repeats=opt.repeats, train_steps=opt.train_steps)
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description="dancejax benchmarks: JSON lines on stdout.")
+    p.add_argument("--only", metavar="NAME[,NAME]", help="just these figures (see --list)")
+    p.add_argument("--list", action="store_true", help="print the figure names and exit")
+    p.add_argument("--frames", type=int, default=3000, help="frames per generation run")
+    p.add_argument("--repeats", type=int, default=5, help="timed generation runs (median)")
+    p.add_argument("--train-steps", type=int, default=5, help="timed training steps (median)")
+    args = p.parse_args(argv)
+    if args.list:
+        for name in NAMES:
+            print(name)
+        return 0
+    try:
+        jobs = select(args.only)
+    except ValueError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    import jax
+
+    # The figures are of compiling, not of loading from someone's persistent cache.
+    jax.config.update("jax_enable_compilation_cache", False)
+    with tempfile.TemporaryDirectory(prefix="dancejax-bench-") as tmp:
+        opt = Options(frames=args.frames, repeats=args.repeats, train_steps=args.train_steps,
+                      threads=cpu_threads(), tmp=Path(tmp))
+        print(json.dumps(machine_line(opt)), flush=True)
+        for job in jobs:
+            log(f"running {', '.join(job.makes)}")
+            try:
+                for line in job.run(opt):
+                    opt.results[line["name"]] = line["value"]
+                    print(json.dumps(line), flush=True)
+            except Exception as e:  # noqa: BLE001 - one failed job must not hide the rest
+                msg = " ".join(str(e).split())[:300]
+                for name in job.makes:
+                    print(json.dumps(figure(name, None, "", note=f"failed: {msg}")),
+                          flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
