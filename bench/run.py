@@ -459,21 +459,31 @@ def _model_for_sample(tmp: Path) -> tuple[Path, str]:
     return path, "random default-preset model (models/default is not there yet)"
 
 
-def _run_sample(model: Path, song: Path, out: Path, env: dict) -> tuple[float, float, str]:
-    """(wall seconds, peak RSS in MB, stderr tail) of one ``python sample.py``."""
+# A small Python between the benchmark and sample.py: a child's ru_maxrss counts the memory
+# of the process it was forked from until its exec, so sample.py must not be forked from
+# this process (gigabytes by the time the training figures are done).
+_MEASURE = r"""
+import json, resource, subprocess, sys, time
+t0 = time.perf_counter()
+code = subprocess.call(sys.argv[2:])
+wall = time.perf_counter() - t0
+peak = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024.0  # KiB on Linux
+with open(sys.argv[1], "w") as f:
+    json.dump({"code": code, "wall_s": wall, "peak_mb": peak}, f)
+"""
+
+
+def _run_sample(model: Path, song: Path, out: Path, env: dict) -> tuple[float, float]:
+    """(wall seconds, peak resident memory in MB) of one fresh ``python sample.py``."""
     cmd = [sys.executable, str(REPO / "sample.py"), "--checkpoint", str(model), "--audio",
            str(song), "--out", str(out), "--overwrite"]
-    with tempfile.TemporaryFile("w+") as err, tempfile.TemporaryFile("w+") as so:
-        t0 = time.perf_counter()
-        proc = subprocess.Popen(cmd, stdout=so, stderr=err, env=env, cwd=str(REPO))
-        _, status, usage = os.wait4(proc.pid, 0)  # this child's own rusage
-        wall = time.perf_counter() - t0
-        proc.returncode = os.waitstatus_to_exitcode(status)
-        err.seek(0)
-        tail = err.read()[-500:]
-    if proc.returncode != 0:
-        raise RuntimeError(f"sample.py exited {proc.returncode}: {tail}")
-    return wall, usage.ru_maxrss / 1024.0, tail  # ru_maxrss is in KiB on Linux
+    result = out.with_suffix(".measure.json")
+    r = subprocess.run([sys.executable, "-c", _MEASURE, str(result), *cmd], env=env,
+                       cwd=str(REPO), capture_output=True, text=True)
+    measured = json.loads(result.read_text()) if result.exists() else {"code": r.returncode}
+    if r.returncode != 0 or measured["code"] != 0:
+        raise RuntimeError(f"sample.py exited {measured['code']}: {r.stderr[-500:]}")
+    return measured["wall_s"], measured["peak_mb"]
 
 
 def job_cold_sample(opt: Options) -> Iterator[dict]:
@@ -481,8 +491,8 @@ def job_cold_sample(opt: Options) -> Iterator[dict]:
     song = _song(180.0, opt.tmp)
     env = dict(os.environ, DANCEJAX_CACHE=str(opt.tmp / "sample-cache"))  # empty at first
     env.pop("JAX_COMPILATION_CACHE_DIR", None)
-    first, _, _ = _run_sample(model, song, opt.tmp / "cold1.bvh", env)
-    second, peak, _ = _run_sample(model, song, opt.tmp / "cold2.bvh", env)
+    first, _ = _run_sample(model, song, opt.tmp / "cold1.bvh", env)
+    second, peak = _run_sample(model, song, opt.tmp / "cold2.bvh", env)
     note = f"python sample.py on a 180 s song (wav), {which}"
     yield figure("cold_sample_first_s", first, "s", note=note + "; empty compilation cache")
     yield figure("cold_sample_s", second, "s", goal="<= 15", met=second <= 15,
@@ -493,7 +503,7 @@ def job_sample_peak(opt: Options) -> Iterator[dict]:
     model, which = _model_for_sample(opt.tmp)
     song = _song(600.0, opt.tmp)
     env = dict(os.environ, DANCEJAX_CACHE=str(opt.tmp / "sample-cache"))
-    wall, peak, _ = _run_sample(model, song, opt.tmp / "peak.bvh", env)
+    wall, peak = _run_sample(model, song, opt.tmp / "peak.bvh", env)
     yield figure("sample_peak_mb", peak, "MB", goal="<= 2048", met=peak <= 2048,
                  note=f"peak RSS (ru_maxrss) of python sample.py on a 600 s song (wav, "
                       f"the source's rate and channels), {which}", wall_s=round(wall, 2))
