@@ -17,7 +17,7 @@ from dancejax import audio
 from dancejax.audio import AudioError
 
 SR = audio.SAMPLE_RATE
-DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
+DATA = Path(__file__).resolve().parents[1] / "data"  # the bundled corpus (copied from ../shared/data)
 FORMATS = {"wav": ("WAV", "PCM_16"), "flac": ("FLAC", "PCM_16"), "ogg": ("OGG", "VORBIS")}
 
 

@@ -17,13 +17,13 @@ from dancejax import bvh
 
 DATA = Path(__file__).resolve().parent / "data"
 FIXTURES = sorted(DATA.glob("*.bvh*"))
-SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "data"
+SHARED = Path(__file__).resolve().parents[1] / "data"  # the bundled corpus (copied from ../shared/data)
 
 
 def real_clip() -> Path:
     clips = sorted(SHARED.glob("*/motion/*.bvh.gz"))
     if not clips:
-        pytest.skip(f"no CMU clips under {SHARED} (shared data not mounted)")
+        pytest.skip(f"no CMU clips under {SHARED} (the bundled corpus is missing)")
     return clips[0]
 
 

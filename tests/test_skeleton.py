@@ -18,7 +18,7 @@ from dancejax import bvh, quat
 from dancejax import skeleton as sk
 
 DATA = Path(__file__).resolve().parent / "data"
-SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "data"
+SHARED = Path(__file__).resolve().parents[1] / "data"  # the bundled corpus (copied from ../shared/data)
 CMU_FRAME_TIME = 0.00833333  # as written in the CMU files: 120.0000048 fps
 
 
@@ -26,7 +26,7 @@ CMU_FRAME_TIME = 0.00833333  # as written in the CMU files: 120.0000048 fps
 def real_motion() -> bvh.Motion:
     clips = sorted(SHARED.glob("*/motion/*.bvh.gz"))
     if not clips:
-        pytest.skip(f"no CMU clips under {SHARED} (shared data not mounted)")
+        pytest.skip(f"no CMU clips under {SHARED} (the bundled corpus is missing)")
     return bvh.read(clips[0])
 
 
