@@ -2,7 +2,7 @@
 
     python bench/run.py                                  # every figure (about 10 minutes)
     python bench/run.py --only gen_fps_thesis_b1,ratio_gen_thesis_b1
-    python bench/run.py --list                           # the names, with their goals
+    python bench/run.py --list                           # the names
 
 Each line is ``{"name": ..., "value": ..., "unit": ...}`` plus, where it helps, ``goal``
 and ``met`` (the issue's targets), ``note`` (what exactly was run) and the raw times.
@@ -34,6 +34,9 @@ What is timed:
   the recurrence's time per step and the weight bandwidth and FLOP rate it reaches.
   ``roofline_*``: what the cores reach on a bare matrix-vector chain (bytes) and a large
   matrix product (FLOPs), to hold those against.
+* ``bf16_*``: a what-if, not dancejax's default: every matrix product fed bfloat16 inputs
+  with float32 accumulation (:func:`bf16_graphdef`), its speed, and how far it moves the
+  bundled model's dance (``bf16_angle_diff_deg``).
 """
 
 from __future__ import annotations
@@ -104,7 +107,35 @@ def _skeleton():
     return skeleton.Skeleton.from_motion(motion), motion
 
 
-def _random_model(preset: str):
+def _bf16_inputs(arrays, dtype=None):
+    """nnx.Linear ``promote_dtype`` for the bf16 what-if: inputs and kernel to bfloat16
+    (the products then accumulate in float32: ``preferred_element_type``), bias float32."""
+    import jax.numpy as jnp
+
+    inputs, kernel, bias = arrays
+    return inputs.astype(jnp.bfloat16), kernel.astype(jnp.bfloat16), bias
+
+
+def bf16_graphdef(graphdef, params):
+    """The same model with every Dense (audio MLP, both LSTM stacks' gates, head) fed
+    bfloat16 inputs and accumulating in float32. The parameters stay float32 (cast inside
+    the program; loop-invariant, so once per call). A what-if, not a dancejax option."""
+    import jax.numpy as jnp
+    from flax import nnx
+
+    from dancejax import train_lib
+
+    model = train_lib.merge(graphdef, params)
+    for _, node in nnx.iter_graph(model):
+        if isinstance(node, nnx.Linear):
+            node.dtype = jnp.bfloat16
+            node.preferred_element_type = jnp.float32
+            node.promote_dtype = _bf16_inputs
+    new, _ = nnx.split(model, nnx.Param)
+    return new
+
+
+def _random_model(preset: str, bf16: bool = False):
     """A sample_lib.Loaded of the preset with random parameters (speed does not depend on
     their values), the corpus skeleton and neutral statistics."""
     import jax
@@ -116,6 +147,8 @@ def _random_model(preset: str):
     cfg = get_config(preset, num_joints=NUM_JOINTS, num_genres=len(GENRES),
                      audio_dim=AUDIO_DIM)
     graphdef, params = train_lib.init_model(cfg, jax.random.key(0))
+    if bf16:
+        graphdef = bf16_graphdef(graphdef, params)
     skel, _ = _skeleton()
     seed = np.zeros((len(GENRES), NUM_JOINTS, 4), np.float32)
     seed[..., 0] = 1.0
@@ -149,11 +182,13 @@ def _time_runs(fn: Callable[[], object], repeats: int) -> tuple[float, list[floa
     return first, times
 
 
-def job_gen(preset: str, batch: int) -> Callable[[Options], Iterator[dict]]:
+def job_gen(preset: str, batch: int, bf16: bool = False) -> Callable[[Options], Iterator[dict]]:
+    prefix = "bf16_" if bf16 else ""
+
     def run(opt: Options) -> Iterator[dict]:
         from dancejax import sample_lib
 
-        loaded = _random_model(preset)
+        loaded = _random_model(preset, bf16)
         feats = _raw_features(opt.frames)
         songs = [feats] * batch  # the same song B times: the work does not depend on it
         first, times = _time_runs(
@@ -162,10 +197,13 @@ def job_gen(preset: str, batch: int) -> Callable[[Options], Iterator[dict]]:
         fps = batch * opt.frames / med
         note = (f"sample_lib.generate_poses, {batch} x {opt.frames} frames, chunks of "
                 f"{CHUNK}, random {preset} parameters, median of {opt.repeats}")
-        yield figure(f"gen_fps_{preset}_b{batch}", fps, "frames/s", note=note,
+        if bf16:
+            note = "WHAT-IF bf16 matmul inputs, f32 accumulation (not dancejax's default); " + note
+        yield figure(f"{prefix}gen_fps_{preset}_b{batch}", fps, "frames/s", note=note,
                      times_s=[round(t, 4) for t in times], threads=opt.threads)
-        yield figure(f"compile_gen_{preset}_b{batch}_s", max(first - med, 0.0), "s",
-                     note="first call less a steady one (trace, lower, XLA compile)")
+        if not bf16:
+            yield figure(f"compile_gen_{preset}_b{batch}_s", max(first - med, 0.0), "s",
+                         note="first call less a steady one (trace, lower, XLA compile)")
     return run
 
 
@@ -180,12 +218,12 @@ def _random_batch(cfg, batch: int, seq_len: int):
             "genre": np.zeros(batch, np.int32)}
 
 
-def job_train(preset: str, name: str, batched: bool = False
+def job_train(preset: str, name: str, batched: bool = False, bf16: bool = False
               ) -> Callable[[Options], Iterator[dict]]:
     """``batched``: a diagnostic; the same model and loss called once on the whole batch
     with one key, instead of make_steps's vmap over per-example losses (whose keys come
     from each example's index). It shows what that vmap costs; it is not how dancejax
-    trains."""
+    trains. ``bf16``: the what-if of :func:`bf16_graphdef`."""
     def run(opt: Options) -> Iterator[dict]:
         import jax
         import optax
@@ -201,6 +239,8 @@ def job_train(preset: str, name: str, batched: bool = False
         keys = train_lib.root_keys(cfg.seed)
         mesh = train_lib.make_mesh(1)
         graphdef, state = train_lib.create_state(cfg, keys["init"])
+        if bf16:
+            graphdef = bf16_graphdef(graphdef, state["params"])
         state = jax.device_put(state, NamedSharding(mesh, P()))
         weights = train_lib.weights_for(cfg, 4)  # every loss term on (arrays: same program)
         batch = train_lib.shard_batch(dict(_random_batch(cfg, cfg.batch_size, cfg.seq_len),
@@ -244,16 +284,46 @@ def job_train(preset: str, name: str, batched: bool = False
             times.append(time.perf_counter() - t0)
         med = statistics.median(times)
         frames = cfg.batch_size * cfg.seq_len
-        note = (f"{'ONE batched call, one key (diagnostic, not the training semantics)' if batched else 'train_lib.make_steps'}"  # noqa: E501
-                f", {preset} preset, batch {cfg.batch_size} x {cfg.seq_len} frames, loss "
-                f"{cfg.loss}, median of {opt.train_steps} steps")
+        what = ("ONE batched call, one key (diagnostic, not the training semantics)"
+                if batched else "train_lib.make_steps")
+        if bf16:
+            what = "WHAT-IF bf16 matmul inputs, f32 accumulation and parameters; " + what
+        note = (f"{what}, {preset} preset, batch {cfg.batch_size} x {cfg.seq_len} frames, "
+                f"loss {cfg.loss}, median of {opt.train_steps} steps")
         yield figure(name, frames / med, "frames/s", note=note,
                      step_s=[round(t, 4) for t in times], second_step_s=round(second, 4),
                      threads=opt.threads)
-        if not batched:
+        if not (batched or bf16):
             yield figure(f"compile_{name.replace('_fps', '')}_s", max(first - med, 0.0), "s",
                          note="first step less a steady one")
     return run
+
+
+def job_bf16_quality(opt: Options) -> Iterator[dict]:
+    """How far the bf16 what-if moves a trained model's dance: the bundled model on a
+    3-minute song, the angle between each joint's f32 and bf16 rotation, per frame."""
+    import numpy as np
+
+    from dancejax import data, sample_lib
+
+    if not BUNDLED_MODEL.is_dir():
+        yield figure("bf16_angle_diff_deg", None, "deg", note="needs models/default")
+        return
+    loaded = sample_lib.load_model(BUNDLED_MODEL)
+    feats = data.song_features(SONG, loaded.fps, None)
+    ref = sample_lib.generate_poses(loaded, [feats])[0]
+    low = dataclasses.replace(loaded, graphdef=bf16_graphdef(loaded.graphdef, loaded.params))
+    got = sample_lib.generate_poses(low, [feats])[0]
+    dot = np.abs(np.sum(ref.astype(np.float64) * got, axis=-1)).clip(0.0, 1.0)
+    angle = np.degrees(2.0 * np.arccos(dot))  # (T, J)
+    minute = int(60 * loaded.fps)
+    per_minute = [round(float(angle[i:i + minute].mean()), 4)
+                  for i in range(0, len(angle), minute)]
+    yield figure("bf16_angle_diff_deg", float(angle.mean()), "deg",
+                 note=f"models/default on {SONG.name} ({len(angle)} frames): mean over "
+                      f"frames and joints of the angle between the f32 and the bf16 "
+                      f"what-if's rotations", p99=round(float(np.percentile(angle, 99)), 4),
+                 max=round(float(angle.max()), 4), per_minute_mean=per_minute)
 
 
 # ----------------------------------------------------------------------------------------
@@ -413,7 +483,6 @@ def job_ratio(name: str, ours: str, peer: str, goal: float
 def _song(seconds: float, tmp: Path) -> Path:
     """``SONG`` cut or looped to exactly ``seconds`` as a wav at its own rate and channels
     (a 10-minute song is then as heavy to decode as a real one)."""
-    import numpy as np
     import soundfile as sf
 
     out = tmp / f"song_{int(seconds)}s.wav"
@@ -438,6 +507,7 @@ def _model_for_sample(tmp: Path) -> tuple[Path, str]:
     path = tmp / "random-default"
     if not path.exists():
         import jax
+        import numpy as np
 
         from dancejax import checkpoint, skeleton, train_lib
         from dancejax.config import get_config
@@ -450,8 +520,6 @@ def _model_for_sample(tmp: Path) -> tuple[Path, str]:
         stats = {"audio_mean": [0.5] * AUDIO_DIM, "audio_std": [1.5] * AUDIO_DIM,
                  "root_mean": root.mean(axis=0), "root_std": [1.0, 1.0, 1.0],
                  "seed_poses": [quats[1]] * len(GENRES)}
-        import numpy as np
-
         stats = {k: np.asarray(v, np.float32) for k, v in stats.items()}
         meta = checkpoint.make_meta(cfg, skel.to_dict(), stats, list(GENRES),
                                     info={"note": "random parameters, for bench/run.py"})
@@ -577,6 +645,21 @@ JOBS: tuple[Job, ...] = (
     _profile("thesis", 16),
     Job(("roofline_matvec_31mb_gbps", "roofline_matvec_256mb_gbps", "roofline_gemm_f32_gflops",
          "roofline_gemm_bf16_gflops"), job_roofline),
+    # What bf16 matmul inputs would give (BENCHMARKS.md: the lever left), and what they
+    # do to the bundled model's dance.
+    Job(("bf16_gen_fps_thesis_b1",), job_gen("thesis", 1, bf16=True)),
+    Job(("bf16_gen_fps_thesis_b16",), job_gen("thesis", 16, bf16=True)),
+    Job(("bf16_ratio_gen_thesis_b16",), job_ratio("bf16_ratio_gen_thesis_b16",
+                                                  "bf16_gen_fps_thesis_b16",
+                                                  "peer_gen_fps_thesis_b16", 2.0),
+        needs=("bf16_gen_fps_thesis_b16", "peer_gen_fps_thesis_b16")),
+    Job(("bf16_train_fps_thesis_b32",),
+        job_train("thesis", "bf16_train_fps_thesis_b32", bf16=True)),
+    Job(("bf16_ratio_train_thesis_b32",), job_ratio("bf16_ratio_train_thesis_b32",
+                                                    "bf16_train_fps_thesis_b32",
+                                                    "peer_train_fps_thesis_b32", 2.0),
+        needs=("bf16_train_fps_thesis_b32", "peer_train_fps_thesis_b32")),
+    Job(("bf16_angle_diff_deg",), job_bf16_quality),
     Job(("cold_sample_first_s", "cold_sample_s"), job_cold_sample),
     Job(("sample_peak_mb",), job_sample_peak),
     Job(("prep_first_s", "prep_cached_s"), job_prep),
@@ -645,7 +728,11 @@ def main(argv=None) -> int:
     with tempfile.TemporaryDirectory(prefix="dancejax-bench-") as tmp:
         opt = Options(frames=args.frames, repeats=args.repeats, train_steps=args.train_steps,
                       threads=cpu_threads(), tmp=Path(tmp))
-        print(json.dumps(machine_line(opt)), flush=True)
+        machine = machine_line(opt)
+        print(json.dumps(machine), flush=True)
+        if machine["loadavg"] and machine["loadavg"][0] > 0.5 * opt.threads:
+            log(f"warning: the machine is busy (load {machine['loadavg'][0]}); every figure "
+                f"will be off, the peer's most (its OpenMP threads spin on shared cores)")
         for job in jobs:
             log(f"running {', '.join(job.makes)}")
             try:

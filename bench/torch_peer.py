@@ -130,7 +130,7 @@ def make_train_step(model: ThesisNet, lr: float = 1e-3, teacher_forcing: float =
         loss.backward()
         nn.utils.clip_grad_norm_(model.parameters(), grad_clip)
         opt.step()
-        return float(loss)
+        return float(loss.detach())
 
     return step
 
