@@ -90,6 +90,21 @@ def build_corpus(root: Path, *, clips_per_genre: int = 2, frames: int = 400,
     return root
 
 
+def use_two_joint_skeleton(root: Path) -> Path:
+    """Replace every clip of a corpus made by :func:`build_corpus` with one of the 2-joint
+    skeleton in ``tests/data/bad/other_skeleton.bvh`` (a corpus whose skeleton differs)."""
+    bad = Path(__file__).resolve().parent / "data" / "bad" / "other_skeleton.bvh"
+    hierarchy = bad.read_text().split("MOTION")[0]
+    t = np.arange(240) / 120
+    rows = np.stack([np.sin(t), 90 + 0 * t, 0 * t, 10 * np.sin(3 * t), 0 * t, 0 * t,
+                     5 * np.cos(2 * t), 0 * t, 0 * t], axis=1)
+    text = hierarchy + f"MOTION\nFrames: {len(t)}\nFrame Time: {1 / 120:.8f}\n" + "".join(
+        " ".join(f"{v:.4f}" for v in row) + "\n" for row in rows)
+    for clip in root.glob("*/motion/*.bvh"):
+        clip.write_text(text)
+    return root
+
+
 @pytest.fixture
 def tiny_corpus(tmp_path) -> Path:
     return build_corpus(tmp_path / "corpus")

@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from conftest import build_corpus
+from conftest import build_corpus, use_two_joint_skeleton
 from dancejax import audio, bvh, data
 from dancejax.config import get_config
 
@@ -341,15 +341,7 @@ def test_sample_silent_song_gives_a_still_dance_and_a_warning(model, tmp_path, c
 
 def _two_joint_corpus(root: Path) -> Path:
     """conftest's corpus, every clip replaced by one of a 2-joint skeleton."""
-    hierarchy = (BAD / "other_skeleton.bvh").read_text().split("MOTION")[0]
-    t = np.arange(240) / 120
-    rows = np.stack([np.sin(t), 90 + 0 * t, 0 * t, 10 * np.sin(3 * t), 0 * t, 0 * t,
-                     5 * np.cos(2 * t), 0 * t, 0 * t], axis=1)
-    text = hierarchy + f"MOTION\nFrames: {len(t)}\nFrame Time: {1 / 120:.8f}\n" + "".join(
-        " ".join(f"{v:.4f}" for v in row) + "\n" for row in rows)
-    for clip in root.glob("*/motion/*.bvh"):
-        clip.write_text(text)
-    return root
+    return use_two_joint_skeleton(root)
 
 
 @needs_evaluate

@@ -32,7 +32,7 @@ import numpy as np
 import orbax.checkpoint as ocp
 import pytest
 
-from conftest import build_corpus
+from conftest import build_corpus, use_two_joint_skeleton
 from dancejax import checkpoint, data, train_lib
 from dancejax.config import get_config
 
@@ -279,14 +279,7 @@ def _renamed_joint(root: Path) -> None:
 
 
 def _other_skeleton(root: Path) -> None:
-    hierarchy = (BAD / "other_skeleton.bvh").read_text().split("MOTION")[0]  # 2 joints
-    t = np.arange(240) / 120
-    rows = np.stack([np.sin(t), 90 + 0 * t, 0 * t, 10 * np.sin(3 * t), 0 * t, 0 * t,
-                     5 * np.cos(2 * t), 0 * t, 0 * t], axis=1)
-    text = hierarchy + f"MOTION\nFrames: {len(t)}\nFrame Time: {1 / 120:.8f}\n" + "".join(
-        " ".join(f"{v:.4f}" for v in row) + "\n" for row in rows)
-    for clip in root.glob("*/motion/*.bvh"):
-        clip.write_text(text)
+    use_two_joint_skeleton(root)  # 2 joints
 
 
 def _other_genre(root: Path) -> None:
