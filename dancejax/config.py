@@ -59,6 +59,10 @@ class Config:
     laban_weight: float = 1.0
     fk_weight: float = 0.0  # weight of the optional forward-kinematics position loss
 
+    # --- sampling of training windows ------------------------------------------------
+    genre_balance: bool = False  # draw each genre equally often (else clips by length)
+    augment_turn: bool = False  # turn each window about the vertical axis by a random angle
+
     # --- optimisation -----------------------------------------------------------------
     lr: float = 1e-3
     lr_schedule: str = "cosine"  # one of LR_SCHEDULES
@@ -145,10 +149,17 @@ def _check_type(name: str, value: Any, hint: Any) -> Any:
     raise ConfigError(f"config key {name!r}: unsupported type {hint}")  # pragma: no cover
 
 
+# Keys added after the first release, with the value that reproduces how a run saved
+# before them was trained; a saved config without them gets these values.
+ADDED_KEYS: dict[str, Any] = {"genre_balance": False, "augment_turn": False}
+
+
 def from_dict(data: dict[str, Any]) -> Config:
-    """Validate ``data`` and build a Config. Every field must be present."""
+    """Validate ``data`` and build a Config. Every field must be present, except those of
+    :data:`ADDED_KEYS`, which take the value that older runs were trained with."""
     if not isinstance(data, dict):
         raise ConfigError(f"config must be a JSON object, got {type(data).__name__}")
+    data = {**ADDED_KEYS, **data}
     hints = typing.get_type_hints(Config)
     names = [f.name for f in dataclasses.fields(Config)]
     unknown = sorted(set(data) - set(names))

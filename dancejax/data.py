@@ -31,6 +31,7 @@ import argparse
 import dataclasses
 import hashlib
 import json
+import math
 import os
 import re
 import sys
@@ -425,21 +426,50 @@ def pairing_table(dataset: Dataset) -> list[dict]:
 # Batches
 
 
+def turn_about_vertical(quats: np.ndarray, root: np.ndarray,
+                        angle: float) -> tuple[np.ndarray, np.ndarray]:
+    """Turn a window of motion about the vertical (Y) axis through the origin.
+
+    quats ``(T, J, 4)`` wxyz: only the root (joint 0) changes, ``q0 <- q_turn * q0`` with
+    ``q_turn = (cos a/2, 0, sin a/2, 0)``; root ``(T, 3)`` positions are rotated by the same
+    turn. Returns new arrays of the same shapes and dtypes.
+    """
+    c, s = math.cos(angle / 2.0), math.sin(angle / 2.0)
+    w, x, y, z = np.moveaxis(quats[:, 0], -1, 0)
+    q0 = np.stack([c * w - s * y, c * x + s * z, c * y + s * w, c * z - s * x], axis=-1)
+    quats = quats.copy()
+    quats[:, 0] = q0
+    ca, sa = math.cos(angle), math.sin(angle)
+    px, py, pz = np.moveaxis(root, -1, 0)
+    root = np.stack([ca * px + sa * pz, py, -sa * px + ca * pz], axis=-1).astype(root.dtype)
+    return quats, root
+
+
 def batches(examples: Sequence[Example], stats: Stats, *, batch_size: int, seq_len: int,
-            seed: int, epoch: int, steps: int) -> Iterator[dict[str, np.ndarray]]:
+            seed: int, epoch: int, steps: int, genre_balance: bool = False,
+            augment_turn: bool = False) -> Iterator[dict[str, np.ndarray]]:
     """A seeded iterator of ``steps`` batches of random windows.
 
-    Windows are drawn with clips weighted by length, uniformly in start time; the same
-    (seed, epoch) gives the same batches, so a resumed run sees exactly the batches an
-    uninterrupted one would. Clips shorter than ``seq_len`` are padded by repeating their
+    Windows are drawn with clips weighted by length (``genre_balance``: by length within
+    their genre, each genre equally often), uniformly in start time; the same (seed, epoch)
+    gives the same batches, so a resumed run sees exactly the batches an uninterrupted one
+    would. ``augment_turn`` turns each window about the vertical axis by a uniform random
+    angle (:func:`turn_about_vertical`, its own seeded stream, so the windows drawn are the
+    same with and without it). Clips shorter than ``seq_len`` are padded by repeating their
     last frame. Yields dicts of NumPy arrays:
     audio (B, T, A) float32 normalised, poses (B, T, J, 4), root (B, T, 3), genre (B,) int32.
     """
     if not examples:
         raise DataError("no examples to draw batches from")
     rng = np.random.default_rng([seed, epoch, 31337])
+    turn_rng = np.random.default_rng([seed, epoch, 4242])
     lengths = np.array([ex.num_frames for ex in examples], np.float64)
-    weights = lengths / lengths.sum()
+    if genre_balance:
+        gids = np.array([ex.genre_id for ex in examples])
+        per_genre = {g: lengths[gids == g].sum() for g in np.unique(gids)}
+        weights = np.array([n / per_genre[g] for n, g in zip(lengths, gids)]) / len(per_genre)
+    else:
+        weights = lengths / lengths.sum()
     for _ in range(steps):
         which = rng.choice(len(examples), size=batch_size, p=weights)
         audio_b, poses_b, root_b, genre_b = [], [], [], []
@@ -447,9 +477,13 @@ def batches(examples: Sequence[Example], stats: Stats, *, batch_size: int, seq_l
             ex = examples[int(i)]
             start = int(rng.integers(max(ex.num_frames - seq_len, 0) + 1))
             idx = np.minimum(start + np.arange(seq_len), ex.num_frames - 1)
+            quats, root = ex.quats[idx], ex.root[idx]
+            if augment_turn:
+                quats, root = turn_about_vertical(quats, root,
+                                                  float(turn_rng.uniform(0.0, 2.0 * math.pi)))
             audio_b.append(ex.audio[idx])
-            poses_b.append(ex.quats[idx])
-            root_b.append(ex.root[idx])
+            poses_b.append(quats)
+            root_b.append(root)
             genre_b.append(ex.genre_id)
         yield {
             "audio": normalize_audio(np.stack(audio_b), stats),

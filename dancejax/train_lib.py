@@ -468,7 +468,9 @@ def train(config: Config | None, workdir: str | os.PathLike, data_root: str | os
             sums: dict[str, float] = {}
             bar = tqdm(data.batches(dataset.train, dataset.stats, batch_size=config.batch_size,
                                     seq_len=config.seq_len + 1, seed=config.seed, epoch=epoch,
-                                    steps=config.steps_per_epoch),
+                                    steps=config.steps_per_epoch,
+                                    genre_balance=config.genre_balance,
+                                    augment_turn=config.augment_turn),
                        total=config.steps_per_epoch, desc=f"epoch {epoch}/{config.epochs}",
                        disable=not (progress and lead), leave=False)
             for batch in bar:

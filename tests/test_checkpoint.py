@@ -211,6 +211,21 @@ def test_meta_round_trip_through_json():
         assert stats2[name].tobytes() == want.tobytes()
 
 
+def test_meta_saved_before_added_keys_loads_with_their_old_values():
+    """A checkpoint written before a config key existed (the bundled model of the first
+    release) loads, with the value that reproduces how it was trained."""
+    from dancejax.config import ADDED_KEYS
+
+    meta = json.loads(json.dumps(ck.make_meta(CONFIG.replace(genre_balance=True,
+                                                             augment_turn=True),
+                                              SKELETON, make_stats(), GENRES, info={})))
+    for key in ADDED_KEYS:
+        meta["config"].pop(key)
+    config, *_ = ck.parse_meta(meta)
+    assert config.genre_balance is False and config.augment_turn is False
+    assert config == CONFIG
+
+
 def test_meta_restored_from_checkpoint_equals_saved(run):
     _, meta = ck.load(run / "checkpoints" / "2")
     config, _, stats, genres, _ = ck.parse_meta(meta)

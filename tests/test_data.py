@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -135,6 +136,67 @@ def test_batches_seeded_and_shaped(tiny_corpus, cfg, cache_dir):
         for k in x:
             np.testing.assert_array_equal(x[k], y[k])
     assert not np.array_equal(a[0]["poses"], c[0]["poses"])
+
+
+def test_turn_about_vertical_is_a_world_yaw(tiny_corpus, cfg, cache_dir):
+    """Turning the window = turning the whole posed body: FK of the turned motion equals the
+    original FK positions rotated by the same yaw, and only the root joint's rotation moves."""
+    import jax.numpy as jnp
+
+    from dancejax import quat, skeleton
+
+    ds = data.load_dataset(tiny_corpus, cfg, cache_dir=cache_dir, progress=False)
+    ex = ds.train[0]
+    angle = 2.1
+    q2, r2 = data.turn_about_vertical(ex.quats, ex.root, angle)
+    assert q2.shape == ex.quats.shape and r2.shape == ex.root.shape and r2.dtype == ex.root.dtype
+    np.testing.assert_array_equal(q2[:, 1:], ex.quats[:, 1:])
+    yaw = np.array([np.cos(angle / 2), 0.0, np.sin(angle / 2), 0.0], np.float32)
+    np.testing.assert_allclose(q2[:, 0], np.asarray(quat.mul(yaw, ex.quats[:, 0])), atol=1e-6)
+    np.testing.assert_allclose(r2, np.asarray(quat.rotate(yaw, ex.root)), atol=1e-4)
+    before = np.asarray(skeleton.forward_kinematics(ds.skeleton, jnp.asarray(ex.root),
+                                                    jnp.asarray(ex.quats)))
+    after = np.asarray(skeleton.forward_kinematics(ds.skeleton, jnp.asarray(r2), jnp.asarray(q2)))
+    np.testing.assert_allclose(after, np.asarray(quat.rotate(yaw, before)), atol=1e-3)
+    assert not np.allclose(after, before, atol=1e-2)
+
+
+def test_batches_augment_turn_keeps_the_windows(tiny_corpus, cfg, cache_dir):
+    ds = data.load_dataset(tiny_corpus, cfg, cache_dir=cache_dir, progress=False)
+    kw = dict(batch_size=4, seq_len=10, seed=3, epoch=1, steps=2)
+    plain = list(data.batches(ds.train, ds.stats, **kw))
+    turned = list(data.batches(ds.train, ds.stats, augment_turn=True, **kw))
+    again = list(data.batches(ds.train, ds.stats, augment_turn=True, **kw))
+    for p, t, a in zip(plain, turned, again):
+        np.testing.assert_array_equal(p["audio"], t["audio"])  # same windows drawn
+        np.testing.assert_array_equal(p["poses"][:, :, 1:], t["poses"][:, :, 1:])
+        np.testing.assert_array_equal(t["poses"], a["poses"])  # seeded
+        assert not np.allclose(p["poses"][:, :, 0], t["poses"][:, :, 0], atol=1e-3)
+        # a turn keeps each root quaternion unit and each root height
+        np.testing.assert_allclose(np.linalg.norm(t["poses"][:, :, 0], axis=-1),
+                                   np.linalg.norm(p["poses"][:, :, 0], axis=-1), atol=1e-5)
+        np.testing.assert_allclose(t["root"][..., 1], p["root"][..., 1], atol=1e-5)
+
+
+def test_batches_genre_balance(tiny_corpus, cfg, cache_dir):
+    """Three quarters of the frames are one genre's: plain draws follow that, balanced draws
+    give each genre about half of the windows."""
+    ds = data.load_dataset(tiny_corpus, cfg, cache_dir=cache_dir, progress=False)
+    big = ds.train[0]
+    small = next(ex for ex in ds.train if ex.genre_id != big.genre_id)
+    n = small.num_frames
+    examples = [dataclasses.replace(small, quats=small.quats[:n], root=small.root[:n],
+                                    audio=small.audio[:n])]
+    examples += [dataclasses.replace(big, quats=np.resize(big.quats, (n,) + big.quats.shape[1:]),
+                                     root=np.resize(big.root, (n, 3)),
+                                     audio=np.resize(big.audio, (n,) + big.audio.shape[1:]))
+                 for _ in range(3)]
+    kw = dict(batch_size=50, seq_len=4, seed=0, epoch=1, steps=8)
+    share = lambda bs: np.mean([np.mean(b["genre"] == big.genre_id) for b in bs])
+    plain = share(data.batches(examples, ds.stats, **kw))
+    balanced = share(data.batches(examples, ds.stats, genre_balance=True, **kw))
+    assert 0.65 < plain < 0.85
+    assert 0.4 < balanced < 0.6
 
 
 def test_windows_cover_a_clip(tiny_corpus, cfg, cache_dir):
