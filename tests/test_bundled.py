@@ -1,0 +1,70 @@
+"""The bundled model (`models/default`) and the example songs that the README's first
+command uses: they load, agree with the `default` preset they are documented as, and dance.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from dancejax import audio, bvh, config as config_lib, quat, sample_lib
+
+REPO = Path(__file__).resolve().parents[1]
+MODEL = REPO / "models" / "default"
+SONG = REPO / "examples" / "samba_isobel_30s.ogg"
+FRAMES = 90  # 3 s: enough to see the genre input act, quick on a CPU
+
+
+@pytest.fixture(scope="module")
+def loaded():
+    if not MODEL.is_dir():
+        pytest.fail(f"{MODEL}: the bundled model is missing")
+    return sample_lib.load_model(MODEL)
+
+
+@pytest.fixture(scope="module")
+def feats():
+    return audio.features(SONG, fps=30.0)[:FRAMES]
+
+
+def test_bundled_model_is_the_default_preset(loaded):
+    """MODEL.md says the bundled model is the `default` preset trained on `data/`: every
+    config key but the corpus-derived and bookkeeping ones must agree, or the preset changed
+    without retraining (or the other way round)."""
+    want = config_lib.to_dict(config_lib.get_config("default"))
+    got = config_lib.to_dict(loaded.config)
+    derived = {"num_joints", "num_genres", "audio_dim", "save_every", "export_every"}
+    diff = {k: (got[k], want[k]) for k in want if k not in derived and got[k] != want[k]}
+    assert diff == {}
+    assert loaded.genres == ("indian", "salsa")
+    assert loaded.skeleton.num_joints == 43
+
+
+def test_bundled_model_dances_to_the_example_song(loaded, feats, tmp_path):
+    salsa = sample_lib.genre_id(loaded, "salsa")
+    (poses,) = sample_lib.generate_poses(loaded, [feats], genre_ids=[salsa])
+    assert poses.shape == (FRAMES, 43, 4)
+    assert np.all(np.isfinite(poses))
+    np.testing.assert_allclose(np.linalg.norm(poses, axis=-1), 1.0, atol=1e-3)
+    # it moves: the mean joint turn per frame is well above float noise
+    step = np.asarray(quat.geodesic_angle(poses[1:], poses[:-1]))
+    assert float(step.mean()) > 1e-3
+    motion = sample_lib.to_motion(loaded, poses)
+    out = tmp_path / "dance.bvh"
+    bvh.write(motion, out)
+    again = bvh.read(out)
+    assert again.num_frames == FRAMES and again.num_joints == 43
+
+
+def test_bundled_model_genre_input_changes_the_dance(loaded, feats):
+    """Where the bundled model has a genre embedding, `--genre` must change the dance (not
+    only its first pose): the two genres' dances differ beyond their seed poses."""
+    if not loaded.has_genre_embedding:
+        pytest.skip("the bundled model has no genre input")
+    ids = [sample_lib.genre_id(loaded, g) for g in ("indian", "salsa")]
+    a, b = sample_lib.generate_poses(loaded, [feats, feats], genre_ids=ids)
+    late = slice(FRAMES // 2, None)
+    angle = np.asarray(quat.geodesic_angle(a[late], b[late]))
+    assert float(np.degrees(angle).mean()) > 2.0
