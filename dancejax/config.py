@@ -62,6 +62,7 @@ class Config:
     # --- sampling of training windows ------------------------------------------------
     genre_balance: bool = False  # draw each genre equally often (else clips by length)
     augment_turn: bool = False  # turn each window about the vertical axis by a random angle
+    audio_dropout: float = 0.0  # probability per training window of hiding its music (zeros)
 
     # --- optimisation -----------------------------------------------------------------
     lr: float = 1e-3
@@ -151,7 +152,8 @@ def _check_type(name: str, value: Any, hint: Any) -> Any:
 
 # Keys added after the first release, with the value that reproduces how a run saved
 # before them was trained; a saved config without them gets these values.
-ADDED_KEYS: dict[str, Any] = {"genre_balance": False, "augment_turn": False}
+ADDED_KEYS: dict[str, Any] = {"genre_balance": False, "augment_turn": False,
+                              "audio_dropout": 0.0}
 
 
 def from_dict(data: dict[str, Any]) -> Config:
@@ -184,6 +186,8 @@ def _check_values(c: Config) -> None:
         raise ConfigError(f"config key 'teacher_forcing': {c.teacher_forcing} is not in [0, 1]")
     if not 0.0 <= c.dropout < 1.0:
         raise ConfigError(f"config key 'dropout': {c.dropout} is not in [0, 1)")
+    if not 0.0 <= c.audio_dropout <= 1.0:
+        raise ConfigError(f"config key 'audio_dropout': {c.audio_dropout} is not in [0, 1]")
     for name in ("audio_dim", "num_joints", "num_genres", "lstm_a_size", "lstm_a_layers",
                  "lstm_b_size", "lstm_b_layers", "batch_size", "seq_len", "steps_per_epoch",
                  "epochs", "save_every", "export_every"):

@@ -163,6 +163,12 @@ def make_steps(config: Config, graphdef: nnx.GraphDef, skel: skeleton.Skeleton |
         """Loss of one window (no batch axis); batched with vmap."""
         window = jax.tree.map(lambda x: x[None], window)
         audio, seed, target, root, genre = _split_window(window)
+        if config.audio_dropout > 0.0 and not deterministic:
+            # Hide the whole window's music (zeros: the training mean after normalising),
+            # so that the pose and the genre input must carry the dance there.
+            key, audio_key = jax.random.split(key)
+            hide = jax.random.bernoulli(audio_key, config.audio_dropout)
+            audio = jnp.where(hide, jnp.zeros_like(audio), audio)
         model = merge(graphdef, params)
         pred, _ = model(audio, seed, None if deterministic else target, key=key, genre=genre,
                         deterministic=deterministic)

@@ -163,3 +163,40 @@ def test_train_cli_bad_preset_is_one_line(tmp_path, corpus):
                        capture_output=True, text=True, timeout=120)
     assert r.returncode == 2 and "unknown preset 'huge'" in r.stderr
     assert not (tmp_path / "w").exists()
+
+
+def _one_step(config):
+    """Params before and after one train step on a fixed random batch."""
+    rng = np.random.default_rng(0)
+    b, t, j = config.batch_size, config.seq_len + 1, config.num_joints
+    q = rng.normal(size=(b, t, j, 4)).astype(np.float32)
+    q /= np.linalg.norm(q, axis=-1, keepdims=True)
+    batch = {"audio": rng.normal(size=(b, t, config.audio_dim)).astype(np.float32),
+             "poses": q, "root": rng.normal(size=(b, t, 3)).astype(np.float32),
+             "genre": np.arange(b, dtype=np.int32) % 2,
+             "loss_weights": train_lib.weights_for(config, 1)}
+    keys = train_lib.root_keys(0)
+    graphdef, state = train_lib.create_state(config, keys["init"])
+    train_step, _ = train_lib.make_steps(config, graphdef)
+    after, metrics = train_step(state, batch, train_lib.step_key(keys["train"], 0))
+    return state["params"], after["params"], metrics
+
+
+@pytest.mark.parametrize("rate", [0.0, 0.5, 1.0])
+def test_audio_dropout_hides_the_music_of_whole_windows(rate):
+    """audio_dropout=1 hides every window's music: the first encoder layer gets no
+    gradient (plain Adam leaves it exactly as it was) while the rest still learns; 0 and
+    0.5 train it."""
+    config = get_config("tiny", num_joints=3, audio_dim=8, batch_size=4, seq_len=6,
+                        audio_dropout=rate, genre_embedding=2, warmup_steps=0)
+    before, after, metrics = _one_step(config)
+    first = lambda p: np.asarray(p["encoder"][0]["kernel"])
+    moved = np.abs(first(after) - first(before)).max()
+    assert np.isfinite(float(metrics["loss"]))
+    if rate == 1.0:
+        assert moved == 0.0
+    else:
+        assert moved > 0.0
+    assert np.abs(np.asarray(after["genre_embed"]["embedding"])
+                  - np.asarray(before["genre_embed"]["embedding"])).max() > 0.0
+
