@@ -1,0 +1,58 @@
+"""Does the genre input choose the dance? Prints, for each song and each genre asked for,
+the share of the dance's 4-s windows that the evaluation's motion classifier assigns to
+each genre, per 20 s of dance, and the mean joint speed.
+
+    python bench/genre_probe.py --checkpoint models/default --data data [--seconds 60]
+
+Songs: each genre's validation song (never trained on) and one training song per genre.
+A model whose genre input is ignored prints the same shares for both genres asked for.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import numpy as np
+
+from dancejax import audio, data, evaluate, metrics, sample_lib
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--checkpoint", default="models/default")
+    p.add_argument("--data", default="data")
+    p.add_argument("--seconds", type=float, default=60.0)
+    args = p.parse_args()
+
+    loaded = sample_lib.load_model(args.checkpoint)
+    fps = loaded.config.fps
+    dataset = data.load_dataset(args.data, loaded.config, progress=False)
+    refs = evaluate.build_references(dataset, fps)
+    songs = {}
+    for genre in dataset.genres:
+        songs[f"{genre} val"] = dataset.val_songs[genre][0]
+        train_song = next(ex.song for ex in dataset.train if ex.genre == genre)
+        songs[f"{genre} train"] = Path(args.data) / genre / "music" / train_song
+    frames = int(args.seconds * fps)
+    per = int(round(20.0 * fps / (evaluate.WINDOW_STRIDE_S * fps)))  # windows per 20 s
+    print(f"{args.checkpoint}: genre input {'yes' if loaded.has_genre_embedding else 'no'}; "
+          f"share of windows classified as the asked genre, per 20 s")
+    for label, path in songs.items():
+        feats = audio.features(path, fps=fps)[:frames]
+        asked = list(dataset.genres)
+        ids = [sample_lib.genre_id(loaded, g) for g in asked]
+        dances = sample_lib.generate_poses(loaded, [feats] * len(ids), genre_ids=ids)
+        for genre, gid, quats in zip(asked, ids, dances):
+            pos = evaluate.pinned_positions(dataset.skeleton,
+                                            evaluate._dance(loaded, quats, raw=False))
+            pred = metrics.predict(refs.classifier, evaluate._clf_windows(pos, fps))
+            shares = " ".join(f"{np.mean(pred[i:i + per] == gid):.2f}"
+                              for i in range(0, len(pred), per))
+            speed = float(metrics.joint_speed(pos, fps).mean())
+            print(f"  {label:14s} ({path.name[:32]:32s}) asked {genre:8s} {shares}   "
+                  f"speed {speed:.1f}")
+
+
+if __name__ == "__main__":
+    main()
