@@ -93,9 +93,11 @@ _PRESETS: dict[str, dict[str, Any]] = {
         seq_len=120,
         epochs=100,
     ),
-    # Smaller, so that it trains on 2 CPU cores in about an hour; Laban on every epoch
-    # (EXPERIMENTS.md: it moved more than the thesis's every-4th-epoch schedule).
-    "default": dict(loss="mse+laban", epochs=40),
+    # Smaller, so that it trains on 2 CPU cores in about 25 minutes; Laban on every epoch,
+    # a genre input, genres drawn equally and half the windows' music hidden
+    # (EXPERIMENTS.md: the best figures on the held-out songs).
+    "default": dict(loss="mse+laban", epochs=40, genre_embedding=8, genre_balance=True,
+                    audio_dropout=0.5),
     # For tests: seconds on a CPU.
     "tiny": dict(
         encoder_sizes=(32, 16),
