@@ -49,6 +49,7 @@ WINDOW_STRIDE_S = 2.0
 SHORT_S = 1.0  # freezing and novelty windows
 NOVELTY_FRAC = 0.3
 FROZEN_FRAC = 0.1
+SILENCE_FRAC = 0.1  # a 1-s window under this times the song's loud (90th pct) level is silent
 FLIP_DEG = 90.0
 TRAIN_NOVELTY_STRIDE = 1  # every training window, so that a replay lands on one exactly
 
@@ -66,12 +67,19 @@ class Segment:
     """One stretch of dance with its music.
 
     quats (T, J, 4): the dance as measured; raw_root (T, 4): the root rotation before any
-    filtering (for hip flips); music_beats: (K,) seconds from the segment's first frame.
+    filtering (for hip flips); music_beats: (K,) seconds from the segment's first frame;
+    loudness: (T,) of its music per frame (:func:`loudness`), or None when not known.
     """
 
     quats: np.ndarray
     raw_root: np.ndarray
     music_beats: np.ndarray
+    loudness: np.ndarray | None = None
+
+
+def loudness(features: np.ndarray) -> np.ndarray:
+    """``(T, A)`` raw audio features -> ``(T,)`` mean log1p magnitude per frame."""
+    return np.log1p(np.asarray(features, np.float32)).mean(axis=1)
 
 
 @dataclasses.dataclass
@@ -265,10 +273,18 @@ def figures(segments: Sequence[Segment], genre: GenreReference, refs: References
     out["hip_flips"] = int(flips)
     out["hip_flips_raw"] = int(flips_raw)
 
+    frozen_segs = [long] if long is not None else list(segments)
     frozen_pos = [pinned_positions(skel, long.quats)] if long is not None else pos
     size = _frames(SHORT_S, fps)
-    out["frozen"] = int(sum(metrics.frozen_windows(p, fps, ref_speed, FROZEN_FRAC, SHORT_S)
-                            for p in frozen_pos))
+    masks = [metrics.frozen_mask(p, fps, ref_speed, FROZEN_FRAC, SHORT_S) for p in frozen_pos]
+    out["frozen"] = int(sum(m.sum() for m in masks))
+    # Of those, the ones while the music plays (a dancer may rest in a silent intro).
+    if all(s.loudness is not None for s in frozen_segs):
+        out["frozen_in_music"] = int(sum(
+            np.sum(m & ~metrics.silent_windows(s.loudness, fps, SHORT_S, SILENCE_FRAC))
+            for m, s in zip(masks, frozen_segs)))
+    else:
+        out["frozen_in_music"] = None
     out["frozen_windows"] = int(sum((len(p) - 1) // size for p in frozen_pos))
     out["frozen_frames"] = int(sum(len(p) for p in frozen_pos))
 
@@ -416,12 +432,14 @@ def _generate(loaded, songs: dict[str, list[Path]], genres: Sequence[str], long_
             ids.append(genres.index(g))
             keys.append((g, paths[0], True))
     out = sample_lib.generate_poses(loaded, feats, genre_ids=ids)
-    del feats
     segs: dict[str, list[Segment]] = {g: [] for g in songs}
     longs: dict[str, Segment | None] = {g: None for g in songs}
-    for (g, p, is_long), q in zip(keys, out):
+    louds = [loudness(f) for f in feats]
+    del feats
+    for (g, p, is_long), q, loud in zip(keys, out, louds):
         seg = Segment(quats=_dance(loaded, q, raw), raw_root=q[:, 0],
-                      music_beats=np.zeros(0) if is_long else songs_info.beats(p)[0])
+                      music_beats=np.zeros(0) if is_long else songs_info.beats(p)[0],
+                      loudness=loud)
         if is_long:
             longs[g] = seg
         else:
@@ -537,11 +555,12 @@ def evaluate(checkpoint_path: str | os.PathLike, data_root: str | os.PathLike = 
         mean = _mean_pose(ref.quats)
         const = [Segment(quats=np.repeat(mean[None], len(s.quats), 0),
                          raw_root=np.repeat(mean[None, 0], len(s.quats), 0),
-                         music_beats=s.music_beats) for s in gen[g]]
+                         music_beats=s.music_beats, loudness=s.loudness) for s in gen[g]]
         const_long = None
         if long_frames:
             q = np.repeat(mean[None], long_frames, 0)
-            const_long = Segment(quats=q, raw_root=q[:, 0], music_beats=np.zeros(0))
+            const_long = Segment(quats=q, raw_root=q[:, 0], music_beats=np.zeros(0),
+                                 loudness=gen_long[g].loudness if gen_long[g] else None)
         rows["mean pose"] = figures(const, ref, refs, long=const_long)
         same = val_by_genre.get(g) or []
         if same:
@@ -581,6 +600,15 @@ def _spread(s: dict, fmt: str) -> str:
     return f"{format(s['median'], fmt)} ({format(s['min'], fmt)}-{format(s['max'], fmt)})"
 
 
+def _frozen_cell(row: dict) -> str:
+    """``frozen/windows``, then ``(n in music)`` where some frozen windows are silent."""
+    cell = f"{row['frozen']}/{row['frozen_windows']}"
+    in_music = row.get("frozen_in_music")
+    if in_music is not None and in_music != row["frozen"]:
+        cell += f" ({in_music} in music)"
+    return cell
+
+
 def table_rows(results: dict[str, Any]) -> list[list[str]]:
     """The table as rows of cells (the header first)."""
     out = [list(COLUMNS)]
@@ -601,7 +629,7 @@ def table_rows(results: dict[str, Any]) -> list[list[str]]:
                 flips += f" (raw {row['hip_flips_raw']})"
             out.append([g, label, _num(row["genre_accuracy"]), _num(row["fid_k"], ".1f"),
                         _num(row["div_k"]), _num(row["speed_ratio"]), _num(row["jerk_ratio"]),
-                        flips, f"{row['frozen']}/{row['frozen_windows']}",
+                        flips, _frozen_cell(row),
                         _num(row["novelty"]), _num(row["beat_align"])])
         y = res["real clips"]
         out.append([g, f"real clips ({y['clips']}): median (range)",

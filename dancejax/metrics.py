@@ -153,13 +153,39 @@ def frozen_windows(pos, fps: float, real_speed: float, frac: float = 0.1,
     The speed series :func:`joint_speed` (``T - 1`` values) is cut into whole windows of
     ``round(window_s * fps)`` values; a partial last window is not counted.
     """
+    return int(np.sum(frozen_mask(pos, fps, real_speed, frac, window_s)))
+
+
+def frozen_mask(pos, fps: float, real_speed: float, frac: float = 0.1,
+                window_s: float = 1.0) -> np.ndarray:
+    """``(n,)`` bool: which of the windows of :func:`frozen_windows` are frozen."""
     speed = joint_speed(pos, fps)
     size = max(int(round(window_s * fps)), 1)
     n = speed.shape[0] // size
-    if n == 0:
-        return 0
     means = speed[:n * size].reshape(n, size).mean(axis=1)
-    return int(np.sum(means < frac * real_speed))
+    return means < frac * real_speed
+
+
+def silent_windows(loudness, fps: float, window_s: float = 1.0,
+                   frac: float = 0.1) -> np.ndarray:
+    """``(n,)`` bool: the windows of :func:`frozen_windows` in which the music is (nearly)
+    silent.
+
+    ``loudness (T,)`` per motion frame (e.g. the mean log1p STFT magnitude of its audio
+    features). The speed series has ``T - 1`` values; window ``i`` covers the speeds between
+    frames ``i*size .. (i+1)*size``, so its loudness is the mean of those ``size + 1``
+    frames. Silent: under ``frac`` times the piece's 90th-percentile window loudness (its
+    loud part, so that a piece that is mostly silent still has its silences found).
+    """
+    x = np.asarray(loudness, np.float64)
+    if x.ndim != 1:
+        raise ValueError(f"loudness: expected (T,), got shape {x.shape}")
+    size = max(int(round(window_s * fps)), 1)
+    n = max(x.shape[0] - 1, 0) // size
+    if n == 0:
+        return np.zeros(0, bool)
+    means = np.array([x[i * size:(i + 1) * size + 1].mean() for i in range(n)])
+    return means < frac * np.percentile(means, 90)
 
 
 # ----------------------------------------------------------------------------------------

@@ -65,6 +65,9 @@ def test_cli_prints_table_and_writes_json(results, capsys):
         assert model["frozen_windows"] == (LONG - 1) // 30
         mean = genre["rows"]["mean pose"]
         assert mean["speed_ratio"] == 0.0 and mean["frozen"] == mean["frozen_windows"]
+        assert 0 <= model["frozen_in_music"] <= model["frozen"]
+        # the tiny corpus's songs are tones, never silent: every still second is in music
+        assert mean["frozen_in_music"] == mean["frozen"]
         assert mean["beat_align"] in (0.0, None)
         real = genre["rows"]["real clip"]
         assert real["novelty"] == pytest.approx(1.0)  # held out: not a copy of training
@@ -118,6 +121,9 @@ def test_table_formats_missing_values():
     lines = text.splitlines()
     assert len({len(line) for line in lines[:2]}) == 1  # header and rule align
     assert "0 (raw 2)" in text and "1/3" in text and "not given" in text
+    assert "in music" not in text  # no frozen_in_music figure: nothing to add
+    row["frozen_in_music"] = 0
+    assert "1/3 (0 in music)" in evaluate.format_table(res)
     assert "1.0 (0.5-2.0)" in text
     assert json.dumps(evaluate.json_ready({"a": np.float32(np.nan), "b": [np.int64(3)]}),
                       allow_nan=False) == '{"a": null, "b": [3]}'

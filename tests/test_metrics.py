@@ -73,6 +73,27 @@ def test_still_motion_has_zero_speed_jerk_kinetics_and_is_frozen():
     assert metrics.frozen_windows(dance(90), FPS, real_speed) == 0
 
 
+def test_frozen_mask_and_silent_windows_line_up():
+    """A dance that stops for its second second, to music silent in its first second: the
+    frozen mask marks window 1, the silence mask window 0, and they use the same windows."""
+    pos = dance(91)
+    pos[30:61] = pos[30]  # still from frame 30 to 60: speeds 30..59 are 0
+    real_speed = metrics.joint_speed(dance(91), FPS).mean()
+    frozen = metrics.frozen_mask(pos, FPS, real_speed)
+    assert frozen.tolist() == [False, True, False]
+    assert metrics.frozen_windows(pos, FPS, real_speed) == 1
+    loud = np.full(91, 5.0)
+    loud[:31] = 0.01
+    silent = metrics.silent_windows(loud, FPS)
+    assert silent.shape == frozen.shape and silent.tolist() == [True, False, False]
+    assert int(np.sum(frozen & ~silent)) == 1
+    loud[31:61] = 0.01  # now the stop is in silence too
+    assert int(np.sum(frozen & ~metrics.silent_windows(loud, FPS))) == 0
+    assert metrics.silent_windows(np.ones(10), FPS).shape == (0,)
+    with pytest.raises(ValueError, match="loudness"):
+        metrics.silent_windows(np.ones((3, 2)), FPS)
+
+
 def test_speed_and_jerk_of_known_motion():
     t = np.arange(60) / FPS
     pos = np.zeros((60, 2, 3))
