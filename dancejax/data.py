@@ -41,7 +41,7 @@ from typing import Iterator, Sequence
 
 import numpy as np
 
-from dancejax import audio, bvh, skeleton
+from dancejax import audio, bvh, quat, skeleton
 from dancejax.config import Config, ConfigError
 
 MOTION_SUFFIXES = (".bvh", ".bvh.gz")
@@ -434,14 +434,10 @@ def turn_about_vertical(quats: np.ndarray, root: np.ndarray,
     ``q_turn = (cos a/2, 0, sin a/2, 0)``; root ``(T, 3)`` positions are rotated by the same
     turn. Returns new arrays of the same shapes and dtypes.
     """
-    c, s = math.cos(angle / 2.0), math.sin(angle / 2.0)
-    w, x, y, z = np.moveaxis(quats[:, 0], -1, 0)
-    q0 = np.stack([c * w - s * y, c * x + s * z, c * y + s * w, c * z - s * x], axis=-1)
+    turn = np.array([math.cos(angle / 2.0), 0.0, math.sin(angle / 2.0), 0.0], np.float32)
     quats = quats.copy()
-    quats[:, 0] = q0
-    ca, sa = math.cos(angle), math.sin(angle)
-    px, py, pz = np.moveaxis(root, -1, 0)
-    root = np.stack([ca * px + sa * pz, py, -sa * px + ca * pz], axis=-1).astype(root.dtype)
+    quats[:, 0] = np.asarray(quat.mul(turn, quats[:, 0]))
+    root = np.asarray(quat.rotate(turn, root), root.dtype)
     return quats, root
 
 

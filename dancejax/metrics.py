@@ -181,10 +181,9 @@ def silent_windows(loudness, fps: float, window_s: float = 1.0,
     if x.ndim != 1:
         raise ValueError(f"loudness: expected (T,), got shape {x.shape}")
     size = max(int(round(window_s * fps)), 1)
-    n = max(x.shape[0] - 1, 0) // size
-    if n == 0:
+    if x.shape[0] < size + 1:
         return np.zeros(0, bool)
-    means = np.array([x[i * size:(i + 1) * size + 1].mean() for i in range(n)])
+    means = windows(x, size + 1, size).mean(axis=1)
     return means < frac * np.percentile(means, 90)
 
 
