@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from dancejax import audio, data, evaluate, metrics, sample_lib
+from dancejax import audio, checkpoint, data, evaluate, metrics, sample_lib
 
 
 def main() -> None:
@@ -25,7 +25,7 @@ def main() -> None:
     p.add_argument("--seconds", type=float, default=60.0)
     args = p.parse_args()
 
-    loaded = sample_lib.load_model(args.checkpoint)
+    loaded = checkpoint.Bundle.load(args.checkpoint)
     fps = loaded.config.fps
     dataset = data.load_dataset(args.data, loaded.config, progress=False)
     refs = evaluate.build_references(dataset, fps)
@@ -35,7 +35,7 @@ def main() -> None:
         train_song = next(ex.song for ex in dataset.train if ex.genre == genre)
         songs[f"{genre} train"] = Path(args.data) / genre / "music" / train_song
     frames = int(args.seconds * fps)
-    per = int(round(20.0 * fps / (evaluate.WINDOW_STRIDE_S * fps)))  # windows per 20 s
+    per = int(round(20.0 * fps / (evaluate.references.WINDOW_STRIDE_S * fps)))  # windows per 20 s
     print(f"{args.checkpoint}: genre input {'yes' if loaded.has_genre_embedding else 'no'}; "
           f"share of windows classified as the asked genre, per 20 s")
     for label, path in songs.items():
@@ -44,9 +44,8 @@ def main() -> None:
         ids = [sample_lib.genre_id(loaded, g) for g in asked]
         dances = sample_lib.generate_poses(loaded, [feats] * len(ids), genre_ids=ids)
         for genre, gid, quats in zip(asked, ids, dances):
-            pos = evaluate.pinned_positions(dataset.skeleton,
-                                            evaluate._dance(loaded, quats, raw=False))
-            pred = metrics.predict(refs.classifier, evaluate._clf_windows(pos, fps))
+            pos = refs.pinned(evaluate.measured_dance(loaded, quats, raw=False))
+            pred = metrics.predict(refs.classifier, refs.classifier_inputs(pos))
             shares = " ".join(f"{np.mean(pred[i:i + per] == gid):.2f}"
                               for i in range(0, len(pred), per))
             speed = float(metrics.joint_speed(pos, fps).mean())

@@ -123,9 +123,9 @@ def bf16_graphdef(graphdef, params):
     import jax.numpy as jnp
     from flax import nnx
 
-    from dancejax import train_lib
+    from dancejax import model as model_lib
 
-    model = train_lib.merge(graphdef, params)
+    model = model_lib.merge(graphdef, params)
     for _, node in nnx.iter_graph(model):
         if isinstance(node, nnx.Linear):
             node.dtype = jnp.bfloat16
@@ -135,20 +135,18 @@ def bf16_graphdef(graphdef, params):
     return new
 
 
-def _random_model(preset: str, bf16: bool = False):
-    """A sample_lib.Loaded of the preset with random parameters (speed does not depend on
+def _random_model(preset: str):
+    """A checkpoint.Bundle of the preset with random parameters (speed does not depend on
     their values), the corpus skeleton and neutral statistics."""
     import jax
     import numpy as np
 
-    from dancejax import data, sample_lib, train_lib
+    from dancejax import checkpoint, data, model
     from dancejax.config import get_config
 
     cfg = get_config(preset, num_joints=NUM_JOINTS, num_genres=len(GENRES),
                      audio_dim=AUDIO_DIM)
-    graphdef, params = train_lib.init_model(cfg, jax.random.key(0))
-    if bf16:
-        graphdef = bf16_graphdef(graphdef, params)
+    _, params = model.init(cfg, jax.random.key(0))
     skel, _ = _skeleton()
     seed = np.zeros((len(GENRES), NUM_JOINTS, 4), np.float32)
     seed[..., 0] = 1.0
@@ -156,9 +154,8 @@ def _random_model(preset: str, bf16: bool = False):
                        audio_std=np.full(AUDIO_DIM, 1.5, np.float32),
                        root_mean=np.zeros(3, np.float32), root_std=np.ones(3, np.float32),
                        seed_poses=seed)
-    return sample_lib.Loaded(path=Path(f"<random {preset}>"), config=cfg, graphdef=graphdef,
-                             params=params, skeleton=skel, stats=stats, genres=GENRES,
-                             info={})
+    return checkpoint.Bundle(config=cfg, skeleton=skel, stats=stats, genres=GENRES, info={},
+                             params=params, path=Path(f"<random {preset}>"))
 
 
 def _raw_features(frames: int):
@@ -188,11 +185,13 @@ def job_gen(preset: str, batch: int, bf16: bool = False) -> Callable[[Options], 
     def run(opt: Options) -> Iterator[dict]:
         from dancejax import sample_lib
 
-        loaded = _random_model(preset, bf16)
+        loaded = _random_model(preset)
+        graphdef = bf16_graphdef(loaded.graphdef, loaded.params) if bf16 else None
         feats = _raw_features(opt.frames)
         songs = [feats] * batch  # the same song B times: the work does not depend on it
         first, times = _time_runs(
-            lambda: sample_lib.generate_poses(loaded, songs, chunk_size=CHUNK), opt.repeats)
+            lambda: sample_lib.generate_poses(loaded, songs, chunk_size=CHUNK,
+                                              graphdef=graphdef), opt.repeats)
         med = statistics.median(times)
         fps = batch * opt.frames / med
         note = (f"sample_lib.generate_poses, {batch} x {opt.frames} frames, chunks of "
@@ -230,6 +229,7 @@ def job_train(preset: str, name: str, batched: bool = False, bf16: bool = False
         from jax.sharding import NamedSharding, PartitionSpec as P
 
         from dancejax import losses, train_lib
+        from dancejax import model as model_lib
         from dancejax.config import get_config
 
         cfg = get_config(preset, num_joints=NUM_JOINTS, num_genres=len(GENRES),
@@ -252,7 +252,7 @@ def job_train(preset: str, name: str, batched: bool = False, bf16: bool = False
 
             def loss_fn(params, b, key):
                 audio, seed, target, root, genre = train_lib._split_window(b)
-                pred, _ = train_lib.merge(graphdef, params)(audio, seed, target, key=key,
+                pred, _ = model_lib.merge(graphdef, params)(audio, seed, target, key=key,
                                                             genre=genre)
                 return losses.total_loss(pred, target, b["loss_weights"], cfg.fps)
 
@@ -304,16 +304,16 @@ def job_bf16_quality(opt: Options) -> Iterator[dict]:
     3-minute song, the angle between each joint's f32 and bf16 rotation, per frame."""
     import numpy as np
 
-    from dancejax import data, sample_lib
+    from dancejax import checkpoint, data, sample_lib
 
     if not BUNDLED_MODEL.is_dir():
         yield figure("bf16_angle_diff_deg", None, "deg", note="needs models/default")
         return
-    loaded = sample_lib.load_model(BUNDLED_MODEL)
+    loaded = checkpoint.Bundle.load(BUNDLED_MODEL)
     feats = data.song_features(SONG, loaded.fps, None)
     ref = sample_lib.generate_poses(loaded, [feats])[0]
-    low = dataclasses.replace(loaded, graphdef=bf16_graphdef(loaded.graphdef, loaded.params))
-    got = sample_lib.generate_poses(low, [feats])[0]
+    got = sample_lib.generate_poses(loaded, [feats],
+                                    graphdef=bf16_graphdef(loaded.graphdef, loaded.params))[0]
     dot = np.abs(np.sum(ref.astype(np.float64) * got, axis=-1)).clip(0.0, 1.0)
     angle = np.degrees(2.0 * np.arccos(dot))  # (T, J)
     minute = int(60 * loaded.fps)
@@ -356,25 +356,24 @@ def job_profile(preset: str, batch: int) -> Callable[[Options], Iterator[dict]]:
         import jax.numpy as jnp
         import numpy as np
 
-        from dancejax import sample_lib, train_lib
+        from dancejax import model as model_lib
 
         loaded = _random_model(preset)
         raw = np.stack([_raw_features(CHUNK)] * batch)
         mean = jnp.asarray(loaded.stats.audio_mean)
         std = jnp.asarray(loaded.stats.audio_std)
-        model = train_lib.merge(loaded.graphdef, loaded.params)
-        carry = model.init_carry(batch)
+        carry = loaded.model().init_carry(batch)
         pose = jnp.asarray(loaded.stats.seed_poses[np.zeros(batch, int)])
 
         def whole():
-            out = sample_lib._unroll_chunk_jit(loaded.graphdef, loaded.params, raw, mean, std,
-                                               pose, carry, None)
+            out = model_lib._unroll_chunk_jit(loaded.graphdef, loaded.params, raw, (mean, std),
+                                              pose, carry, None)
             jax.block_until_ready(out)
 
         @jax.jit
         def encode_only(params, raw):
             audio = (jnp.log1p(raw.astype(jnp.float32)) - mean) / std
-            return train_lib.merge(loaded.graphdef, params).encode(audio)
+            return model_lib.merge(loaded.graphdef, params).encode(audio)
 
         def encoder():
             encode_only(loaded.params, raw).block_until_ready()
@@ -509,21 +508,21 @@ def _model_for_sample(tmp: Path) -> tuple[Path, str]:
         import jax
         import numpy as np
 
-        from dancejax import checkpoint, skeleton, train_lib
+        from dancejax import checkpoint, data, model, skeleton
         from dancejax.config import get_config
 
         skel, motion = _skeleton()
         root, quats = skeleton.motion_to_pose(motion)
         cfg = get_config("default", num_joints=skel.num_joints, num_genres=len(GENRES),
                          audio_dim=AUDIO_DIM)
-        _, params = train_lib.init_model(cfg, jax.random.key(0))
+        _, params = model.init(cfg, jax.random.key(0))
         stats = {"audio_mean": [0.5] * AUDIO_DIM, "audio_std": [1.5] * AUDIO_DIM,
                  "root_mean": root.mean(axis=0), "root_std": [1.0, 1.0, 1.0],
                  "seed_poses": [quats[1]] * len(GENRES)}
-        stats = {k: np.asarray(v, np.float32) for k, v in stats.items()}
-        meta = checkpoint.make_meta(cfg, skel.to_dict(), stats, list(GENRES),
-                                    info={"note": "random parameters, for bench/run.py"})
-        checkpoint.export(path, params, meta)
+        stats = data.Stats(**{k: np.asarray(v, np.float32) for k, v in stats.items()})
+        checkpoint.Bundle(config=cfg, skeleton=skel, stats=stats, genres=tuple(GENRES),
+                          info={"note": "random parameters, for bench/run.py"},
+                          params=params).save(path)
     return path, "random default-preset model (models/default is not there yet)"
 
 

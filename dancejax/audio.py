@@ -44,6 +44,8 @@ import scipy.fft
 import soundfile as sf
 import soxr
 
+from dancejax.errors import DancejaxError
+
 SAMPLE_RATE = 16000  # Hz; everything below works at this rate
 N_FFT = 2048  # STFT frame length in samples (128 ms at 16 kHz)
 STFT_PER_FRAME = 6  # STFT frames per motion frame
@@ -60,7 +62,7 @@ _WINDOW = (0.5 - 0.5 * np.cos(2.0 * np.pi * np.arange(N_FFT) / N_FFT)).astype(np
 SILENCE_PEAK = 1e-4  # a whole song whose peak stays below this (-80 dBFS) is silent
 
 
-class AudioError(ValueError):
+class AudioError(DancejaxError, ValueError):
     """Audio that cannot be used; the message is ``"<file>: <cause>"`` on one line."""
 
 

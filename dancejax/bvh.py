@@ -28,13 +28,18 @@ import dataclasses
 import gzip
 import os
 import re
-import secrets
 import zlib
+from collections.abc import Sequence
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
-__all__ = ["BvhError", "Motion", "CHANNEL_NAMES", "parse", "format", "read", "write"]
+from dancejax import io
+from dancejax.errors import DancejaxError
+
+__all__ = ["BvhError", "CHANNEL_NAMES", "Hierarchy", "Motion", "channel_slices",
+           "check_hierarchy", "format", "parse", "read", "write"]
 
 CHANNEL_NAMES = ("Xposition", "Yposition", "Zposition", "Xrotation", "Yrotation", "Zrotation")
 _CANONICAL = {c.lower(): c for c in CHANNEL_NAMES}
@@ -45,7 +50,7 @@ _INT_RE = re.compile(r"[0-9]+")
 _TRAILING_ZERO_RE = re.compile(r"\.0(?= |\n|$)")
 
 
-class BvhError(ValueError):
+class BvhError(DancejaxError, ValueError):
     """A BVH file that cannot be read. The message is ``source[:line]: cause``."""
 
     def __init__(self, source: str, line: int | None, cause: str):
@@ -94,55 +99,11 @@ class Motion:
     values: np.ndarray
 
     def __post_init__(self) -> None:
-        names = tuple(self.names)
-        num = len(names)
-        if num == 0:
-            raise ValueError("a Motion needs at least one joint")
-        for n in names:
-            if not isinstance(n, str) or not n or n != n.strip() or "\n" in n or "\r" in n:
-                raise ValueError(f"bad joint name {n!r}: must be a non-empty one-line string "
-                                 "without leading or trailing whitespace")
-        if len(set(names)) != num:
-            dup = sorted({n for n in names if names.count(n) > 1})
-            raise ValueError(f"duplicate joint name(s): {', '.join(map(repr, dup))}")
-
-        parents = np.asarray(self.parents)
-        if parents.shape != (num,) or not np.issubdtype(parents.dtype, np.integer):
-            raise ValueError(f"parents must be ({num},) integers, got {parents.dtype} "
-                             f"{parents.shape}")
-        parents = parents.astype(np.int64)
-        _check_preorder(parents)
-
-        offsets = np.asarray(self.offsets, dtype=np.float64)
-        if offsets.shape != (num, 3) or not np.isfinite(offsets).all():
-            raise ValueError(f"offsets must be finite ({num}, 3), got {offsets.shape}")
-
-        channels = tuple(tuple(c) for c in self.channels)
-        if len(channels) != num:
-            raise ValueError(f"channels must have one entry per joint ({num}), "
-                             f"got {len(channels)}")
-        for name, chans in zip(names, channels):
-            for c in chans:
-                if c not in CHANNEL_NAMES:
-                    raise ValueError(f"joint {name!r}: unknown channel {c!r}")
-            if len(set(chans)) != len(chans):
-                raise ValueError(f"joint {name!r}: repeated channel in {chans}")
-        total = sum(len(c) for c in channels)
+        h = check_hierarchy(self.names, self.parents, self.offsets, self.channels,
+                            self.end_sites)
+        total = sum(len(c) for c in h.channels)
         if total == 0:
             raise ValueError("the hierarchy has no channels")
-
-        sites = []
-        for site in self.end_sites:
-            joint, offset = site
-            if isinstance(joint, bool) or not isinstance(joint, (int, np.integer)) or not (
-                0 <= joint < num
-            ):
-                raise ValueError(f"end site joint {joint!r} is not a joint index in [0, {num})")
-            off = tuple(float(x) for x in offset)
-            if len(off) != 3 or not all(np.isfinite(off)):
-                raise ValueError(f"end site offset {offset!r} must be 3 finite numbers")
-            sites.append((int(joint), off))
-        sites.sort(key=lambda s: s[0])  # stable: file order within a joint is kept
 
         frame_time = float(self.frame_time)
         if not (np.isfinite(frame_time) and frame_time > 0):
@@ -155,11 +116,11 @@ class Motion:
             raise ValueError("values must be finite")
 
         set_ = object.__setattr__
-        set_(self, "names", names)
-        set_(self, "parents", _readonly(parents))
-        set_(self, "offsets", _readonly(offsets))
-        set_(self, "channels", channels)
-        set_(self, "end_sites", tuple(sites))
+        set_(self, "names", h.names)
+        set_(self, "parents", _readonly(np.asarray(h.parents, np.int64)))
+        set_(self, "offsets", _readonly(np.asarray(h.offsets, np.float64)))
+        set_(self, "channels", h.channels)
+        set_(self, "end_sites", h.end_sites)
         set_(self, "frame_time", frame_time)
         set_(self, "values", _readonly(values))
 
@@ -183,11 +144,7 @@ class Motion:
     @property
     def channel_slices(self) -> tuple[slice, ...]:
         """Per joint, the column slice of its channels in ``values``."""
-        out, start = [], 0
-        for chans in self.channels:
-            out.append(slice(start, start + len(chans)))
-            start += len(chans)
-        return tuple(out)
+        return channel_slices(self.channels)
 
     def allclose(self, other: "Motion", *, rtol: float = 1e-6, atol: float = 1e-9) -> bool:
         """Same hierarchy, channels and end sites; offsets, frame time, values all close."""
@@ -212,10 +169,69 @@ class Motion:
                 f"{self.num_frames} frames at {self.fps:.6g} fps, root {self.names[0]!r})")
 
 
-def _check_preorder(parents: np.ndarray) -> None:
+Vec3 = tuple[float, float, float]
+
+
+class Hierarchy(NamedTuple):
+    """A validated joint hierarchy, as plain tuples (see :func:`check_hierarchy`)."""
+
+    names: tuple[str, ...]
+    parents: tuple[int, ...]
+    offsets: tuple[Vec3, ...]
+    channels: tuple[tuple[str, ...], ...]
+    end_sites: tuple[tuple[int, Vec3], ...]
+
+
+def channel_slices(channels) -> tuple[slice, ...]:
+    """Per joint, the columns of its channels in a frame of values (joints in order)."""
+    out, start = [], 0
+    for chans in channels:
+        out.append(slice(start, start + len(chans)))
+        start += len(chans)
+    return tuple(out)
+
+
+def _is_list(v) -> bool:
+    return not isinstance(v, (str, bytes)) and isinstance(v, (Sequence, np.ndarray))
+
+
+def _vec3(v, what: str) -> Vec3:
+    if not _is_list(v) or len(v) != 3:
+        raise ValueError(f"{what} must be 3 numbers, got {v!r}")
+    out = []
+    for x in v:
+        if isinstance(x, (bool, np.bool_)) or not isinstance(x, (int, float, np.number)):
+            raise ValueError(f"{what} must be 3 numbers, got {v!r}")
+        if not np.isfinite(float(x)):
+            raise ValueError(f"{what} must be finite, got {v!r}")
+        out.append(float(x))
+    return (out[0], out[1], out[2])
+
+
+def _index(x, what: str) -> int:
+    if isinstance(x, (bool, np.bool_)) or not isinstance(x, (int, np.integer)):
+        raise ValueError(f"{what} must be an integer, got {x!r}")
+    return int(x)
+
+
+def _check_names(names) -> tuple[str, ...]:
+    if not _is_list(names) or not len(names):
+        raise ValueError(f"names must be a non-empty list of strings, got {names!r}"[:200])
+    names = tuple(names)
+    for n in names:
+        if not isinstance(n, str) or not n or n != n.strip() or "\n" in n or "\r" in n:
+            raise ValueError(f"bad joint name {n!r}: must be a non-empty one-line string "
+                             "without leading or trailing whitespace")
+    if len(set(names)) != len(names):
+        dup = sorted({n for n in names if names.count(n) > 1})
+        raise ValueError(f"duplicate joint name(s): {', '.join(map(repr, dup))}")
+    return names
+
+
+def _check_preorder(parents: Sequence[int]) -> None:
     """Parents must describe a depth-first file order, so that writing keeps joint order."""
     stack: list[int] = []
-    for j, p in enumerate(parents.tolist()):
+    for j, p in enumerate(parents):
         if p == -1:
             stack = [j]
             continue
@@ -227,8 +243,54 @@ def _check_preorder(parents: np.ndarray) -> None:
             raise ValueError(f"joint {j}: parent {p} is not on the open path of joint {j - 1}; "
                              "joints must be in depth-first order")
         stack.append(j)
-    if parents.size and parents[0] != -1:  # pragma: no cover - caught by the range check
-        raise ValueError("the first joint must be a root")
+
+
+def check_hierarchy(names, parents, offsets, channels, end_sites) -> Hierarchy:
+    """Validate a joint hierarchy, as :class:`Motion` and ``skeleton.Skeleton`` hold it.
+
+    Per joint in file order: a unique one-line name, its parent (-1 for a root; parents
+    come before children, depth-first, so that the file order is kept on writing), a
+    finite (x, y, z) offset and its channel names (each of :data:`CHANNEL_NAMES` at most
+    once); end sites are (joint, (x, y, z)) pairs, returned sorted by joint (stable, so
+    the file order within a joint is kept). Raises ValueError naming what is wrong.
+    """
+    names = _check_names(names)
+    num = len(names)
+
+    def per_joint(field: str, value) -> tuple:
+        if not _is_list(value):
+            raise ValueError(f"{field} must be a list, got {type(value).__name__}")
+        if len(value) != num:
+            raise ValueError(f"{field} must have one entry per joint ({num}), got {len(value)}")
+        return tuple(value)
+
+    parent_idx = tuple(_index(p, "a parent") for p in per_joint("parents", parents))
+    _check_preorder(parent_idx)
+    offs = tuple(_vec3(o, f"offset of joint {names[j]!r}")
+                 for j, o in enumerate(per_joint("offsets", offsets)))
+    chans_out = []
+    for name, chans in zip(names, per_joint("channels", channels)):
+        if not _is_list(chans):
+            raise ValueError(f"channels of joint {name!r} must be a list of names")
+        chans = tuple(chans)
+        for c in chans:
+            if c not in CHANNEL_NAMES:
+                raise ValueError(f"joint {name!r}: unknown channel {c!r}")
+        if len(set(chans)) != len(chans):
+            raise ValueError(f"joint {name!r}: repeated channel in {chans}")
+        chans_out.append(chans)
+    if not _is_list(end_sites):
+        raise ValueError("end_sites must be a list of (joint, offset) pairs")
+    sites = []
+    for site in end_sites:
+        if not _is_list(site) or len(site) != 2:
+            raise ValueError(f"an end site must be (joint, (x, y, z)), got {site!r}")
+        joint = _index(site[0], "an end site joint")
+        if not 0 <= joint < num:
+            raise ValueError(f"end site joint {joint!r} is not a joint index in [0, {num})")
+        sites.append((joint, _vec3(site[1], f"end site offset of joint {names[joint]!r}")))
+    sites.sort(key=lambda s: s[0])
+    return Hierarchy(names, parent_idx, offs, tuple(chans_out), tuple(sites))
 
 
 # --------------------------------------------------------------------------------------
@@ -349,118 +411,144 @@ def _short(line: str, n: int = 40) -> str:
     return repr(s if len(s) <= n else s[:n] + "...")
 
 
-def _parse_hierarchy(lines: list[str], i: int, source: str, num_lines: int):
-    joints: list[_Joint] = []
-    sites: list[_Site] = []
-    by_name: dict[str, int] = {}
-    stack: list[_Joint | _Site] = []  # open blocks
-    pending: tuple[_Joint | _Site, str] | None = None  # a block waiting for its '{'
+class _HierarchyParser:
+    """The HIERARCHY section, one line at a time: ROOT/JOINT, End Site, OFFSET, CHANNELS,
+    braces, up to MOTION. Every problem is a BvhError naming the line."""
 
-    def describe(b: _Joint | _Site) -> str:
+    def __init__(self, source: str):
+        self.source = source
+        self.joints: list[_Joint] = []
+        self.sites: list[_Site] = []
+        self.by_name: dict[str, int] = {}
+        self.stack: list[_Joint | _Site] = []  # open blocks
+        self.pending: tuple[_Joint | _Site, str] | None = None  # a block waiting for '{'
+        self.lineno = 0
+
+    def error(self, cause: str) -> BvhError:
+        return BvhError(self.source, self.lineno, cause)
+
+    def describe(self, b: _Joint | _Site) -> str:
         if isinstance(b, _Joint):
             return f"joint {b.name!r} (line {b.line})"
-        return f"End Site of joint {joints[b.joint].name!r} (line {b.line})"
+        return f"End Site of joint {self.joints[b.joint].name!r} (line {b.line})"
 
+    def where(self, top: _Joint | _Site | None, outside: str) -> str:
+        return outside if top is None else f"inside {self.describe(top)}"
+
+    def line(self, raw: str, toks: list[str]) -> bool:
+        """Take one non-empty line; True once MOTION is reached."""
+        kw = toks[0].upper()
+        if self.pending is not None:
+            if toks != ["{"]:
+                raise self.error(f"expected '{{' after {self.pending[1]}, got {_short(raw)}")
+            self.stack.append(self.pending[0])
+            self.pending = None
+            return False
+        top = self.stack[-1] if self.stack else None
+        handler = {"ROOT": self.joint, "JOINT": self.joint, "END": self.end_site,
+                   "OFFSET": self.offset, "CHANNELS": self.channels, "}": self.close,
+                   "MOTION": self.motion}.get(kw)
+        if handler is None:
+            if kw == "{":
+                raise self.error("unexpected '{' (not after ROOT, JOINT or End Site)")
+            raise self.error(f"unexpected {_short(raw)} in HIERARCHY")
+        return bool(handler(raw, toks, kw, top))
+
+    def joint(self, raw, toks, kw, top) -> None:
+        name = raw.strip()[len(toks[0]):].strip()
+        if not name:
+            raise self.error(f"{toks[0]} without a name")
+        if kw == "ROOT" and self.stack:
+            raise self.error(f"ROOT {name!r} inside {self.describe(self.stack[-1])}; "
+                             "missing '}'?")
+        if kw == "JOINT" and not isinstance(top, _Joint):
+            raise self.error(f"JOINT {name!r} {self.where(top, 'outside any ROOT')}")
+        if name in self.by_name:
+            raise self.error(f"duplicate joint name {name!r} (first at line "
+                             f"{self.joints[self.by_name[name]].line})")
+        parent = -1 if kw == "ROOT" else self.joints.index(top)  # type: ignore[arg-type]
+        joint = _Joint(name=name, parent=parent, line=self.lineno)
+        self.by_name[name] = len(self.joints)
+        self.joints.append(joint)
+        self.pending = (joint, f"{kw} {name}")
+
+    def end_site(self, raw, toks, kw, top) -> None:
+        if not isinstance(top, _Joint):
+            raise self.error(f"End Site {self.where(top, 'outside any joint')}")
+        site = _Site(joint=self.joints.index(top), line=self.lineno)
+        self.sites.append(site)
+        self.pending = (site, "End Site")
+
+    def offset(self, raw, toks, kw, top) -> None:
+        if top is None:
+            raise self.error("OFFSET outside any joint")
+        if top.offset is not None:
+            raise self.error(f"second OFFSET in {self.describe(top)}")
+        if len(toks) != 4:
+            raise self.error(f"OFFSET needs 3 numbers, got {len(toks) - 1}")
+        top.offset = tuple(_number(t, self.source, self.lineno, "OFFSET") for t in toks[1:])
+
+    def channels(self, raw, toks, kw, top) -> None:
+        if not isinstance(top, _Joint):
+            raise self.error(f"CHANNELS {self.where(top, 'outside any joint')}")
+        if top.channels is not None:
+            raise self.error(f"second CHANNELS in {self.describe(top)}")
+        if len(toks) < 2 or not _INT_RE.fullmatch(toks[1]):
+            raise self.error("CHANNELS needs a count, then channel names")
+        count, names = int(toks[1]), toks[2:]
+        if len(names) != count:
+            raise self.error(f"CHANNELS {count} lists {len(names)} names")
+        chans = []
+        for c in names:
+            canon = _CANONICAL.get(c.lower())
+            if canon is None:
+                raise self.error(f"unknown channel {c!r}; expected one of "
+                                 f"{', '.join(CHANNEL_NAMES)}")
+            if canon in chans:
+                raise self.error(f"channel {canon} listed twice")
+            chans.append(canon)
+        top.channels = tuple(chans)
+
+    def close(self, raw, toks, kw, top) -> None:
+        if len(toks) != 1:
+            raise self.error(f"unexpected text after '}}': {_short(raw)}")
+        if top is None:
+            raise self.error("unbalanced '}': no block is open")
+        if top.offset is None:
+            raise self.error(f"{self.describe(top)} has no OFFSET")
+        self.stack.pop()
+
+    def motion(self, raw, toks, kw, top) -> bool:
+        if len(toks) != 1:
+            raise self.error(f"unexpected text after MOTION: {_short(raw)}")
+        if self.stack:
+            raise self.error(f"MOTION reached while {self.describe(self.stack[-1])} is "
+                             "still open: missing '}'")
+        if not self.joints:
+            raise self.error("HIERARCHY has no ROOT")
+        return True
+
+    def end_of_file(self, num_lines: int) -> BvhError:
+        self.lineno = max(num_lines, 1)
+        if self.pending is not None:
+            return self.error(f"unexpected end of file: {self.pending[1]} has no '{{'")
+        if self.stack:
+            return self.error(f"unexpected end of file: {self.describe(self.stack[-1])} "
+                              "is not closed (truncated file?)")
+        return self.error("missing MOTION section (truncated file?)")
+
+
+def _parse_hierarchy(lines: list[str], i: int, source: str, num_lines: int):
+    """``(joints, sites, index of the line after MOTION)``."""
+    parser = _HierarchyParser(source)
     while i < len(lines):
         raw = lines[i]
-        lineno = i + 1
+        parser.lineno = i + 1
         i += 1
         toks = raw.split()
-        if not toks:
-            continue
-        kw = toks[0].upper()
-        if pending is not None:
-            if toks == ["{"]:
-                stack.append(pending[0])
-                pending = None
-                continue
-            raise BvhError(source, lineno, f"expected '{{' after {pending[1]}, "
-                                           f"got {_short(raw)}")
-        top = stack[-1] if stack else None
-        if kw in ("ROOT", "JOINT"):
-            name = raw.strip()[len(toks[0]):].strip()
-            if not name:
-                raise BvhError(source, lineno, f"{toks[0]} without a name")
-            if kw == "ROOT" and stack:
-                raise BvhError(source, lineno, f"ROOT {name!r} inside {describe(stack[-1])}; "
-                                               "missing '}'?")
-            if kw == "JOINT" and not isinstance(top, _Joint):
-                where = "outside any ROOT" if top is None else f"inside {describe(top)}"
-                raise BvhError(source, lineno, f"JOINT {name!r} {where}")
-            if name in by_name:
-                raise BvhError(source, lineno, f"duplicate joint name {name!r} (first at line "
-                                               f"{joints[by_name[name]].line})")
-            parent = -1 if kw == "ROOT" else joints.index(top)  # type: ignore[arg-type]
-            joint = _Joint(name=name, parent=parent, line=lineno)
-            by_name[name] = len(joints)
-            joints.append(joint)
-            pending = (joint, f"{kw} {name}")
-        elif kw == "END":
-            if not isinstance(top, _Joint):
-                where = "outside any joint" if top is None else f"inside {describe(top)}"
-                raise BvhError(source, lineno, f"End Site {where}")
-            site = _Site(joint=joints.index(top), line=lineno)
-            sites.append(site)
-            pending = (site, "End Site")
-        elif kw == "OFFSET":
-            if top is None:
-                raise BvhError(source, lineno, "OFFSET outside any joint")
-            if top.offset is not None:
-                raise BvhError(source, lineno, f"second OFFSET in {describe(top)}")
-            if len(toks) != 4:
-                raise BvhError(source, lineno, f"OFFSET needs 3 numbers, got {len(toks) - 1}")
-            top.offset = tuple(_number(t, source, lineno, "OFFSET") for t in toks[1:])
-        elif kw == "CHANNELS":
-            if not isinstance(top, _Joint):
-                where = "outside any joint" if top is None else f"inside {describe(top)}"
-                raise BvhError(source, lineno, f"CHANNELS {where}")
-            if top.channels is not None:
-                raise BvhError(source, lineno, f"second CHANNELS in {describe(top)}")
-            if len(toks) < 2 or not _INT_RE.fullmatch(toks[1]):
-                raise BvhError(source, lineno, "CHANNELS needs a count, then channel names")
-            count = int(toks[1])
-            names = toks[2:]
-            if len(names) != count:
-                raise BvhError(source, lineno, f"CHANNELS {count} lists {len(names)} names")
-            chans = []
-            for c in names:
-                canon = _CANONICAL.get(c.lower())
-                if canon is None:
-                    raise BvhError(source, lineno, f"unknown channel {c!r}; expected one of "
-                                                   f"{', '.join(CHANNEL_NAMES)}")
-                if canon in chans:
-                    raise BvhError(source, lineno, f"channel {canon} listed twice")
-                chans.append(canon)
-            top.channels = tuple(chans)
-        elif kw == "}":
-            if len(toks) != 1:
-                raise BvhError(source, lineno, f"unexpected text after '}}': {_short(raw)}")
-            if top is None:
-                raise BvhError(source, lineno, "unbalanced '}': no block is open")
-            if top.offset is None:
-                raise BvhError(source, lineno, f"{describe(top)} has no OFFSET")
-            stack.pop()
-        elif kw == "{":
-            raise BvhError(source, lineno, "unexpected '{' (not after ROOT, JOINT or End Site)")
-        elif kw == "MOTION":
-            if len(toks) != 1:
-                raise BvhError(source, lineno, f"unexpected text after MOTION: {_short(raw)}")
-            if stack:
-                raise BvhError(source, lineno, f"MOTION reached while {describe(stack[-1])} "
-                                               "is still open: missing '}'")
-            if not joints:
-                raise BvhError(source, lineno, "HIERARCHY has no ROOT")
-            return joints, sites, i
-        else:
-            raise BvhError(source, lineno, f"unexpected {_short(raw)} in HIERARCHY")
-
-    last = max(num_lines, 1)
-    if pending is not None:
-        raise BvhError(source, last, f"unexpected end of file: {pending[1]} has no '{{'")
-    if stack:
-        raise BvhError(source, last, f"unexpected end of file: {describe(stack[-1])} "
-                                     "is not closed (truncated file?)")
-    raise BvhError(source, last, "missing MOTION section (truncated file?)")
+        if toks and parser.line(raw, toks):
+            return parser.joints, parser.sites, i
+    raise parser.end_of_file(num_lines)
 
 
 def _parse_motion_header(lines: list[str], i: int, source: str, num_lines: int):
@@ -624,48 +712,12 @@ def write(motion: Motion, path: str | os.PathLike[str], *, overwrite: bool = Fal
           precision: int | None = None) -> Path:
     """Write ``motion`` to ``path`` (gzip if it ends in ``.gz``) and return the path.
 
-    The text goes to a temporary file in the same folder first and is moved into place
-    only when complete, so there is never a half-written file. Raises FileExistsError if
-    ``path`` exists and ``overwrite`` is False; no temporary file is left on any failure.
+    Whole or not at all (:func:`dancejax.io.write_bytes`): there is never a half-written
+    file. Raises FileExistsError if ``path`` exists and ``overwrite`` is False; no
+    temporary file is left on any failure.
     """
     data = format(motion, precision=precision).encode("utf-8")
     path = Path(os.fspath(path))
     if path.suffix.lower() == ".gz":
         data = gzip.compress(data, compresslevel=6, mtime=0)
-    if not overwrite and path.exists():
-        raise FileExistsError(17, "file exists; pass overwrite=True to replace it", str(path))
-    tmp = path.with_name(f".{path.name}.{secrets.token_hex(4)}.tmp")
-    # os.open with mode 0o666 lets the umask decide permissions, as open() would.
-    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        if overwrite:
-            os.replace(tmp, path)
-        else:
-            _move_no_clobber(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
-    return path
-
-
-def _move_no_clobber(tmp: Path, path: Path) -> None:
-    """Move ``tmp`` to ``path`` unless ``path`` exists (atomically where links work)."""
-    try:
-        os.link(tmp, path)  # fails if path exists, even if it appeared a moment ago
-    except FileExistsError:
-        raise FileExistsError(17, "file exists; pass overwrite=True to replace it",
-                              str(path)) from None
-    except OSError:  # no hard links on this file system: check, then move
-        if path.exists():
-            raise FileExistsError(17, "file exists; pass overwrite=True to replace it",
-                                  str(path)) from None
-        os.replace(tmp, path)
-        return
-    os.unlink(tmp)
+    return io.write_bytes(path, data, overwrite=overwrite)

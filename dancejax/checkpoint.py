@@ -11,8 +11,13 @@ place of ``state/``::
 
     <path>/params/...   <path>/meta/meta.json   <path>/commit_success.txt
 
-``meta`` is plain JSON (see :func:`make_meta`); the normalisation statistics are nested
+``meta`` is plain JSON (:meth:`Bundle.meta`); the normalisation statistics are nested
 lists of float32 values, which round-trip exactly through JSON. No pickle anywhere.
+
+A trained model is one value, a :class:`Bundle`: config, skeleton, statistics, genres,
+info and parameters. ``Bundle.load(path)`` reads any of the folders above (restoring the
+arrays into the structure the config describes), ``save``/``export`` write the
+params-only folder; training saves its full state per epoch with :class:`Checkpointer`.
 
 Incomplete checkpoints. Orbax 0.12 writes a step into ``<epoch>.orbax-checkpoint-tmp``,
 writes ``commit_success.txt`` into it and then renames it to ``<epoch>`` (an atomic rename
@@ -28,6 +33,8 @@ message that names the path.
 
 from __future__ import annotations
 
+import dataclasses
+import functools
 import hashlib
 import json
 import os
@@ -36,14 +43,20 @@ import shutil
 import threading
 import time
 from pathlib import Path
-from typing import Any, Mapping, Sequence
+from typing import Any
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import orbax.checkpoint as ocp
+from flax import nnx
 
 from dancejax import config as config_lib
+from dancejax import io, model
 from dancejax.config import Config
+from dancejax.model import Stats
+from dancejax.errors import DancejaxError
+from dancejax.skeleton import Skeleton
 
 CHECKPOINTS_DIR = "checkpoints"
 STATE_ITEM = "state"  # full training state, in <workdir>/checkpoints/<epoch>/
@@ -56,12 +69,12 @@ META_FORMAT = "dancejax-checkpoint/1"
 TMP_SUFFIX = ocp.step.TMP_DIR_SUFFIX  # ".orbax-checkpoint-tmp"
 COMMIT_FILE = "commit_success.txt"
 
-STATS_KEYS = ("audio_mean", "audio_std", "root_mean", "root_std", "seed_poses")
+STATS_KEYS = tuple(f.name for f in dataclasses.fields(Stats))
 _META_KEYS = ("format", "config", "skeleton", "stats", "genres", "info")
 _EPOCH_NAME = re.compile(r"(0|[1-9][0-9]*)")
 
 
-class CheckpointError(ValueError):
+class CheckpointError(DancejaxError, ValueError):
     """A checkpoint that cannot be written, found or read; the message names the path."""
 
 
@@ -106,101 +119,206 @@ def _json_ready(value: Any, what: str) -> Any:
         raise CheckpointError(f"{where} is not JSON-ready: {_one_line(e)}") from None
 
 
-def make_meta(config: Config, skeleton_dict: Mapping[str, Any],
-              stats: Mapping[str, np.ndarray], genres: Sequence[str],
-              info: Mapping[str, Any] | None = None) -> dict[str, Any]:
-    """The JSON-ready ``meta`` saved with every checkpoint; validated by :func:`parse_meta`.
+@dataclasses.dataclass(frozen=True, eq=False)
+class Bundle:
+    """A trained model as one value: everything that rebuilds it, and its parameters.
 
-    Args:
-      config: the run's Config.
-      skeleton_dict: ``Skeleton.to_dict()``, any JSON object.
-      stats: float arrays ``audio_mean (A,)``, ``audio_std (A,)``, ``root_mean (3,)``,
-        ``root_std (3,)``, ``seed_poses (G, J, 4)``; stored as nested lists of float32.
-      genres: the G genre names, genre id = index.
-      info: free-form JSON object (epoch, data digest, ...).
+    config: the run's Config (it alone builds the network); skeleton: the training
+    skeleton; stats: the training split's normalisation statistics and seed poses
+    (:class:`dancejax.model.Stats`); genres: the G genre names (genre id = index); info:
+    free-form JSON (epoch, data digest, ...); params: a pure nested dict of arrays with
+    the structure of :func:`dancejax.model.init`'s, or None for the meta alone; path:
+    where it was loaded from (for messages), or None.
     """
-    if not isinstance(config, Config):
-        raise CheckpointError(f"meta config must be a Config, got {type(config).__name__}")
-    if not isinstance(stats, Mapping):
-        raise CheckpointError(f"meta stats must be a dict, got {type(stats).__name__}")
-    lists = {}
-    for name, value in stats.items():
-        arr = np.asarray(value)
-        if not np.issubdtype(arr.dtype, np.floating):
-            raise CheckpointError(f"meta stats {name!r}: expected float32, got {arr.dtype}")
-        lists[name] = arr.astype(np.float32).tolist()
-    meta = {
-        "format": META_FORMAT,
-        "config": json.loads(config_lib.dumps(config)),
-        "skeleton": _json_ready(dict(skeleton_dict) if isinstance(skeleton_dict, Mapping)
-                                else skeleton_dict, "skeleton"),
-        "stats": _json_ready(lists, "stats"),
-        "genres": _json_ready(list(genres) if not isinstance(genres, str) else genres,
-                              "genres"),
-        "info": _json_ready({} if info is None else info, "info"),
-    }
-    parse_meta(meta)
-    return meta
+
+    config: Config
+    skeleton: Skeleton
+    stats: Stats
+    genres: tuple[str, ...]
+    info: dict[str, Any] = dataclasses.field(default_factory=dict)
+    params: dict | None = None
+    path: Path | None = None
+
+    # --- what it is ---------------------------------------------------------------------
+
+    @property
+    def fps(self) -> float:
+        return self.config.fps
+
+    @property
+    def has_genre_embedding(self) -> bool:
+        return self.config.genre_embedding > 0
+
+    @functools.cached_property
+    def graphdef(self) -> nnx.GraphDef:
+        """The model's structure (rebuilt from the config, never stored)."""
+        return model.abstract(self.config)[0]
+
+    def model(self) -> model.DanceModel:
+        """The network with these parameters."""
+        if self.params is None:
+            raise CheckpointError(f"{self.path or 'bundle'}: has no parameters")
+        return model.merge(self.graphdef, self.params)
+
+    def replace(self, **changes: Any) -> "Bundle":
+        return dataclasses.replace(self, **changes)
+
+    # --- meta ---------------------------------------------------------------------------
+
+    def meta(self) -> dict[str, Any]:
+        """The JSON-ready ``meta`` saved beside the arrays (validated as it is made)."""
+        if not isinstance(self.config, Config):
+            raise CheckpointError(f"meta config must be a Config, got "
+                                  f"{type(self.config).__name__}")
+        if not isinstance(self.stats, Stats):
+            raise CheckpointError(f"meta stats must be a Stats, got {type(self.stats).__name__}")
+        lists = {}
+        for name in STATS_KEYS:
+            arr = np.asarray(getattr(self.stats, name))
+            if not np.issubdtype(arr.dtype, np.floating):
+                raise CheckpointError(f"meta stats {name!r}: expected float32, got {arr.dtype}")
+            lists[name] = arr.astype(np.float32).tolist()
+        meta = {
+            "format": META_FORMAT,
+            "config": json.loads(config_lib.dumps(self.config)),
+            "skeleton": self.skeleton.to_dict(),
+            "stats": _json_ready(lists, "stats"),
+            "genres": _json_ready(list(self.genres), "genres"),
+            "info": _json_ready(dict(self.info), "info"),
+        }
+        Bundle.from_meta(meta)
+        return meta
+
+    @classmethod
+    def from_meta(cls, meta: Any, params: dict | None = None,
+                  path: Path | None = None) -> "Bundle":
+        """Validate ``meta`` -> a Bundle (``params`` as given).
+
+        Raises CheckpointError on missing or unknown keys, wrong types, non-finite stats, a
+        bad skeleton, or shapes that disagree with each other or with the config
+        (A == audio_dim, G == num_genres == len(genres), J == num_joints).
+        """
+        if not isinstance(meta, dict):
+            raise CheckpointError(f"meta must be a JSON object, got {type(meta).__name__}")
+        _check_keys("meta", meta, _META_KEYS)
+        if meta["format"] != META_FORMAT:
+            raise CheckpointError(f"meta format {meta['format']!r} is not {META_FORMAT!r}")
+        try:
+            config = config_lib.loads(json.dumps(meta["config"]), "meta config")
+        except (config_lib.ConfigError, TypeError, ValueError) as e:
+            raise CheckpointError(_one_line(e)) from None
+        skel = _parse_skeleton(meta["skeleton"], config)
+        genres = meta["genres"]
+        if (not isinstance(genres, list) or not genres
+                or not all(isinstance(g, str) and g for g in genres)
+                or len(set(genres)) != len(genres)):
+            raise CheckpointError(f"meta genres must be a non-empty list of distinct names, "
+                                  f"got {genres!r}"[:300])
+        info = meta["info"]
+        if not isinstance(info, dict):
+            raise CheckpointError(f"meta info must be a JSON object, got {type(info).__name__}")
+        stats = _parse_stats(meta["stats"])
+        a, g, j = config.audio_dim, len(genres), config.num_joints
+        expected = {"audio_mean": (a,), "audio_std": (a,), "root_mean": (3,), "root_std": (3,),
+                    "seed_poses": (g, j, 4)}
+        for name, shape in expected.items():
+            if stats[name].shape != shape:
+                raise CheckpointError(f"meta stats {name!r}: shape {stats[name].shape}, "
+                                      f"expected {shape} (audio_dim={a}, genres={g}, "
+                                      f"num_joints={j})")
+        if config.num_genres != g:
+            raise CheckpointError(f"meta: config num_genres={config.num_genres} but "
+                                  f"{g} genre name(s)")
+        return cls(config=config, skeleton=skel, stats=Stats(**stats), genres=tuple(genres),
+                   info=dict(info), params=params, path=path)
+
+    # --- files --------------------------------------------------------------------------
+
+    @classmethod
+    def load(cls, path: str | os.PathLike) -> "Bundle":
+        """The model of a checkpoint: an exported folder, one epoch's step folder, a
+        ``checkpoints`` folder or a training workdir (its latest complete epoch).
+
+        The arrays are restored into the structure (names, shapes, dtypes) that the
+        config describes (:func:`dancejax.model.abstract`); from a training state only the
+        parameters are read. Raises only CheckpointError, naming ``path``: a missing or
+        damaged checkpoint, a bad meta, arrays that belong to another model or skeleton.
+        """
+        where = os.fspath(path)
+        ckpt = _resolve(_abspath(path))
+        try:
+            bundle = cls.from_meta(_read_meta(ckpt), path=Path(where))
+        except CheckpointError as e:
+            raise CheckpointError(f"{where}: {e}") from None
+        items = [i for i in (PARAMS_ITEM, STATE_ITEM) if (ckpt / i).is_dir()]
+        if len(items) != 1:
+            raise CheckpointError(f"{ckpt}: expected exactly one of {PARAMS_ITEM}/ or "
+                                  f"{STATE_ITEM}/, found {len(items)}")
+        _, target = model.abstract(bundle.config)
+        params = _restore_params(ckpt / items[0], target, items[0] == STATE_ITEM, where)
+        return bundle.replace(params=params)
+
+    def save(self, path: str | os.PathLike, *, overwrite: bool = False) -> Path:
+        """Write this bundle as a params-only inference folder at ``path``; returns it.
+
+        Written whole into a temporary sibling, then moved into place. An existing
+        non-empty ``path`` is refused unless ``overwrite=True``, and even then only if it
+        is a dancejax checkpoint (so a typo cannot delete an unrelated folder).
+        """
+        if self.params is None:
+            raise CheckpointError(f"{path}: nothing to save (the bundle has no parameters)")
+        path = _abspath(path)
+        meta = self.meta()
+        _check_export_target(path, overwrite)
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            with io.atomic_path(path, overwrite=True) as tmp:
+                handler = ocp.CompositeCheckpointHandler(**{
+                    PARAMS_ITEM: ocp.StandardCheckpointHandler(),
+                    META_ITEM: ocp.JsonCheckpointHandler(META_FILE)})
+                with ocp.Checkpointer(handler) as checkpointer:  # synchronous
+                    checkpointer.save(tmp, args=ocp.args.Composite(**{
+                        PARAMS_ITEM: ocp.args.StandardSave(self.params),
+                        META_ITEM: ocp.args.JsonSave(meta)}))
+        except Exception as e:
+            raise CheckpointError(f"{path}: export failed ({_one_line(e)})") from e
+        return path
+
+    def export(self, path: str | os.PathLike, *, overwrite: bool = False) -> Path:
+        """:meth:`save`, recording where the model came from (``info.exported_from``: the
+        folder's name as loaded, not an absolute path of this machine)."""
+        info = dict(self.info)
+        if self.path is not None:
+            info["exported_from"] = os.fspath(self.path)
+        return self.replace(info=info).save(path, overwrite=overwrite)
 
 
-def parse_meta(meta: Any) -> tuple[Config, dict[str, Any], dict[str, np.ndarray],
-                                   list[str], dict[str, Any]]:
-    """Validate ``meta`` -> ``(config, skeleton_dict, stats, genres, info)``.
-
-    ``stats`` values come back as float32 NumPy arrays. Raises CheckpointError on missing
-    or unknown keys, wrong types, non-finite stats or shapes that disagree with each other
-    or with the config (A == audio_dim, G == num_genres == len(genres), J == num_joints).
-    """
-    if not isinstance(meta, dict):
-        raise CheckpointError(f"meta must be a JSON object, got {type(meta).__name__}")
-    missing = [k for k in _META_KEYS if k not in meta]
-    unknown = sorted(set(meta) - set(_META_KEYS))
+def _check_keys(what: str, raw: dict, keys: tuple[str, ...]) -> None:
+    missing = [k for k in keys if k not in raw]
+    unknown = sorted(set(raw) - set(keys))
     if missing or unknown:
-        raise CheckpointError("meta: " + "; ".join(
+        raise CheckpointError(f"{what}: " + "; ".join(
             ([f"missing key(s) {', '.join(missing)}"] if missing else [])
             + ([f"unknown key(s) {', '.join(unknown)}"] if unknown else [])))
-    if meta["format"] != META_FORMAT:
-        raise CheckpointError(f"meta format {meta['format']!r} is not {META_FORMAT!r}")
+
+
+def _parse_skeleton(raw: Any, config: Config) -> Skeleton:
+    if not isinstance(raw, dict):
+        raise CheckpointError(f"meta skeleton must be a JSON object, got {type(raw).__name__}")
     try:
-        config = config_lib.loads(json.dumps(meta["config"]), "meta config")
-    except (config_lib.ConfigError, TypeError, ValueError) as e:
-        raise CheckpointError(_one_line(e)) from None
-    skeleton = meta["skeleton"]
-    if not isinstance(skeleton, dict):
-        raise CheckpointError(f"meta skeleton must be a JSON object, got "
-                              f"{type(skeleton).__name__}")
-    genres = meta["genres"]
-    if (not isinstance(genres, list) or not genres
-            or not all(isinstance(g, str) and g for g in genres)
-            or len(set(genres)) != len(genres)):
-        raise CheckpointError(f"meta genres must be a non-empty list of distinct names, "
-                              f"got {genres!r}"[:300])
-    info = meta["info"]
-    if not isinstance(info, dict):
-        raise CheckpointError(f"meta info must be a JSON object, got {type(info).__name__}")
-    stats = _parse_stats(meta["stats"])
-    a, g, j = config.audio_dim, len(genres), config.num_joints
-    expected = {"audio_mean": (a,), "audio_std": (a,), "root_mean": (3,), "root_std": (3,),
-                "seed_poses": (g, j, 4)}
-    for name, shape in expected.items():
-        if stats[name].shape != shape:
-            raise CheckpointError(f"meta stats {name!r}: shape {stats[name].shape}, expected "
-                                  f"{shape} (audio_dim={a}, genres={g}, num_joints={j})")
-    if config.num_genres != g:
-        raise CheckpointError(f"meta: config num_genres={config.num_genres} but "
-                              f"{g} genre name(s)")
-    return config, skeleton, stats, list(genres), info
+        skel = Skeleton.from_dict(raw)
+    except ValueError as e:
+        raise CheckpointError(f"bad skeleton in meta ({_one_line(e)})") from None
+    if skel.num_joints != config.num_joints:
+        raise CheckpointError(f"its skeleton has {skel.num_joints} joints but its model was "
+                              f"built for {config.num_joints}")
+    return skel
 
 
 def _parse_stats(raw: Any) -> dict[str, np.ndarray]:
     if not isinstance(raw, dict):
         raise CheckpointError(f"meta stats must be a JSON object, got {type(raw).__name__}")
-    missing = [k for k in STATS_KEYS if k not in raw]
-    unknown = sorted(set(raw) - set(STATS_KEYS))
-    if missing or unknown:
-        raise CheckpointError("meta stats: " + "; ".join(
-            ([f"missing key(s) {', '.join(missing)}"] if missing else [])
-            + ([f"unknown key(s) {', '.join(unknown)}"] if unknown else [])))
+    _check_keys("meta stats", raw, STATS_KEYS)
     stats = {}
     for name in STATS_KEYS:
         try:
@@ -230,7 +348,7 @@ def _read_meta(ckpt_dir: Path) -> dict[str, Any]:
     except json.JSONDecodeError as e:
         raise CheckpointError(f"{path}: corrupt meta, not valid JSON ({e})") from None
     try:
-        parse_meta(meta)
+        Bundle.from_meta(meta)
     except CheckpointError as e:
         raise CheckpointError(f"{path}: {e}") from None
     return meta
@@ -238,7 +356,7 @@ def _read_meta(ckpt_dir: Path) -> dict[str, Any]:
 
 def _checked_meta(meta: Any) -> dict[str, Any]:
     meta = _json_ready(meta, "")
-    parse_meta(meta)
+    Bundle.from_meta(meta)
     return meta
 
 
@@ -297,7 +415,7 @@ class Checkpointer:
         return epochs[-1] if epochs else None
 
     def save(self, epoch: int, state: Any, meta: dict[str, Any]) -> Path:
-        """Save ``state`` (a pytree of arrays) and ``meta`` (see :func:`make_meta`) as
+        """Save ``state`` (a pytree of arrays) and ``meta`` (:meth:`Bundle.meta`) as
         ``epoch``; returns the step folder once it is committed.
 
         Raises CheckpointError if the epoch exists already, the meta is invalid or the save
@@ -384,16 +502,7 @@ def _is_dancejax_checkpoint(path: Path) -> bool:
         (path / item).is_dir() for item in (STATE_ITEM, PARAMS_ITEM))
 
 
-def export(path: str | os.PathLike, params: Any, meta: dict[str, Any], *,
-           overwrite: bool = False) -> Path:
-    """Write a params-only inference checkpoint folder at ``path``; returns its path.
-
-    It is written to a temporary sibling folder, then renamed into place. An existing
-    non-empty ``path`` is refused unless ``overwrite=True``, and even then only if it is a
-    dancejax checkpoint (so a typo cannot delete an unrelated folder).
-    """
-    path = _abspath(path)
-    meta = _checked_meta(meta)
+def _check_export_target(path: Path, overwrite: bool) -> None:
     if path.exists() or path.is_symlink():
         if not path.is_dir():
             raise CheckpointError(f"{path}: exists and is not a folder")
@@ -403,30 +512,6 @@ def export(path: str | os.PathLike, params: Any, meta: dict[str, Any], *,
         if nonempty and not _is_dancejax_checkpoint(path):
             raise CheckpointError(f"{path}: exists and is not a dancejax checkpoint; "
                                   f"refusing to overwrite it")
-    tmp = path.parent / f".{path.name}.export-tmp-{os.getpid()}"
-    old = path.parent / f".{path.name}.export-old-{os.getpid()}"
-    for leftover in (tmp, old):
-        if leftover.exists():
-            shutil.rmtree(leftover)
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        handler = ocp.CompositeCheckpointHandler(**{
-            PARAMS_ITEM: ocp.StandardCheckpointHandler(),
-            META_ITEM: ocp.JsonCheckpointHandler(META_FILE)})
-        with ocp.Checkpointer(handler) as checkpointer:  # synchronous
-            checkpointer.save(tmp, args=ocp.args.Composite(**{
-                PARAMS_ITEM: ocp.args.StandardSave(params),
-                META_ITEM: ocp.args.JsonSave(meta)}))
-        if path.exists():
-            path.rename(old)
-        tmp.rename(path)
-    except Exception as e:
-        raise CheckpointError(f"{path}: export failed ({_one_line(e)})") from e
-    finally:
-        for leftover in (tmp, old):
-            if leftover.exists():
-                shutil.rmtree(leftover, ignore_errors=True)
-    return path
 
 
 def _resolve(path: Path) -> Path:
@@ -456,35 +541,60 @@ def _resolve(path: Path) -> Path:
     return root / str(epochs[-1])
 
 
-def load(path: str | os.PathLike) -> tuple[Any, dict[str, Any]]:
-    """``(tree, meta)`` from a checkpoint, without knowing its structure (for inference).
-
-    ``path`` is an exported folder (tree = params), one epoch's step folder, a
-    ``checkpoints`` folder or a workdir (tree = the full training state of the latest
-    complete epoch, params under ``"params"``). Leaves come back as NumPy arrays in nested
-    dicts/lists. Raises only CheckpointError.
-    """
-    ckpt = _resolve(_abspath(path))
-    meta = _read_meta(ckpt)
-    items = [i for i in (PARAMS_ITEM, STATE_ITEM) if (ckpt / i).is_dir()]
-    if len(items) != 1:
-        raise CheckpointError(f"{ckpt}: expected exactly one of {PARAMS_ITEM}/ or "
-                              f"{STATE_ITEM}/, found {len(items)}")
-    item_dir = ckpt / items[0]
+def _restore_params(item_dir: Path, target: dict, from_state: bool, where: str) -> dict:
+    """The parameters saved in ``item_dir`` (an export's ``params/`` or a training
+    ``state/``, whose ``params`` subtree alone is read), restored into ``target``'s
+    structure; checked first against Orbax's record of the saved arrays, so that arrays
+    of another model are named rather than failing deep inside Orbax."""
+    prefix = ("params",) if from_state else ()
     handler = ocp.PyTreeCheckpointHandler()
     try:
-        tree_meta = handler.metadata(item_dir)
-        tree_meta = getattr(tree_meta, "tree", tree_meta)
-        # NumPy restore: no device or sharding from the saving machine is needed.
-        restore_args = jax.tree.map(lambda _: ocp.RestoreArgs(restore_type=np.ndarray),
-                                    tree_meta)
-        tree = handler.restore(item_dir, args=ocp.args.PyTreeRestore(
-            restore_args=restore_args))
+        saved = handler.metadata(item_dir)
+        saved = getattr(saved, "tree", saved)
+        shapes = {leaf.name: tuple(leaf.shape) for leaf in jax.tree.leaves(saved)
+                  if hasattr(leaf, "name")}
+        _check_saved_shapes(shapes, target, prefix, where)
+        item = {"params": target} if from_state else target
+        item = jax.tree.map(lambda x: np.zeros(x.shape, x.dtype), item)
+        restored = handler.restore(item_dir, args=ocp.args.PyTreeRestore(
+            item=item, restore_args=jax.tree.map(
+                lambda _: ocp.RestoreArgs(restore_type=np.ndarray), item),
+            partial_restore=from_state))
+    except CheckpointError:
+        raise
     except Exception as e:  # Orbax raises many types for a damaged folder
         raise CheckpointError(f"{item_dir}: cannot read arrays ({_one_line(e)})") from e
     finally:
         handler.close()
-    return jax.tree.map(np.asarray, tree), meta
+    params = restored["params"] if from_state else restored
+    for path, leaf in jax.tree_util.tree_flatten_with_path(params)[0]:
+        if not np.all(np.isfinite(leaf)):
+            raise CheckpointError(f"{where}: parameter {_name(path)} has non-finite values")
+    return jax.tree.map(jnp.asarray, params)
+
+
+def _name(path) -> str:
+    """Orbax's name of a leaf: its keys joined by dots (``encoder.0.kernel``)."""
+    return ".".join(str(getattr(k, "key", getattr(k, "idx", k))) for k in path)
+
+
+def _check_saved_shapes(saved: dict[str, tuple[int, ...]], target: dict,
+                        prefix: tuple[str, ...], where: str) -> None:
+    wanted = {_name(prefix) + "." * bool(prefix) + _name(p): tuple(x.shape)
+              for p, x in jax.tree_util.tree_flatten_with_path(target)[0]}
+    for name, shape in wanted.items():
+        if name not in saved:
+            raise CheckpointError(f"{where}: parameter {name} is missing: the arrays do not "
+                                  f"match the checkpoint's config")
+        if saved[name] != shape:
+            raise CheckpointError(
+                f"{where}: parameter {name} has shape {saved[name]} but the checkpoint's "
+                f"config needs {shape}: the arrays belong to another model or skeleton")
+    head = _name(prefix)
+    extra = sorted(n for n in saved if n not in wanted and (not head or n.startswith(head)))
+    if extra:
+        raise CheckpointError(f"{where}: unexpected parameter(s) {', '.join(extra[:3])}: the "
+                              f"arrays do not match the checkpoint's config")
 
 
 # --- digests ------------------------------------------------------------------------------
@@ -511,5 +621,5 @@ def params_digest(tree: Any) -> str:
     return h.hexdigest()
 
 
-__all__ = ["CheckpointError", "Checkpointer", "export", "load", "make_meta", "parse_meta",
-           "params_digest", "CHECKPOINTS_DIR", "META_FILE", "STATS_KEYS"]
+__all__ = ["Bundle", "CheckpointError", "Checkpointer", "params_digest", "CHECKPOINTS_DIR",
+           "META_FILE", "STATS_KEYS"]

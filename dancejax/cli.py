@@ -1,19 +1,20 @@
-"""What the entry scripts share: flags -> Config, and one-line errors with exit code 2.
+"""What the entry scripts share: flags -> Config, and the commands behind them.
 
 Every entry point (``train.py``, ``sample.py``, ``python -m dancejax.evaluate``,
 ``python -m dancejax.data``) answers bad input with one line naming the file and the cause,
-exit code 2 and no traceback; ``--debug`` shows the traceback.
+exit code 2 and no traceback; ``--debug`` shows the traceback (:func:`dancejax.errors.run`).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-import sys
-import warnings
-from typing import Any, Callable
+from typing import Any
 
 from dancejax import config as config_lib
+from dancejax.errors import DancejaxError, run
+
+__all__ = ["UsageError", "parse_set", "run", "sample_command", "train_command", "train_config"]
 
 # Flag name -> config key, for flags that map one to one.
 _TRAIN_FLAGS = {
@@ -24,39 +25,8 @@ _TRAIN_FLAGS = {
 }
 
 
-class UsageError(ValueError):
+class UsageError(DancejaxError, ValueError):
     """A flag combination or value that cannot be used."""
-
-
-def expected_errors() -> tuple[type[BaseException], ...]:
-    """Exceptions that mean bad input (answered in one line), not a bug."""
-    from dancejax import audio, bvh, checkpoint, data, train_lib
-
-    return (UsageError, config_lib.ConfigError, bvh.BvhError, audio.AudioError,
-            data.DataError, checkpoint.CheckpointError, train_lib.TrainError, OSError)
-
-
-def _show_warning(message, category, filename, lineno, file=None, line=None) -> None:
-    print(f"warning: {message}", file=sys.stderr)
-
-
-def run(command: Callable[[argparse.Namespace], int | None], args: argparse.Namespace) -> int:
-    """Run ``command(args)``; expected errors become one line on stderr and exit code 2.
-    Warnings (a silent song, say) are one ``warning: ...`` line each."""
-    try:
-        errors = expected_errors()
-        with warnings.catch_warnings():
-            warnings.showwarning = _show_warning
-            return int(command(args) or 0)
-    except KeyboardInterrupt:
-        print("interrupted", file=sys.stderr)
-        return 130
-    except Exception as e:  # noqa: BLE001 - sorted below
-        if getattr(args, "debug", False) or not isinstance(e, errors):
-            raise
-        msg = str(e).splitlines()[0] if str(e) else type(e).__name__
-        print(f"error: {msg}", file=sys.stderr)
-        return 2
 
 
 def parse_set(items: list[str]) -> dict[str, Any]:
@@ -98,12 +68,12 @@ def train_command(args: argparse.Namespace) -> int:
 
         jax.distributed.initialize(args.coordinator, num_processes=args.num_processes,
                                    process_id=args.process_id)
-    history = train_lib.train(config, args.workdir, args.data, resume=args.resume,
-                              resume_from=args.resume_from,
-                              epochs=args.epochs if resuming else None,
-                              lr=args.lr if resuming else None, force=args.force,
-                              cache_dir=args.cache, progress=not args.no_progress,
-                              devices=args.devices)
+    common = dict(cache_dir=args.cache, progress=not args.no_progress, devices=args.devices)
+    if resuming:
+        history = train_lib.resume(args.workdir, args.data, epoch=args.resume_from,
+                                   epochs=args.epochs, lr=args.lr, **common)
+    else:
+        history = train_lib.train(config, args.workdir, args.data, force=args.force, **common)
     if history:
         last = history[-1]
         print(f"done: epoch {last['epoch']}, step {last['step']}, "
@@ -117,19 +87,14 @@ def sample_command(args: argparse.Namespace) -> int:
 
     from dancejax import sample_lib
 
-    try:
-        if args.out is not None:
-            if len(args.audio) != 1:
-                raise UsageError("--out names one file; for several songs use --out-dir")
-            outs = [Path(args.out)]
-        else:
-            outs = sample_lib.out_paths_for(args.audio, args.out_dir or ".")
-        sample_lib.sample(args.checkpoint, args.audio, outs, overwrite=args.overwrite,
-                          seed=args.seed, genre=args.genre, fps=args.fps,
-                          filter_order=args.filter_order, cutoff=args.cutoff, plot=args.plot,
-                          video=args.video)
-    except sample_lib.SampleError as e:
-        if args.debug:
-            raise
-        raise UsageError(str(e)) from None
+    if args.out is not None:
+        if len(args.audio) != 1:
+            raise UsageError("--out names one file; for several songs use --out-dir")
+        outs = [Path(args.out)]
+    else:
+        outs = sample_lib.out_paths_for(args.audio, args.out_dir or ".")
+    sample_lib.sample(args.checkpoint, args.audio, outs, overwrite=args.overwrite,
+                      seed=args.seed, genre=args.genre, fps=args.fps,
+                      filter_order=args.filter_order, cutoff=args.cutoff, plot=args.plot,
+                      video=args.video)
     return 0

@@ -19,11 +19,13 @@ import types
 import typing
 from typing import Any
 
+from dancejax.errors import DancejaxError
+
 LOSSES = ("mse", "laban", "mse+laban", "mse+laban-every-4")
 LR_SCHEDULES = ("constant", "cosine")
 
 
-class ConfigError(ValueError):
+class ConfigError(DancejaxError, ValueError):
     """A configuration that cannot be used: unknown or missing keys, wrong types or values."""
 
 

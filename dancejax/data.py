@@ -35,14 +35,15 @@ import math
 import os
 import re
 import sys
-import warnings
 from pathlib import Path
 from typing import Iterator, Sequence
 
 import numpy as np
 
-from dancejax import audio, bvh, quat, skeleton
-from dancejax.config import Config, ConfigError
+from dancejax import audio, bvh, errors, io, quat, skeleton
+from dancejax.model import Stats  # what compute_stats makes; the model runs with it
+from dancejax.config import Config
+from dancejax.errors import DancejaxError
 
 MOTION_SUFFIXES = (".bvh", ".bvh.gz")
 # m4a and aac decode only where ffmpeg is installed; without it they fail with a message
@@ -52,7 +53,7 @@ MUSIC_SUFFIXES = (".wav", ".flac", ".ogg", ".mp3", ".m4a", ".aac")
 FEATURE_VERSION = 1
 
 
-class DataError(ValueError):
+class DataError(DancejaxError, ValueError):
     """A corpus that cannot be used; the message names the path and the cause."""
 
 
@@ -203,26 +204,25 @@ def song_features(path: str | os.PathLike, fps: float, cache_dir: Path | None) -
         except Exception:  # a damaged cache entry is recomputed, never trusted
             pass
     feats = audio.features(path, fps=fps).astype(np.float16)
-    tmp = entry.with_name(entry.name + f".tmp{os.getpid()}.npz")
     try:  # written whole, then renamed: the cache never holds a partial entry
         entry.parent.mkdir(parents=True, exist_ok=True)
-        np.savez(tmp, features=feats)
-        os.replace(tmp, entry)
+        with io.atomic_path(entry, overwrite=True) as tmp:
+            np.savez(tmp, features=feats)
     except OSError as e:
-        _remove(tmp)
         raise DataError(f"{entry}: cannot write the feature cache ({e.strerror or e}); "
                         f"free some space or choose another folder with --cache") from None
-    except BaseException:
-        _remove(tmp)
-        raise
     return feats
 
 
-def _remove(path: Path) -> None:
-    try:
-        path.unlink()
-    except OSError:  # never there, or its folder cannot even be listed
-        pass
+def data_digest(root: str | os.PathLike) -> str:
+    """sha256 over the corpus files' relative paths and bytes (what a model was fed)."""
+    corpus = discover(root)
+    h = hashlib.sha256()
+    for genre in corpus.genres:
+        for p in corpus.motion[genre] + corpus.music[genre]:
+            h.update(str(p.relative_to(corpus.root)).encode())
+            h.update(hashlib.sha256(p.read_bytes()).digest())
+    return h.hexdigest()
 
 
 # ----------------------------------------------------------------------------------------
@@ -249,30 +249,6 @@ class Example:
     @property
     def num_frames(self) -> int:
         return int(self.quats.shape[0])
-
-
-@dataclasses.dataclass(frozen=True)
-class Stats:
-    """Normalisation statistics from the training split.
-
-    audio_mean, audio_std: (A,) of log1p(features); root_mean, root_std: (3,);
-    seed_poses: (G, J, 4) a real starting pose per genre (first frame of its first training
-    clip) used to start generation.
-    """
-
-    audio_mean: np.ndarray
-    audio_std: np.ndarray
-    root_mean: np.ndarray
-    root_std: np.ndarray
-    seed_poses: np.ndarray
-
-    def save(self, path: str | os.PathLike) -> None:
-        np.savez(path, **dataclasses.asdict(self))
-
-    @classmethod
-    def load(cls, path: str | os.PathLike) -> "Stats":
-        with np.load(path, allow_pickle=False) as z:
-            return cls(**{f.name: np.asarray(z[f.name]) for f in dataclasses.fields(cls)})
 
 
 def normalize_audio(features: np.ndarray, stats: Stats) -> np.ndarray:
@@ -556,6 +532,20 @@ def format_summary(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
+def _command(args: argparse.Namespace) -> int:
+    if not (args.summary or args.prepare or args.json):
+        args.summary = True
+    if args.summary or args.json:
+        rows = summary(args.data)
+        print(json.dumps(rows, indent=2) if args.json else format_summary(rows))
+    if args.prepare:
+        cache = Path(args.cache) if args.cache else default_cache_dir()
+        ds = load_dataset(args.data, Config(), cache_dir=cache)
+        print(f"prepared {len(ds.train)} training and {len(ds.val)} validation "
+              f"clips; features cached in {cache}")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m dancejax.data",
                                      description="Inspect or prepare a dance corpus.")
@@ -567,32 +557,8 @@ def main(argv: list[str] | None = None) -> int:
                         help="compute and cache the music features of every song")
     parser.add_argument("--cache", default=None, help="feature cache folder")
     parser.add_argument("--debug", action="store_true", help="show tracebacks")
-    args = parser.parse_args(argv)
-    if not (args.summary or args.prepare or args.json):
-        args.summary = True
-    # Like every entry point (dancejax.cli.run): bad input is one line and exit code 2,
-    # --debug shows the traceback; warnings are one line too.
-    with warnings.catch_warnings():
-        warnings.showwarning = _show_warning
-        try:
-            if args.summary or args.json:
-                rows = summary(args.data)
-                print(json.dumps(rows, indent=2) if args.json else format_summary(rows))
-            if args.prepare:
-                cache = Path(args.cache) if args.cache else default_cache_dir()
-                ds = load_dataset(args.data, Config(), cache_dir=cache)
-                print(f"prepared {len(ds.train)} training and {len(ds.val)} validation "
-                      f"clips; features cached in {cache}")
-        except (DataError, bvh.BvhError, audio.AudioError, ConfigError, OSError) as e:
-            if args.debug:
-                raise
-            print(f"error: {(str(e).splitlines() or [type(e).__name__])[0]}", file=sys.stderr)
-            return 2
-    return 0
-
-
-def _show_warning(message, category, filename, lineno, file=None, line=None) -> None:
-    print(f"warning: {message}", file=sys.stderr)
+    # Like every entry point: bad input is one line and exit code 2 (dancejax.errors.run).
+    return errors.run(_command, parser.parse_args(argv))
 
 
 if __name__ == "__main__":

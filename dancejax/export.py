@@ -12,24 +12,17 @@ import argparse
 import sys
 from pathlib import Path
 
-from dancejax import checkpoint, cli
+from dancejax import checkpoint, errors
 
 
 def export_model(source: str | Path, out: str | Path, *, epoch: int | None = None,
                  overwrite: bool = False) -> Path:
     """Parameters and meta of ``source`` (a workdir, checkpoints folder or step folder; with
-    ``epoch``, that epoch of a workdir) written to ``out`` with :func:`checkpoint.export`."""
+    ``epoch``, that epoch of a workdir) written to ``out`` (:meth:`checkpoint.Bundle.export`)."""
     source = Path(source)
     if epoch is not None:
         source = checkpoint.Checkpointer(source).step_dir(epoch)
-    from dancejax import sample_lib  # the loader that matches leaves to the model's structure
-
-    loaded = sample_lib.load_model(source)
-    meta = checkpoint.make_meta(loaded.config, loaded.skeleton.to_dict(),
-                                dict(vars(loaded.stats)), list(loaded.genres),
-                                info=dict(loaded.info, exported_from=str(source)))
-    params = loaded.params
-    return checkpoint.export(out, params, meta, overwrite=overwrite)
+    return checkpoint.Bundle.load(source).export(out, overwrite=overwrite)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -45,7 +38,7 @@ def main(argv: list[str] | None = None) -> int:
         path = export_model(a.checkpoint, a.out, epoch=a.epoch, overwrite=a.overwrite)
         print(f"exported {path}")
 
-    return cli.run(command, args)
+    return errors.run(command, args)
 
 
 if __name__ == "__main__":

@@ -29,11 +29,12 @@ import jax.numpy as jnp
 import numpy as np
 
 from dancejax import quat, skeleton
+from dancejax.config import LOSSES
 
 Array = jax.Array
 
-LOSS_SCHEDULES = ("mse", "laban", "mse+laban", "mse+laban-every-4")
-"""The names accepted by :func:`loss_weights` (the same as ``config.LOSSES``)."""
+LOSS_SCHEDULES = LOSSES
+"""The names accepted by :func:`loss_weights`: the config's ``loss`` values."""
 
 TERMS = ("mse", "geodesic", "laban", "fk")
 """The terms :func:`total_loss` reports, in this order."""

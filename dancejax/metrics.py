@@ -17,7 +17,7 @@ The figures and where they come from:
   training window?
 * :func:`motion_beats` + :func:`beat_align_score`: Bailando's Beat Align Score.
 * :func:`classifier_features`, :func:`fit_classifier`, :func:`predict`,
-  :func:`leave_one_clip_out_accuracy`: a small motion-genre classifier (multinomial
+  :func:`leave_one_out_predictions`: a small motion-genre classifier (multinomial
   logistic regression, full-batch gradient descent in NumPy).
 
 Every division and square root guards its singular point (a still pose, a single window,
@@ -36,14 +36,15 @@ import scipy.linalg
 import scipy.ndimage
 import scipy.signal
 
+from dancejax import shapes
 from dancejax import skeleton as skeleton_lib
 
 __all__ = [
     "Classifier", "NoveltyResult", "beat_align_score", "canonical_windows",
     "classifier_features", "diversity", "fid", "fit_classifier", "frozen_windows",
     "heading_angle", "hip_flips", "jerk", "joint_speed", "kinetic_features",
-    "leave_one_clip_out_accuracy", "motion_beats", "novelty", "positions", "predict",
-    "predict_proba", "typical_distance", "windows", "zscore", "zscore_stats",
+    "leave_one_clip_out_accuracy", "leave_one_out_predictions", "motion_beats", "novelty",
+    "positions", "predict", "predict_proba", "typical_distance", "windows", "zscore", "zscore_stats",
 ]
 
 _FK_CHUNK = 2048  # frames per jitted forward-kinematics call: one compiled shape
@@ -61,8 +62,9 @@ def _fk(skel: skeleton_lib.Skeleton):
 def positions(skel: skeleton_lib.Skeleton, root, quats) -> np.ndarray:
     """Joint world positions ``(T, J, 3)`` float32 of ``root (T, 3)``, ``quats (T, J, 4)``.
 
-    :func:`dancejax.skeleton.forward_kinematics`, run in chunks of a fixed size (the last
-    one edge-padded) so that clips of every length share one compiled program.
+    :func:`dancejax.skeleton.forward_kinematics`, run in chunks of a fixed size
+    (:func:`dancejax.shapes.chunked`) so that clips of every length share one compiled
+    program.
     """
     root = np.asarray(root, np.float32)
     quats = np.asarray(quats, np.float32)
@@ -70,18 +72,7 @@ def positions(skel: skeleton_lib.Skeleton, root, quats) -> np.ndarray:
         raise ValueError(f"quats: expected (T, {skel.num_joints}, 4), got {quats.shape}")
     if root.shape != (quats.shape[0], 3):
         raise ValueError(f"root: expected ({quats.shape[0]}, 3), got {root.shape}")
-    n = quats.shape[0]
-    out = np.empty((n, skel.num_joints, 3), np.float32)
-    fk = _fk(skel)
-    for start in range(0, n, _FK_CHUNK):
-        r, q = root[start:start + _FK_CHUNK], quats[start:start + _FK_CHUNK]
-        kept = q.shape[0]
-        if kept < _FK_CHUNK:
-            pad = _FK_CHUNK - kept
-            r = np.pad(r, ((0, pad), (0, 0)), mode="edge")
-            q = np.pad(q, ((0, pad), (0, 0), (0, 0)), mode="edge")
-        out[start:start + kept] = np.asarray(fk(r, q))[:kept]
-    return out
+    return shapes.chunked(_fk(skel), root, quats, chunk=_FK_CHUNK).astype(np.float32)
 
 
 def windows(x: np.ndarray, length: int, stride: int) -> np.ndarray:
@@ -554,23 +545,29 @@ def predict(clf: Classifier, feats) -> np.ndarray:
     return np.argmax(predict_proba(clf, feats), axis=1)
 
 
-def leave_one_clip_out_accuracy(feats, labels, clip_ids, num_classes: int,
-                                **fit_kwargs) -> float:
-    """Share of windows classified right by a classifier fit without their clip.
+def leave_one_out_predictions(feats, labels, clip_ids, num_classes: int,
+                              **fit_kwargs) -> np.ndarray:
+    """``(N,)`` int64: each window's class by a classifier fit without its clip.
 
     For each distinct ``clip_ids`` value, fit on every other clip's windows and predict
     this clip's; pass take ids rather than clip ids where clips of one take (two partners)
-    are alike. ``(N, D)``, ``(N,)``, ``(N,)`` -> accuracy over all N windows.
+    are alike. ``(N, D)``, ``(N,)``, ``(N,)`` -> predictions for all N windows.
     """
     x = np.asarray(feats, np.float64)
     y = np.asarray(labels, np.int64)
     ids = np.asarray(clip_ids)
     if len(np.unique(ids)) < 2:
         raise ValueError("leave-one-clip-out needs at least two clips")
-    right = 0
+    preds = np.zeros(len(y), np.int64)
     for clip in np.unique(ids):
         held = ids == clip
         clf = fit_classifier(x[~held], y[~held], num_classes, **fit_kwargs)
-        right += int(np.sum(predict(clf, x[held]) == y[held]))
-    return right / x.shape[0]
+        preds[held] = predict(clf, x[held])
+    return preds
 
+
+def leave_one_clip_out_accuracy(feats, labels, clip_ids, num_classes: int,
+                                **fit_kwargs) -> float:
+    """Share of windows classified right by :func:`leave_one_out_predictions`."""
+    preds = leave_one_out_predictions(feats, labels, clip_ids, num_classes, **fit_kwargs)
+    return float(np.mean(preds == np.asarray(labels, np.int64)))

@@ -25,11 +25,13 @@ Shapes: B batch, T frames, A = audio_dim, E = encoder_sizes[-1], J = num_joints.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from flax import nnx
 
 from dancejax import quat
@@ -37,6 +39,23 @@ from dancejax.config import Config
 
 Array = jax.Array
 LSTMState = tuple[tuple[Array, Array], ...]  # one (c, h) pair per layer, each (B, H)
+
+
+@dataclasses.dataclass(frozen=True)
+class Stats:
+    """What a model runs with besides its parameters: statistics of its training split
+    (computed by :func:`dancejax.data.compute_stats`, saved with every checkpoint).
+
+    audio_mean, audio_std: (A,) of log1p(features); root_mean, root_std: (3,);
+    seed_poses: (G, J, 4) a real starting pose per genre (first frame of its first training
+    clip) used to start generation.
+    """
+
+    audio_mean: np.ndarray
+    audio_std: np.ndarray
+    root_mean: np.ndarray
+    root_std: np.ndarray
+    seed_poses: np.ndarray
 
 
 class Carry(NamedTuple):
@@ -201,39 +220,19 @@ class DanceModel(nnx.Module):
           ``(poses (B, T, J, 4), FinalState(carry, pose))``; unrolling T frames at once
           equals unrolling them in chunks that each start from the previous FinalState.
         """
-        cfg = self.config
         bsz, num_steps = self._check_shapes(audio, seed_pose, target_poses)
-        tf = cfg.teacher_forcing if teacher_forcing is None else teacher_forcing
-        n = cfg.condition_length if condition_length is None else condition_length
         training = (not deterministic) and target_poses is not None
-        use_dropout = training and cfg.dropout > 0.0
-        # A keyed draw is only needed for probabilities strictly between 0 and 1.
-        tf_is_const = isinstance(tf, (int, float)) and tf in (0.0, 1.0)
-        need_tf_key = training and n == 0 and not tf_is_const
-        if (use_dropout or need_tf_key) and key is None:
-            raise ValueError("training (target_poses given, deterministic=False) needs a key "
-                             "for dropout / teacher-forcing draws")
-        if key is not None:
-            tf_key, dropout_key = jax.random.split(key)
-        else:
-            tf_key = dropout_key = None
-
+        use_dropout = training and self.config.dropout > 0.0
+        tf_key, dropout_key = self._split_key(key, training, use_dropout, teacher_forcing,
+                                              condition_length)
         emb = self.encode(audio)  # (B, T, E), all frames at once, outside the scan
         genre_emb = self.embed_genre(genre, bsz)
         if carry is None:
             carry = self.init_carry(bsz)
-
-        steps = jnp.arange(num_steps)
-        xs: dict[str, Any] = {"t": steps, "emb": jnp.swapaxes(emb, 0, 1)}  # (T, B, E)
+        xs: dict[str, Any] = {"t": jnp.arange(num_steps), "emb": jnp.swapaxes(emb, 0, 1)}
         if training:
-            if n == 0 and tf_is_const:
-                mask = jnp.full((num_steps, bsz), bool(tf))
-            else:
-                mask = feed_mask(tf_key, num_steps, bsz, tf, n)
-            # Ground truth available for step t is frame t-1; step 0 sees the seed anyway.
-            prev_gt = jnp.concatenate([seed_pose[:, None], target_poses[:, :-1]], axis=1)
-            xs["gt"] = jnp.swapaxes(prev_gt, 0, 1)  # (T, B, J, 4)
-            xs["mask"] = mask  # (T, B)
+            xs["gt"], xs["mask"] = self._teacher_feed(tf_key, seed_pose, target_poses,
+                                                      teacher_forcing, condition_length)
 
         # The body closes over `self` and only reads its parameters: no NNX state changes
         # inside the scan, so it works under nnx.jit / nnx.grad and jax.jit of nnx.merge.
@@ -249,6 +248,38 @@ class DanceModel(nnx.Module):
         (carry, last), poses = jax.lax.scan(body, (carry, seed_pose.astype(jnp.float32)), xs)
         return jnp.swapaxes(poses, 0, 1), FinalState(carry=carry, pose=last)
 
+    def _schedule(self, teacher_forcing, condition_length) -> tuple[Any, int, bool]:
+        """``(tf, n, tf_is_const)``: the feeding settings, defaulting to the config's; a
+        keyed draw is only needed for a probability strictly between 0 and 1."""
+        tf = self.config.teacher_forcing if teacher_forcing is None else teacher_forcing
+        n = self.config.condition_length if condition_length is None else condition_length
+        return tf, n, isinstance(tf, (int, float)) and tf in (0.0, 1.0)
+
+    def _split_key(self, key, training, use_dropout, teacher_forcing, condition_length):
+        """``(tf_key, dropout_key)`` from ``key`` (split once); None where not needed."""
+        _, n, tf_is_const = self._schedule(teacher_forcing, condition_length)
+        need_tf_key = training and n == 0 and not tf_is_const
+        if (use_dropout or need_tf_key) and key is None:
+            raise ValueError("training (target_poses given, deterministic=False) needs a key "
+                             "for dropout / teacher-forcing draws")
+        if key is None:
+            return None, None
+        tf_key, dropout_key = jax.random.split(key)
+        return tf_key, dropout_key
+
+    def _teacher_feed(self, tf_key, seed_pose, target_poses, teacher_forcing,
+                      condition_length) -> tuple[Array, Array]:
+        """``(gt (T, B, J, 4), mask (T, B))``: the ground-truth previous pose of each step
+        (frame t-1; step 0 sees the seed anyway) and whether it is fed (:func:`feed_mask`)."""
+        bsz, num_steps = target_poses.shape[:2]
+        tf, n, tf_is_const = self._schedule(teacher_forcing, condition_length)
+        if n == 0 and tf_is_const:
+            mask = jnp.full((num_steps, bsz), bool(tf))
+        else:
+            mask = feed_mask(tf_key, num_steps, bsz, tf, n)
+        prev_gt = jnp.concatenate([seed_pose[:, None], target_poses[:, :-1]], axis=1)
+        return jnp.swapaxes(prev_gt, 0, 1), mask
+
     def _check_shapes(self, audio, seed_pose, target_poses) -> tuple[int, int]:
         cfg = self.config
         j = self.num_joints
@@ -263,44 +294,94 @@ class DanceModel(nnx.Module):
         return bsz, num_steps
 
 
-# --- generation -------------------------------------------------------------------------
+# --- building, splitting, generating --------------------------------------------------
 
 
-def _unroll(graphdef, state, audio, seed_pose, carry, genre):
-    model = nnx.merge(graphdef, state)
-    return model(audio, seed_pose, genre=genre, deterministic=True, carry=carry)
+def init(config: Config, key: Array) -> tuple[nnx.GraphDef, dict]:
+    """``(graphdef, params)`` of a freshly initialised model; params a pure nested dict."""
+    return split(DanceModel(config, rngs=nnx.Rngs(params=key)))
 
 
-_unroll_jit = jax.jit(_unroll, static_argnums=0)
+def abstract(config: Config) -> tuple[nnx.GraphDef, dict]:
+    """Like :func:`init`, with ``jax.ShapeDtypeStruct`` leaves and no computation
+    (``nnx.eval_shape``): the target to restore saved parameters into."""
+    return split(nnx.eval_shape(lambda: DanceModel(config, rngs=nnx.Rngs(params=0))))
 
 
-def generate(model: DanceModel, audio: Array, seed_pose: Array, *,
-             genre: Array | None = None, chunk_size: int | None = None) -> Array:
-    """Dance for ``audio (B, T, A)`` from ``seed_pose (B, J, 4)``: ``(B, T, J, 4)``.
+def split(model: DanceModel) -> tuple[nnx.GraphDef, dict]:
+    """``(graphdef, params as a pure nested dict)``; :func:`merge` is its inverse."""
+    graphdef, params = nnx.split(model, nnx.Param)
+    return graphdef, nnx.to_pure_dict(params)
 
-    Always feeds back the model's own output; no dropout. With ``chunk_size``, runs
-    ``chunk_size`` frames at a time, carrying the LSTM states and last pose between
-    chunks, so device memory stays bounded for long songs (pass ``audio`` as a NumPy
-    array to keep it on the host); the result equals the unchunked one. The last chunk
-    is zero-padded to ``chunk_size`` (the model is causal, so padding cannot change the
-    frames kept) so that only one shape is compiled.
+
+def merge(graphdef: nnx.GraphDef, params: dict) -> DanceModel:
+    """The model with these parameters (works on traced values inside jit)."""
+    return nnx.merge(graphdef, nnx.State(params))
+
+
+def _unroll_chunk(graphdef, params, audio, audio_stats, pose, carry, genre):
+    """One chunk ``(B, C, A)`` -> the poses and the final state. With ``audio_stats =
+    (mean, std)`` the chunk is raw STFT magnitudes, normalised here as
+    ``dancejax.data.normalize_audio`` does (in the compiled program: one fused pass on
+    every core instead of three single-threaded NumPy ones)."""
+    if audio_stats is not None:
+        mean, std = audio_stats
+        audio = (jnp.log1p(audio.astype(jnp.float32)) - mean) / std
+    return merge(graphdef, params)(audio, pose, genre=genre, deterministic=True, carry=carry)
+
+
+_unroll_chunk_jit = jax.jit(_unroll_chunk, static_argnums=0)
+
+
+def generate(graphdef: nnx.GraphDef, params: dict, audio, seed_pose, *,
+             genre: Array | None = None, chunk_size: int | None = None,
+             audio_stats: tuple[Any, Any] | None = None) -> list:
+    """Dance for B songs at once: always the model's own previous output, no dropout.
+
+    Args:
+      graphdef, params: from :func:`init`, :func:`split` or a loaded checkpoint.
+      audio: B arrays ``(T_i, A)`` (a ``(B, T, A)`` array is B of them), NumPy or jax;
+        normalised features, or raw magnitudes with ``audio_stats``.
+      seed_pose: ``(B, J, 4)`` the pose fed into the first step.
+      genre: ``(B,)`` int, for a model with a genre embedding.
+      chunk_size: frames per compiled scan (None: the longest song in one). Every chunk
+        is zero-padded to this size (the model is causal, so padding cannot change the
+        frames kept), so one shape serves every length, and the LSTM states and last pose
+        carry from chunk to chunk: the result equals one unrolled scan (up to float
+        rounding), and only one chunk of features is on the device at a time.
+      audio_stats: ``(mean (A,), std (A,))`` to normalise raw features chunk by chunk.
+
+    Returns:
+      per song ``(T_i, J, 4)`` float32 NumPy unit quaternions; song ``i`` alone gives the
+      same frames as song ``i`` in a batch (up to float rounding).
     """
-    graphdef, state = nnx.split(model)
-    bsz, num_steps = audio.shape[:2]
-    if chunk_size is None or chunk_size >= num_steps:
-        poses, _ = _unroll_jit(graphdef, state, jnp.asarray(audio), seed_pose, None, genre)
-        return poses
-    if chunk_size < 1:
-        raise ValueError(f"chunk_size must be positive, got {chunk_size}")
-    carry, pose, chunks = model.init_carry(bsz), seed_pose, []
-    for start in range(0, num_steps, chunk_size):
-        piece = jnp.asarray(audio[:, start:start + chunk_size])
-        kept = piece.shape[1]
-        if kept < chunk_size:
-            piece = jnp.pad(piece, ((0, 0), (0, chunk_size - kept), (0, 0)))
-        poses, (carry, pose) = _unroll_jit(graphdef, state, piece, pose, carry, genre)
-        chunks.append(poses[:, :kept])
-    return jnp.concatenate(chunks, axis=1)
+    feats = list(audio)
+    if not feats:
+        raise ValueError("audio holds no song")
+    lengths = [int(np.shape(f)[0]) for f in feats]
+    total = max(lengths)
+    chunk = total if chunk_size is None else chunk_size
+    if isinstance(chunk, bool) or not isinstance(chunk, int) or chunk < 1:
+        raise ValueError(f"chunk_size must be a positive int, got {chunk_size!r}")
+    bsz = len(feats)
+    num_joints = seed_pose.shape[-2]
+    carry = merge(graphdef, params).init_carry(bsz)
+    pose = jnp.asarray(seed_pose)
+    # Raw features travel as they are (float16 from data.song_features: half the bytes).
+    dtype = np.float16 if all(np.asarray(f[:1]).dtype == np.float16 for f in feats) else (
+        np.float32)
+    buf = np.zeros((bsz, chunk, np.shape(feats[0])[1]), dtype)
+    out = np.empty((bsz, total, num_joints, 4), np.float32)
+    for start in range(0, total, chunk):
+        buf[:] = 0.0  # past a song's end: padding, never kept (the model is causal)
+        for b, f in enumerate(feats):
+            piece = np.asarray(f[start:start + chunk])
+            buf[b, :len(piece)] = piece
+        poses, (carry, pose) = _unroll_chunk_jit(graphdef, params, buf, audio_stats, pose,
+                                                 carry, genre)
+        kept = min(chunk, total - start)
+        out[:, start:start + kept] = np.asarray(poses[:, :kept])
+    return [out[b, :n].copy() for b, n in enumerate(lengths)]
 
 
 def count_params(model: DanceModel) -> int:

@@ -49,7 +49,6 @@ import os
 import tempfile
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -57,13 +56,13 @@ import numpy as np
 import scipy.signal
 from flax import nnx
 
-from dancejax import audio, bvh, checkpoint, data, quat, skeleton, train_lib, viz
-from dancejax.config import Config
+from dancejax import audio, bvh, checkpoint, data, model, quat, skeleton, viz
+from dancejax.errors import DancejaxError
 
-__all__ = ["DEFAULT_CHUNK", "DEFAULT_CUTOFF_HZ", "DEFAULT_FILTER_ORDER", "Loaded",
-           "SampleError", "check_filter", "continuous_euler", "enable_compilation_cache",
-           "frozen_after", "generate_poses", "genre_id", "load_model", "lowpass",
-           "out_paths_for", "sample", "seed_pose", "to_motion"]
+__all__ = ["DEFAULT_CHUNK", "DEFAULT_CUTOFF_HZ", "DEFAULT_FILTER_ORDER", "SampleError",
+           "check_filter", "continuous_euler", "enable_compilation_cache", "frozen_after",
+           "generate_poses", "genre_id", "lowpass", "out_paths_for", "sample", "seed_pose",
+           "to_motion"]
 
 DEFAULT_CHUNK = 1024  # frames per compiled scan chunk (34 s at 30 fps)
 DEFAULT_CUTOFF_HZ = 6.0
@@ -73,7 +72,7 @@ FREEZE_DEG_S = 1.0  # mean joint angular speed below which a dance counts as sta
 FREEZE_SECONDS = 5.0  # ... for at least this long at the end of the song
 
 
-class SampleError(ValueError):
+class SampleError(DancejaxError, ValueError):
     """Sampling cannot start or go on: a bad output path, setting, genre or song."""
 
 
@@ -104,114 +103,7 @@ def enable_compilation_cache(cache_dir: str | os.PathLike | None = None) -> Path
 # The model
 
 
-@dataclasses.dataclass(frozen=True, eq=False)
-class Loaded:
-    """A checkpoint ready for generation.
-
-    params is a pure nested dict with the structure of :func:`train_lib.init_model`'s.
-    """
-
-    path: Path
-    config: Config
-    graphdef: nnx.GraphDef
-    params: dict
-    skeleton: skeleton.Skeleton
-    stats: data.Stats
-    genres: tuple[str, ...]
-    info: dict[str, Any]
-
-    @property
-    def fps(self) -> float:
-        return self.config.fps
-
-    @property
-    def has_genre_embedding(self) -> bool:
-        return self.config.genre_embedding > 0
-
-
-def _key_str(entry: Any) -> str:
-    for attr in ("key", "idx", "name"):  # DictKey, SequenceKey, GetAttrKey / FlattenedIndexKey
-        if hasattr(entry, attr):
-            return str(getattr(entry, attr))
-    return str(entry)  # pragma: no cover
-
-
-def _flat(tree: Any) -> list[tuple[tuple[str, ...], Any]]:
-    """Leaves by key path with every key as a string (Orbax's restore without a target
-    turns the int keys of ``nnx.List`` entries into strings)."""
-    leaves = jax.tree_util.tree_flatten_with_path(tree)[0]
-    return [(tuple(_key_str(k) for k in path), leaf) for path, leaf in leaves]
-
-
-def _abstract_params(config: Config) -> tuple[nnx.GraphDef, dict]:
-    box = {}
-
-    def build():
-        graphdef, params = train_lib.init_model(config, jax.random.key(0))
-        box["graphdef"] = graphdef
-        return params
-
-    abstract = jax.eval_shape(build)
-    return box["graphdef"], abstract
-
-
-def _match_params(abstract: dict, loaded: Any, where: str) -> dict:
-    """``loaded``'s arrays in ``abstract``'s structure; CheckpointError on any mismatch."""
-    found = {path: leaf for path, leaf in _flat(loaded)}
-    if len(found) != len(_flat(loaded)):  # pragma: no cover - two keys stringify alike
-        raise checkpoint.CheckpointError(f"{where}: ambiguous parameter names")
-    leaves, treedef = jax.tree_util.tree_flatten_with_path(abstract)
-    out = []
-    for path, spec in leaves:
-        key = tuple(_key_str(k) for k in path)
-        name = "/".join(key)
-        if key not in found:
-            raise checkpoint.CheckpointError(
-                f"{where}: parameter {name} is missing: the arrays do not match the "
-                f"checkpoint's config")
-        arr = np.asarray(found.pop(key))
-        if arr.shape != tuple(spec.shape):
-            raise checkpoint.CheckpointError(
-                f"{where}: parameter {name} has shape {arr.shape} but the checkpoint's "
-                f"config needs {tuple(spec.shape)}: the arrays belong to another model or "
-                f"skeleton")
-        if not np.all(np.isfinite(arr)):
-            raise checkpoint.CheckpointError(f"{where}: parameter {name} has non-finite values")
-        out.append(jnp.asarray(arr, spec.dtype))
-    if found:
-        extra = ", ".join("/".join(k) for k in sorted(found)[:3])
-        raise checkpoint.CheckpointError(f"{where}: unexpected parameter(s) {extra}: the "
-                                         f"arrays do not match the checkpoint's config")
-    return jax.tree_util.tree_unflatten(treedef, out)
-
-
-def load_model(path: str | os.PathLike) -> Loaded:
-    """The model of a checkpoint: an exported folder, one epoch's step folder, a
-    ``checkpoints`` folder or a training workdir (its latest complete epoch).
-
-    Raises :class:`dancejax.checkpoint.CheckpointError`, naming ``path``, for a missing or
-    damaged checkpoint, a skeleton that disagrees with the config, or arrays whose names or
-    shapes disagree with the model the config describes.
-    """
-    where = os.fspath(path)
-    tree, meta = checkpoint.load(path)
-    config, skel_dict, stats, genres, info = checkpoint.parse_meta(meta)
-    try:
-        skel = skeleton.Skeleton.from_dict(skel_dict)
-    except ValueError as e:
-        raise checkpoint.CheckpointError(f"{where}: bad skeleton in meta ({e})") from None
-    if skel.num_joints != config.num_joints:
-        raise checkpoint.CheckpointError(
-            f"{where}: its skeleton has {skel.num_joints} joints but its model was built for "
-            f"{config.num_joints}")
-    params = tree["params"] if isinstance(tree, dict) and "params" in tree else tree
-    graphdef, abstract = _abstract_params(config)
-    params = _match_params(abstract, params, where)
-    return Loaded(path=Path(where), config=config, graphdef=graphdef, params=params,
-                  skeleton=skel, stats=data.Stats(**stats), genres=tuple(genres), info=info)
-
-
-def genre_id(loaded: Loaded, name: str | None) -> int:
+def genre_id(loaded: checkpoint.Bundle, name: str | None) -> int:
     """Index of genre ``name`` (exact, else case-insensitive); ``None`` means 0."""
     if name is None:
         return 0
@@ -223,7 +115,7 @@ def genre_id(loaded: Loaded, name: str | None) -> int:
     raise SampleError(f"unknown genre {name!r}; this model knows {', '.join(loaded.genres)}")
 
 
-def seed_pose(loaded: Loaded, genre: int, seed: int = 0) -> np.ndarray:
+def seed_pose(loaded: checkpoint.Bundle, genre: int, seed: int = 0) -> np.ndarray:
     """The pose generation starts from, ``(J, 4)``: the genre's stored seed pose, rotated
     per joint by a small random rotation from ``jax.random.key(seed)`` unless seed is 0."""
     pose = np.asarray(loaded.stats.seed_poses[genre], np.float32)
@@ -234,34 +126,22 @@ def seed_pose(loaded: Loaded, genre: int, seed: int = 0) -> np.ndarray:
     return np.asarray(quat.normalize(quat.mul(pose, jitter)), np.float32)
 
 
-def _unroll_chunk(graphdef, params, raw_chunk, audio_mean, audio_std, pose, carry, genre):
-    """One chunk of raw features ``(B, C, A)`` -> the model's poses and final state.
-
-    The normalisation (:func:`dancejax.data.normalize_audio`'s formula) runs here, in the
-    compiled program, rather than in NumPy on the host: one fused pass on every core
-    instead of three single-threaded ones, about 10% of the time of a batch of 16 songs.
-    """
-    audio = (jnp.log1p(raw_chunk.astype(jnp.float32)) - audio_mean) / audio_std
-    model = train_lib.merge(graphdef, params)
-    return model(audio, pose, genre=genre, deterministic=True, carry=carry)
-
-
-_unroll_chunk_jit = jax.jit(_unroll_chunk, static_argnums=0)
-
-
-def generate_poses(loaded: Loaded, features_list: Sequence[np.ndarray], *,
+def generate_poses(loaded: checkpoint.Bundle, features_list: Sequence[np.ndarray], *,
                    genre_ids: Sequence[int] | None = None, seed: int = 0,
-                   chunk_size: int = DEFAULT_CHUNK) -> list[np.ndarray]:
-    """Dance for several songs at once: one batch of B = ``len(features_list)``.
+                   chunk_size: int = DEFAULT_CHUNK,
+                   graphdef: nnx.GraphDef | None = None) -> list[np.ndarray]:
+    """Dance for several songs at once: one batch of B = ``len(features_list)``
+    (:func:`dancejax.model.generate`, features normalised inside the compiled chunk).
 
     Args:
-      loaded: from :func:`load_model`.
+      loaded: a :class:`dancejax.checkpoint.Bundle` with parameters.
       features_list: per song its raw features ``(T_i, A)`` (:func:`dancejax.audio.features`,
         float16 or float32; normalised here, one chunk at a time).
       genre_ids: per song a genre index (default 0 each). It picks the seed pose and, if
         the model has a genre embedding, the conditioning.
       seed: see :func:`seed_pose`.
       chunk_size: frames per compiled scan; every song is padded to a multiple of it.
+      graphdef: another structure to run the parameters in (default the bundle's own).
 
     Returns:
       per song ``(T_i, J, 4)`` float32 unit quaternions; song ``i`` alone gives the same
@@ -282,28 +162,12 @@ def generate_poses(loaded: Loaded, features_list: Sequence[np.ndarray], *,
     if genres.shape != (bsz,) or genres.min() < 0 or genres.max() >= len(loaded.genres):
         raise ValueError(f"genre_ids: expected {bsz} indices in [0, {len(loaded.genres)}), "
                          f"got {genre_ids!r}")
-    lengths = [int(f.shape[0]) for f in feats]
-    total = max(lengths)
-    model = train_lib.merge(loaded.graphdef, loaded.params)
-    carry = model.init_carry(bsz)
     pose = jnp.asarray(np.stack([seed_pose(loaded, int(g), seed) for g in genres]))
-    genre = jnp.asarray(genres) if loaded.has_genre_embedding else None
-    out = np.empty((bsz, total, cfg.num_joints, 4), np.float32)
-    # Raw features travel as they are (float16 from data.song_features: half the bytes).
-    raw_dtype = np.float16 if all(f.dtype == np.float16 for f in feats) else np.float32
-    raw = np.zeros((bsz, chunk_size, cfg.audio_dim), raw_dtype)
-    mean = jnp.asarray(loaded.stats.audio_mean, jnp.float32)
-    std = jnp.asarray(loaded.stats.audio_std, jnp.float32)
-    for start in range(0, total, chunk_size):
-        raw[:] = 0.0  # past a song's end: padding, never kept (the model is causal)
-        for b, f in enumerate(feats):
-            piece = f[start:start + chunk_size]
-            raw[b, :len(piece)] = piece
-        poses, (carry, pose) = _unroll_chunk_jit(loaded.graphdef, loaded.params, raw, mean,
-                                                 std, pose, carry, genre)
-        kept = min(chunk_size, total - start)
-        out[:, start:start + kept] = np.asarray(poses[:, :kept])
-    return [out[b, :n].copy() for b, n in enumerate(lengths)]
+    stats = (jnp.asarray(loaded.stats.audio_mean, jnp.float32),
+             jnp.asarray(loaded.stats.audio_std, jnp.float32))
+    return model.generate(graphdef or loaded.graphdef, loaded.params, feats, pose,
+                          genre=jnp.asarray(genres) if loaded.has_genre_embedding else None,
+                          chunk_size=chunk_size, audio_stats=stats)
 
 
 # ----------------------------------------------------------------------------------------
@@ -390,17 +254,7 @@ def _rotation_columns(skel: skeleton.Skeleton) -> list[int]:
             for i, c in enumerate(chans) if c.endswith("rotation")]
 
 
-def _make_continuous(q: np.ndarray) -> np.ndarray:
-    """:func:`dancejax.quat.make_continuous` along axis 0, in NumPy: the same rule
-    (``s[t] = s[t-1] * sign(q[t] . q[t-1])``, a dot of 0 counts as +1) without compiling
-    a program for every clip length."""
-    flips = np.sum(q[1:] * q[:-1], axis=-1) < 0  # (T-1, J)
-    odd = np.concatenate([np.zeros((1, *flips.shape[1:]), bool),
-                          np.cumsum(flips, axis=0) % 2 == 1])
-    return np.where(odd[..., None], -q, q)
-
-
-def to_motion(loaded: Loaded, quats, *, fps_out: float | None = None,
+def to_motion(loaded: checkpoint.Bundle, quats, *, fps_out: float | None = None,
               filter_order: int = DEFAULT_FILTER_ORDER,
               cutoff: float = DEFAULT_CUTOFF_HZ) -> bvh.Motion:
     """Generated ``quats (T, J, 4)`` at the model's rate -> a BVH Motion of the training
@@ -421,7 +275,7 @@ def to_motion(loaded: Loaded, quats, *, fps_out: float | None = None,
         raise ValueError(f"quats: expected (T >= 1, {num}, 4), got {q.shape}")
     if not np.all(np.isfinite(q)):
         raise ValueError("quats: non-finite values")
-    q = _make_continuous(q)
+    q = skeleton.make_continuous(q)
     root = np.repeat(np.asarray(loaded.stats.root_mean, np.float32)[None], len(q), axis=0)
     if fps_out != fps_in:
         frames = max(1, math.floor(len(q) * fps_out / fps_in + 1e-9))
@@ -527,22 +381,9 @@ def sample(checkpoint_path: str | os.PathLike, audio_paths: Sequence[str | os.Pa
     """
     audio_paths = [Path(p) for p in audio_paths]
     out_paths = [Path(p) for p in out_paths]
-    if not audio_paths:
-        raise SampleError("no song given")
-    if len(audio_paths) != len(out_paths):
-        raise SampleError(f"{len(audio_paths)} song(s) but {len(out_paths)} output path(s)")
-    if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed < 2**31:
-        raise SampleError(f"seed must be an integer in [0, 2**31), got {seed!r}")
-    extras = [_extras(o, plot, video) for o in out_paths]
-    _check_writable(out_paths + [e for pair in extras for e in pair if e is not None],
-                    overwrite)
-    if fps is not None and not (math.isfinite(fps) and fps > 0):
-        raise SampleError(f"fps must be positive, got {fps!r}")
-    if fps is not None:
-        check_filter(fps, filter_order, cutoff)
-    for p in audio_paths:
-        audio.duration(p)  # opens each song (AudioError) before anything is computed
-    loaded = load_model(checkpoint_path)
+    extras = _check_request(audio_paths, out_paths, seed, fps, filter_order, cutoff, plot,
+                            video, overwrite)
+    loaded = checkpoint.Bundle.load(checkpoint_path)
     fps_out = float(fps or loaded.fps)
     check_filter(fps_out, filter_order, cutoff)
     if loaded.config.audio_dim != audio.FEATURE_DIM:
@@ -561,25 +402,58 @@ def sample(checkpoint_path: str | os.PathLike, audio_paths: Sequence[str | os.Pa
                            chunk_size=chunk_size)
     del feats
     written: list[Path] = []
-    for song, out, q, (plot_path, video_path) in zip(audio_paths, out_paths, quats, extras):
-        motion = to_motion(loaded, q, fps_out=fps_out, filter_order=filter_order,
-                           cutoff=cutoff)
-        out.parent.mkdir(parents=True, exist_ok=True)
-        written.append(bvh.write(motion, out, overwrite=overwrite))
-        log(f"wrote {out} ({motion.num_frames} frames at {fps_out:g} fps, "
-            f"{len(q) / loaded.fps:.2f} s)")
-        still = frozen_after(q, loaded.fps)
-        if still is not None:
-            log(f"warning: {out}: the dance stands still from {still:.1f} s on (the model "
-                f"settled into a fixed pose)")
-        if plot_path is not None:
-            written.append(viz.plot_dynamics(motion, plot_path, overwrite=overwrite,
-                                             title=f"{song.name}: {loaded.genres[gid]}"))
-            log(f"wrote {plot_path}")
-        if video_path is not None:
-            positions = skeleton.motion_positions(motion)
-            written.append(viz.render_video(
-                loaded.skeleton, positions, video_path, fps_out, audio_path=song,
-                overwrite=overwrite))
-            log(f"wrote {video_path}")
+    for song, out, q, extra in zip(audio_paths, out_paths, quats, extras):
+        written += _write_dance(loaded, song, out, q, extra, fps_out=fps_out,
+                                filter_order=filter_order, cutoff=cutoff,
+                                title=f"{song.name}: {loaded.genres[gid]}",
+                                overwrite=overwrite, log=log)
+    return written
+
+
+def _check_request(audio_paths: list[Path], out_paths: list[Path], seed: int,
+                   fps: float | None, filter_order: int, cutoff: float, plot: bool,
+                   video: bool, overwrite: bool) -> list[tuple[Path | None, Path | None]]:
+    """Everything about a request that can be checked before loading the model; returns
+    the plot and video paths beside each output."""
+    if not audio_paths:
+        raise SampleError("no song given")
+    if len(audio_paths) != len(out_paths):
+        raise SampleError(f"{len(audio_paths)} song(s) but {len(out_paths)} output path(s)")
+    if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed < 2**31:
+        raise SampleError(f"seed must be an integer in [0, 2**31), got {seed!r}")
+    extras = [_extras(o, plot, video) for o in out_paths]
+    _check_writable(out_paths + [e for pair in extras for e in pair if e is not None],
+                    overwrite)
+    if fps is not None and not (math.isfinite(fps) and fps > 0):
+        raise SampleError(f"fps must be positive, got {fps!r}")
+    if fps is not None:
+        check_filter(fps, filter_order, cutoff)
+    for p in audio_paths:
+        audio.duration(p)  # opens each song (AudioError) before anything is computed
+    return extras
+
+
+def _write_dance(loaded: checkpoint.Bundle, song: Path, out: Path, q: np.ndarray,
+                 extra: tuple[Path | None, Path | None], *, fps_out: float,
+                 filter_order: int, cutoff: float, title: str, overwrite: bool,
+                 log: Callable[[str], None]) -> list[Path]:
+    """One song's BVH (and its plot and video); returns the paths written."""
+    plot_path, video_path = extra
+    motion = to_motion(loaded, q, fps_out=fps_out, filter_order=filter_order, cutoff=cutoff)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    written = [bvh.write(motion, out, overwrite=overwrite)]
+    log(f"wrote {out} ({motion.num_frames} frames at {fps_out:g} fps, "
+        f"{len(q) / loaded.fps:.2f} s)")
+    still = frozen_after(q, loaded.fps)
+    if still is not None:
+        log(f"warning: {out}: the dance stands still from {still:.1f} s on (the model "
+            f"settled into a fixed pose)")
+    if plot_path is not None:
+        written.append(viz.plot_dynamics(motion, plot_path, overwrite=overwrite, title=title))
+        log(f"wrote {plot_path}")
+    if video_path is not None:
+        positions = skeleton.motion_positions(motion)
+        written.append(viz.render_video(loaded.skeleton, positions, video_path, fps_out,
+                                        audio_path=song, overwrite=overwrite))
+        log(f"wrote {video_path}")
     return written

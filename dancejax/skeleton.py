@@ -15,14 +15,14 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from typing import Any
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from dancejax import bvh, quat
+from dancejax import bvh, quat, shapes
 
 __all__ = [
     "Skeleton",
@@ -32,32 +32,14 @@ __all__ = [
     "end_site_positions",
     "motion_positions",
     "resample",
+    "make_continuous",
 ]
 
 _POSITION = ("Xposition", "Yposition", "Zposition")
 _ROTATION = ("Xrotation", "Yrotation", "Zrotation")
 _DICT_KEYS = ("names", "parents", "offsets", "channels", "end_sites")
 
-Vec3 = tuple[float, float, float]
-
-
-def _vec3(v: Any, what: str) -> Vec3:
-    if isinstance(v, (str, bytes)) or not isinstance(v, (Sequence, np.ndarray)) or len(v) != 3:
-        raise ValueError(f"{what} must be 3 numbers, got {v!r}")
-    out = []
-    for x in v:
-        if isinstance(x, (bool, np.bool_)) or not isinstance(x, (int, float, np.number)):
-            raise ValueError(f"{what} must be 3 numbers, got {v!r}")
-        if not math.isfinite(float(x)):
-            raise ValueError(f"{what} must be finite, got {v!r}")
-        out.append(float(x))
-    return (out[0], out[1], out[2])
-
-
-def _index(x: Any, what: str) -> int:
-    if isinstance(x, (bool, np.bool_)) or not isinstance(x, (int, np.integer)):
-        raise ValueError(f"{what} must be an integer, got {x!r}")
-    return int(x)
+Vec3 = bvh.Vec3
 
 
 @dataclasses.dataclass(frozen=True)
@@ -80,59 +62,10 @@ class Skeleton:
     end_sites: tuple[tuple[int, Vec3], ...] = ()
 
     def __post_init__(self) -> None:
-        names = tuple(self.names) if isinstance(self.names, (Sequence, np.ndarray)) else None
-        if not names or isinstance(self.names, str):
-            raise ValueError(f"names must be a non-empty list of strings, got {self.names!r}")
-        for n in names:
-            if not isinstance(n, str) or not n or n != n.strip() or "\n" in n or "\r" in n:
-                raise ValueError(f"bad joint name {n!r}")
-        if len(set(names)) != len(names):
-            raise ValueError("joint names must be unique")
-        num = len(names)
-
-        def per_joint(field: str) -> tuple:
-            v = getattr(self, field)
-            if isinstance(v, (str, bytes)) or not isinstance(v, (Sequence, np.ndarray)):
-                raise ValueError(f"{field} must be a list, got {type(v).__name__}")
-            if len(v) != num:
-                raise ValueError(f"{field} must have one entry per joint ({num}), got {len(v)}")
-            return tuple(v)
-
-        parents = tuple(_index(p, "a parent") for p in per_joint("parents"))
-        offsets = tuple(_vec3(o, f"offset of joint {names[j]!r}")
-                        for j, o in enumerate(per_joint("offsets")))
-        channels = []
-        for name, chans in zip(names, per_joint("channels")):
-            if isinstance(chans, str) or not isinstance(chans, (Sequence, np.ndarray)):
-                raise ValueError(f"channels of joint {name!r} must be a list of names")
-            chans = tuple(chans)
-            if any(c not in bvh.CHANNEL_NAMES for c in chans) or len(set(chans)) != len(chans):
-                raise ValueError(f"joint {name!r}: bad channels {chans!r}; each of "
-                                 f"{', '.join(bvh.CHANNEL_NAMES)} at most once")
-            channels.append(chans)
-        sites = []
-        if isinstance(self.end_sites, (str, bytes)) or not isinstance(
-                self.end_sites, (Sequence, np.ndarray)):
-            raise ValueError("end_sites must be a list of (joint, offset) pairs")
-        for s in self.end_sites:
-            if isinstance(s, (str, bytes)) or not isinstance(s, Sequence) or len(s) != 2:
-                raise ValueError(f"an end site must be (joint, (x, y, z)), got {s!r}")
-            j = _index(s[0], "an end site joint")
-            if not 0 <= j < num:
-                raise ValueError(f"end site joint {j} is not in [0, {num})")
-            sites.append((j, _vec3(s[1], f"end site offset of joint {names[j]!r}")))
-        sites.sort(key=lambda s: s[0])
-        try:  # parents before children, in an order a BVH file can be written in
-            bvh._check_preorder(np.asarray(parents, dtype=np.int64))  # noqa: SLF001
-        except ValueError as e:
-            raise ValueError(f"parents {list(parents)}: {e}") from None
-
-        set_ = object.__setattr__
-        set_(self, "names", names)
-        set_(self, "parents", parents)
-        set_(self, "offsets", offsets)
-        set_(self, "channels", tuple(channels))
-        set_(self, "end_sites", tuple(sites))
+        h = bvh.check_hierarchy(self.names, self.parents, self.offsets, self.channels,
+                                self.end_sites)
+        for field, value in h._asdict().items():
+            object.__setattr__(self, field, value)
 
     # ---------------------------------------------------------------- construction
 
@@ -190,11 +123,7 @@ class Skeleton:
     @property
     def channel_slices(self) -> tuple[slice, ...]:
         """Per joint, its columns in ``Motion.values``."""
-        out, start = [], 0
-        for chans in self.channels:
-            out.append(slice(start, start + len(chans)))
-            start += len(chans)
-        return tuple(out)
+        return bvh.channel_slices(self.channels)
 
     @property
     def num_channels(self) -> int:
@@ -207,24 +136,18 @@ class Skeleton:
 # ------------------------------------------------------------------------ batching
 
 # The NumPy-facing conversions below run jitted kernels on inputs whose leading axis is
-# padded to a power of two: clips of every length then share a handful of compiled
-# programs (eager jnp ops would recompile for every new clip length: seconds per clip).
+# padded to a power of two (dancejax.shapes.bucketed): clips of every length then share a
+# handful of compiled programs (eager jnp ops would recompile for every new clip length).
 _from_euler = jax.jit(quat.from_euler, static_argnums=1)
 _to_euler = jax.jit(quat.to_euler, static_argnums=1)
 _slerp = jax.jit(quat.slerp)
 _continuous = jax.jit(lambda q: quat.make_continuous(q, axis=0))
 
 
-def _bucketed(fn, *arrays: np.ndarray) -> np.ndarray:
-    """``fn(*arrays)`` with the leading axis edge-padded to a power of two, then cut back.
-
-    Only for functions that act on each leading index alone, or causally along it
-    (make_continuous), so that the padding cannot change the first ``n`` results.
-    """
-    n = arrays[0].shape[0]
-    size = max(16, 1 << max(n - 1, 0).bit_length())
-    padded = [np.pad(a, [(0, size - n)] + [(0, 0)] * (a.ndim - 1), mode="edge") for a in arrays]
-    return np.asarray(fn(*padded))[:n]
+def make_continuous(quats) -> np.ndarray:
+    """:func:`dancejax.quat.make_continuous` along axis 0 of ``quats (T, ..., 4)``, for
+    NumPy arrays of any length (a few compiled programs serve every length)."""
+    return shapes.bucketed(_continuous, np.asarray(quats, np.float32))
 
 
 # ------------------------------------------------------------------------ channels
@@ -286,9 +209,9 @@ def motion_to_pose(motion: bvh.Motion) -> tuple[np.ndarray, np.ndarray]:
         # rotation is the same, and float32 keeps ~1e-5° instead of ~2e-4°.
         angles = np.remainder(angles + 180.0, 360.0) - 180.0
         flat = angles.astype(np.float32).reshape(-1, 3)
-        quats[:, joints] = _bucketed(lambda a: _from_euler(a, order), flat).reshape(
+        quats[:, joints] = shapes.bucketed(lambda a: _from_euler(a, order), flat).reshape(
             num_frames, len(joints), 4)
-    quats = _bucketed(_continuous, quats).astype(np.float32)
+    quats = make_continuous(quats)
     return root.astype(np.float32), quats
 
 
@@ -319,7 +242,7 @@ def pose_to_motion(skeleton: Skeleton, root_pos, quats, frame_time: float) -> bv
             values[:, col] = root_pos[:, axis]
     for order, (joints, cols) in _rotation_groups(skeleton).items():
         flat = np.asarray(q[:, joints], np.float32).reshape(-1, 4)
-        angles = _bucketed(lambda x: _to_euler(x, order), flat)
+        angles = shapes.bucketed(lambda x: _to_euler(x, order), flat)
         angles = angles.astype(np.float64).reshape(num_frames, len(joints), 3)
         angles = np.unwrap(angles, period=360.0, axis=0)
         cols = np.asarray(cols)
@@ -443,7 +366,7 @@ def end_site_positions(skeleton: Skeleton, root_pos, quats) -> jax.Array:
 def motion_positions(motion: bvh.Motion) -> np.ndarray:
     """NumPy path: joint world positions of a BVH clip, ``(F, J, 3)`` float32."""
     root, quats = motion_to_pose(motion)
-    return _bucketed(_fk_jit(Skeleton.from_motion(motion)), root, quats)
+    return shapes.bucketed(_fk_jit(Skeleton.from_motion(motion)), root, quats)
 
 
 @functools.lru_cache(maxsize=8)
@@ -495,6 +418,6 @@ def resample(root_pos, quats, src_fps: float, dst_fps: float) -> tuple[np.ndarra
     frac = (t - i0).astype(np.float32)
     root = root_pos[i0] + frac[:, None] * (root_pos[i1] - root_pos[i0])
     num = quats.shape[1]
-    rot = _bucketed(_slerp, quats[i0].reshape(-1, 4), quats[i1].reshape(-1, 4),
+    rot = shapes.bucketed(_slerp, quats[i0].reshape(-1, 4), quats[i1].reshape(-1, 4),
                     np.repeat(frac, num)).reshape(count, num, 4)
     return root.astype(np.float32), rot.astype(np.float32)

@@ -7,23 +7,13 @@ never pickled.
 Randomness: ``PRNGKey(config.seed)`` is split once into named keys ``init`` and ``train``;
 the key of step ``s`` is ``fold_in(train, s)``; the batches of epoch ``e`` come from a NumPy
 generator seeded with ``(seed, e)``. So a run resumed from any saved epoch replays exactly
-the batches and keys of an uninterrupted run, and its parameters match bit for bit
-(``params_digest`` in ``history.jsonl``).
-
-Workdir layout::
-
-    workdir/config.json        the run's config (a workdir belongs to one run)
-    workdir/pairing.json       which song was paired with which clip, at what offset
-    workdir/history.jsonl      one line per epoch: losses, lr, seconds, params_digest
-    workdir/checkpoints/N/     Orbax checkpoint of epoch N (+ config, skeleton, stats)
-    workdir/samples/           validation predictions as BVH, every export_every epochs
-    workdir/tb/                TensorBoard event files
+the batches and keys of an uninterrupted one, and its parameters match bit for bit
+(``params_digest`` in ``history.jsonl``). What the workdir holds, and the rules for
+starting, resuming and restarting a run there: :mod:`dancejax.workdir`.
 """
 
 from __future__ import annotations
 
-import hashlib
-import json
 import math
 import os
 import time
@@ -37,16 +27,16 @@ import optax
 from flax import nnx
 from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
 
-from dancejax import bvh, checkpoint, data, losses, skeleton
-from dancejax import config as config_lib
+from dancejax import bvh, checkpoint, data, losses, model, skeleton
+from dancejax import workdir as wd
 from dancejax.config import Config
-from dancejax.model import DanceModel
+from dancejax.workdir import TrainError
 
 State = dict[str, Any]
 
-
-class TrainError(RuntimeError):
-    """Training cannot go on; the message says why and what is safe on disk."""
+__all__ = ["TrainError", "abstract_state", "create_state", "make_mesh", "make_optimizer",
+           "make_schedule", "make_steps", "resume", "root_keys", "shard_batch", "step_key",
+           "train", "weights_for"]
 
 
 # ----------------------------------------------------------------------------------------
@@ -74,19 +64,12 @@ def make_optimizer(config: Config) -> optax.GradientTransformation:
                        optax.scale_by_learning_rate(schedule))
 
 
-def init_model(config: Config, key: jax.Array) -> tuple[nnx.GraphDef, dict]:
-    """(graphdef, params as a pure nested dict) of a freshly initialised model."""
-    model = DanceModel(config, rngs=nnx.Rngs(params=key))
-    graphdef, params = nnx.split(model, nnx.Param)
-    return graphdef, nnx.to_pure_dict(params)
-
-
 def create_state(config: Config, key: jax.Array) -> tuple[nnx.GraphDef, State]:
     """Build the model from ``config`` (key: the ``init`` key) and a fresh optimizer state.
 
     Returns (graphdef, state) with state = {"params", "opt_state", "step"}.
     """
-    graphdef, params = init_model(config, key)
+    graphdef, params = model.init(config, key)
     state = {"params": params, "opt_state": make_optimizer(config).init(params),
              "step": jnp.zeros((), jnp.int32)}
     return graphdef, state
@@ -103,11 +86,6 @@ def abstract_state(config: Config) -> tuple[nnx.GraphDef, State]:
 
     state = jax.eval_shape(build)
     return box["graphdef"], state
-
-
-def merge(graphdef: nnx.GraphDef, params: dict) -> DanceModel:
-    """The model with these parameters (works on traced values inside jit)."""
-    return nnx.merge(graphdef, nnx.State(params))
 
 
 def root_keys(seed: int) -> dict[str, jax.Array]:
@@ -169,9 +147,9 @@ def make_steps(config: Config, graphdef: nnx.GraphDef, skel: skeleton.Skeleton |
             key, audio_key = jax.random.split(key)
             hide = jax.random.bernoulli(audio_key, config.audio_dropout)
             audio = jnp.where(hide, jnp.zeros_like(audio), audio)
-        model = merge(graphdef, params)
-        pred, _ = model(audio, seed, None if deterministic else target, key=key, genre=genre,
-                        deterministic=deterministic)
+        net = model.merge(graphdef, params)
+        pred, _ = net(audio, seed, None if deterministic else target, key=key, genre=genre,
+                      deterministic=deterministic)
         total, terms = losses.total_loss(pred, target, weights, config.fps, skel=fk_skel,
                                          root_pos=root, fk_weight=config.fk_weight)
         return total, dict(terms, loss=total)
@@ -203,7 +181,8 @@ def make_steps(config: Config, graphdef: nnx.GraphDef, skel: skeleton.Skeleton |
     @jax.jit
     def eval_step(params: dict, batch: dict) -> dict:
         audio, seed, target, root, genre = _split_window(batch)
-        pred, _ = merge(graphdef, params)(audio, seed, None, genre=genre, deterministic=True)
+        pred, _ = model.merge(graphdef, params)(audio, seed, None, genre=genre,
+                                                deterministic=True)
         total, terms = losses.total_loss(pred, target, batch["loss_weights"], config.fps,
                                          skel=fk_skel, root_pos=root,
                                          fk_weight=config.fk_weight)
@@ -248,274 +227,71 @@ def params_digest(params: Any) -> str:
     return checkpoint.params_digest(jax.device_get(params))
 
 
-def data_digest(root: str | os.PathLike) -> str:
-    """sha256 over the corpus files' relative paths and bytes (what the model was fed)."""
-    corpus = data.discover(root)
-    h = hashlib.sha256()
-    for genre in corpus.genres:
-        for p in corpus.motion[genre] + corpus.music[genre]:
-            h.update(str(p.relative_to(corpus.root)).encode())
-            h.update(hashlib.sha256(p.read_bytes()).digest())
-    return h.hexdigest()
-
-
-def _write_text_atomic(path: Path, text: str) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
-
-
-def _read_history(path: Path) -> list[dict]:
-    """The records of ``history.jsonl``. A last line cut short (the process was killed while
-    writing it) is dropped; any other unreadable line is an error."""
-    if not path.exists():
-        return []
-    lines = [x for x in path.read_text(encoding="utf-8", errors="replace").splitlines()
-             if x.strip()]
-    records = []
-    for i, line in enumerate(lines):
-        try:
-            record = json.loads(line)
-        except json.JSONDecodeError:
-            record = None
-        if not (isinstance(record, dict) and isinstance(record.get("epoch"), int)):
-            if i == len(lines) - 1:
-                break
-            raise TrainError(f"{path}: line {i + 1} is not an epoch record; the history is "
-                             f"damaged (move it away to resume without it)")
-        records.append(record)
-    return records
-
-
-def check_workdir(workdir: Path) -> None:
-    """Fail early (before the slow corpus loading) when ``workdir`` cannot be a folder to
-    write in: it is a file, a file is where a parent folder should be, or it is not
-    writable. Creates nothing."""
-    if workdir.exists() and not workdir.is_dir():
-        raise TrainError(f"{workdir}: the workdir exists and is not a folder")
-    existing = workdir
-    while not existing.exists() and existing != existing.parent:
-        existing = existing.parent
-    if not existing.is_dir():
-        raise TrainError(f"{workdir}: cannot create the workdir: {existing} is a file")
-    if not os.access(existing, os.W_OK | os.X_OK):
-        raise TrainError(f"{workdir}: cannot write the workdir: {existing} is not writable")
-
-
-def check_resume_corpus(workdir: Path, epoch: int, dataset: data.Dataset,
-                        data_root: str | os.PathLike) -> None:
-    """A resumed run must be fed the corpus it was trained on: the same skeleton (joint
-    names and hierarchy) and the same genres as its checkpoint of ``epoch``."""
-    with checkpoint.Checkpointer(workdir) as ckpt:
-        _, skel_dict, _, genres, _ = checkpoint.parse_meta(ckpt.meta(epoch))
-    names, parents = list(skel_dict.get("names", [])), list(skel_dict.get("parents", []))
-    corpus_names = list(dataset.skeleton.names)
-    where = f"{data_root}: does not match the run in {workdir}"
-    fix = "resume with the run's corpus, or start a new run in another --workdir"
-    if len(corpus_names) != len(names):
-        raise TrainError(f"{where}: its skeleton has {len(corpus_names)} joints, the run's "
-                         f"has {len(names)}; {fix}")
-    for j, (a, b) in enumerate(zip(corpus_names, names)):
-        if a != b:
-            raise TrainError(f"{where}: joint {j} is {a!r} in the corpus but {b!r} in the "
-                             f"run's skeleton; {fix}")
-    if list(dataset.skeleton.parents) != parents:
-        raise TrainError(f"{where}: the joint hierarchy (parents) differs; {fix}")
-    if list(dataset.genres) != genres:
-        raise TrainError(f"{where}: its genres ({', '.join(dataset.genres)}) differ from the "
-                         f"run's ({', '.join(genres)}); {fix}")
-
-
-def resume_config(workdir: Path, *, resume_from: int | None, epochs: int | None,
-                  lr: float | None) -> tuple[Config, int]:
-    """The stored config of the run in ``workdir`` (with ``epochs``/``lr`` replaced if given)
-    and the epoch to restart from: ``resume_from``, else the latest complete checkpoint."""
-    cfg_path = workdir / "config.json"
-    if not cfg_path.exists():
-        raise TrainError(f"{workdir}: nothing to resume (no config.json)")
-    run_config = config_lib.read(cfg_path)
-    saved = checkpoint.Checkpointer(workdir).epochs()
-    if not saved:
-        raise TrainError(f"{workdir}: nothing to resume (no complete checkpoint)")
-    start = saved[-1] if resume_from is None else resume_from
-    if start not in saved:
-        raise TrainError(f"{workdir}: no checkpoint of epoch {start}; saved epochs: "
-                         f"{', '.join(map(str, saved))}")
-    if epochs is not None:
-        run_config = run_config.replace(epochs=epochs)
-    if lr is not None:
-        run_config = run_config.replace(lr=lr)
-    return run_config, start
-
-
-def set_aside_later_epochs(workdir: Path, ckpt: checkpoint.Checkpointer, epoch: int,
-                           log: Callable[[str], None]) -> None:
-    """Restarting from ``epoch`` makes later checkpoints another timeline: move them (and the
-    history) to ``workdir/discarded/<time>/`` rather than delete or overwrite them."""
-    later = [e for e in ckpt.epochs() if e > epoch]
-    if not later:
-        return
-    dest = workdir / "discarded" / time.strftime("%Y%m%d-%H%M%S")
-    (dest / "checkpoints").mkdir(parents=True, exist_ok=True)
-    for e in later:
-        os.replace(ckpt.step_dir(e), dest / "checkpoints" / str(e))
-    if (workdir / "history.jsonl").exists():
-        (dest / "history.jsonl").write_text((workdir / "history.jsonl").read_text())
-    ckpt.reload()
-    log(f"restarting from epoch {epoch}: later checkpoints ({', '.join(map(str, later))}) "
-        f"moved to {dest}")
-
-
-def check_fresh_workdir(workdir: Path, config: Config, *, force: bool) -> None:
-    """A workdir holds one run: another run's config or checkpoints there is an error unless
-    ``force``, which clears the old checkpoints, samples and history first."""
-    cfg_path = workdir / "config.json"
-    has_ckpt = (workdir / "checkpoints").exists() and bool(checkpoint.Checkpointer(workdir).epochs())
-    if not force:
-        if has_ckpt or (cfg_path.exists() and cfg_path.read_text() != config_lib.dumps(config)):
-            raise TrainError(f"{workdir}: holds another run (config.json or checkpoints); use "
-                             f"--resume to continue it, --force to start over, or another "
-                             f"--workdir")
-        return
-    import shutil
-    for name in ("checkpoints", "samples", "tb"):
-        shutil.rmtree(workdir / name, ignore_errors=True)
-    (workdir / "history.jsonl").unlink(missing_ok=True)
-
-
-def train(config: Config | None, workdir: str | os.PathLike, data_root: str | os.PathLike = "data",
-          *, resume: bool = False, resume_from: int | None = None, epochs: int | None = None,
-          lr: float | None = None, force: bool = False,
-          cache_dir: str | os.PathLike | None = None, progress: bool = True,
-          devices: int | None = None, log: Callable[[str], None] = print) -> list[dict]:
-    """Train a new run in ``workdir`` on the corpus at ``data_root``, or resume one.
-
-    Resuming (``resume`` or ``resume_from``) takes the run's stored config (``config`` is
-    ignored) with ``epochs`` and ``lr`` replaced if given. ``devices``: how many devices
-    share each batch (default: all; see :func:`make_steps`); in a multi-host run (after
-    ``jax.distributed.initialize``) only process 0 writes logs and samples. Returns the
-    history (one dict per epoch of the whole run).
-    """
-    from tensorboardX import SummaryWriter
-    from tqdm.auto import tqdm
-
-    workdir = Path(workdir).absolute()
-    cache = Path(cache_dir) if cache_dir else data.default_cache_dir()
-    check_workdir(workdir)
-    mesh = make_mesh(devices)
-    lead = jax.process_index() == 0  # only the lead process writes logs and samples
-    if config is not None and config.batch_size % mesh.size:
-        raise TrainError(f"batch size {config.batch_size} does not split over "
-                         f"{mesh.size} devices")
-    start_epoch = None
-    if resume or resume_from is not None:
-        config, start_epoch = resume_config(workdir, resume_from=resume_from, epochs=epochs,
-                                            lr=lr)
-    elif config is None:
-        raise TrainError("a config is needed to start a new run")
-    elif epochs is not None:
-        config = config.replace(epochs=epochs)
-    dataset = data.load_dataset(data_root, config, cache_dir=cache, progress=progress)
-    if start_epoch is not None:  # before anything in the workdir is rewritten
-        check_resume_corpus(workdir, start_epoch, dataset, data_root)
-    config = config.replace(num_joints=dataset.skeleton.num_joints,
-                            num_genres=len(dataset.genres),
-                            audio_dim=int(dataset.train[0].audio.shape[1]))
+def _check_batch(config: Config, mesh: Mesh) -> None:
     if config.batch_size % mesh.size:
         raise TrainError(f"batch size {config.batch_size} does not split over "
                          f"{mesh.size} devices")
+
+
+def resume(workdir: str | os.PathLike, data_root: str | os.PathLike = "data", *,
+           epoch: int | None = None, epochs: int | None = None, lr: float | None = None,
+           **kwargs: Any) -> list[dict]:
+    """Continue the run in ``workdir`` from ``epoch`` (default: its latest complete
+    checkpoint) with its stored config, ``epochs``/``lr`` replaced if given; keyword
+    arguments as :func:`train`."""
+    workdir = Path(workdir).absolute()
+    wd.check_writable(workdir)
+    config, start = wd.resume_config(workdir, resume_from=epoch, epochs=epochs, lr=lr)
+    if lr is not None:
+        kwargs.get("log", print)(f"restarting with lr {config.lr:g}")
+    return train(config, workdir, data_root, start_epoch=start, **kwargs)
+
+
+def train(config: Config, workdir: str | os.PathLike, data_root: str | os.PathLike = "data",
+          *, start_epoch: int | None = None, force: bool = False,
+          cache_dir: str | os.PathLike | None = None, progress: bool = True,
+          devices: int | None = None, log: Callable[[str], None] = print) -> list[dict]:
+    """Train ``config`` in ``workdir`` on the corpus at ``data_root``; returns the history
+    (one dict per epoch of the whole run).
+
+    ``start_epoch``: continue the run already in ``workdir`` from that saved epoch (see
+    :func:`resume`, which reads the run's config); else a new run (``force`` starts over in
+    a workdir of another run). ``devices``: how many devices share each batch (default:
+    all; see :func:`make_steps`); in a multi-host run (after ``jax.distributed.initialize``)
+    only process 0 writes logs and samples.
+    """
+    workdir = Path(workdir).absolute()
+    wd.check_writable(workdir)
+    mesh = make_mesh(devices)
+    lead = jax.process_index() == 0  # only the lead process writes logs and samples
+    _check_batch(config, mesh)
+    cache = Path(cache_dir) if cache_dir else data.default_cache_dir()
+    dataset = data.load_dataset(data_root, config, cache_dir=cache, progress=progress)
+    if start_epoch is not None:  # before anything in the workdir is rewritten
+        wd.check_resume_corpus(workdir, start_epoch, dataset, data_root)
+    config = config.replace(num_joints=dataset.skeleton.num_joints,
+                            num_genres=len(dataset.genres),
+                            audio_dim=int(dataset.train[0].audio.shape[1]))
+    _check_batch(config, mesh)
     try:
         workdir.mkdir(parents=True, exist_ok=True)
     except OSError as e:
         raise TrainError(f"{workdir}: cannot create the workdir ({e.strerror or e})") from None
     if start_epoch is None and lead:
-        check_fresh_workdir(workdir, config, force=force)
-    if lead:
-        _write_text_atomic(workdir / "config.json", config_lib.dumps(config))
-        _write_text_atomic(workdir / "pairing.json",
-                           json.dumps(data.pairing_table(dataset), indent=1) + "\n")
-
-    keys = root_keys(config.seed)
+        wd.check_fresh(workdir, config, force=force)
+    bundle = checkpoint.Bundle(config=config, skeleton=dataset.skeleton, stats=dataset.stats,
+                               genres=tuple(dataset.genres),
+                               info={"data_digest": data.data_digest(data_root)})
     ckpt = checkpoint.Checkpointer(workdir)
-    meta = checkpoint.make_meta(config, dataset.skeleton.to_dict(),
-                                {k: v for k, v in vars(dataset.stats).items()},
-                                list(dataset.genres),
-                                info={"data_digest": data_digest(data_root)})
-    replicated = NamedSharding(mesh, P())
-    if start_epoch is None:
-        graphdef, state = create_state(config, keys["init"])
-        history: list[dict] = []
-    else:
-        if lead:
-            set_aside_later_epochs(workdir, ckpt, start_epoch, log)
-        graphdef, target = abstract_state(config)
-        target = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype,
-                                                             sharding=replicated), target)
-        state, _ = ckpt.restore(start_epoch, target)
-        history = [h for h in _read_history(workdir / "history.jsonl")
-                   if h["epoch"] <= start_epoch]
-        log(f"resuming from epoch {start_epoch} (step {int(state['step'])})"
-            + (f" with lr {config.lr:g}" if lr is not None else ""))
-    state = jax.device_put(state, replicated)
-    if lead:
-        _write_text_atomic(workdir / "history.jsonl",
-                           "".join(json.dumps(h) + "\n" for h in history))
-
-    train_step, eval_step = make_steps(config, graphdef, dataset.skeleton, mesh)
-    schedule = make_schedule(config, config.epochs * config.steps_per_epoch)
-    val_examples = dataset.val or dataset.train[:1]
-    val_batches = [data.windows(ex, dataset.stats, config.seq_len + 1) for ex in val_examples]
-    writer = SummaryWriter(str(workdir / "tb")) if lead else None
-    first = (start_epoch or 0) + 1
+    loop = None
     try:
-        for epoch in range(first, config.epochs + 1):
-            t0 = time.time()
-            weights = weights_for(config, epoch)
-            sums: dict[str, float] = {}
-            bar = tqdm(data.batches(dataset.train, dataset.stats, batch_size=config.batch_size,
-                                    seq_len=config.seq_len + 1, seed=config.seed, epoch=epoch,
-                                    steps=config.steps_per_epoch,
-                                    genre_balance=config.genre_balance,
-                                    augment_turn=config.augment_turn),
-                       total=config.steps_per_epoch, desc=f"epoch {epoch}/{config.epochs}",
-                       disable=not (progress and lead), leave=False)
-            for batch in bar:
-                step = int(state["step"])
-                batch = shard_batch(dict(batch, loss_weights=weights), mesh)
-                state, metrics = train_step(state, batch, step_key(keys["train"], step))
-                metrics = jax.device_get(metrics)
-                if not all(math.isfinite(float(v)) for v in metrics.values()):
-                    saved = ckpt.epochs()
-                    raise TrainError(
-                        f"non-finite loss at epoch {epoch}, step {step} "
-                        f"({', '.join(f'{k}={float(v):.4g}' for k, v in metrics.items())}); "
-                        f"stopped; last good checkpoint: "
-                        f"{'epoch ' + str(saved[-1]) if saved else 'none'}")
-                for k, v in metrics.items():
-                    sums[k] = sums.get(k, 0.0) + float(v)
-                bar.set_postfix(loss=f"{float(metrics['loss']):.4f}")
-            record: dict[str, Any] = {"epoch": epoch, "step": int(state["step"])}
-            record.update({f"train_{k}": v / config.steps_per_epoch for k, v in sums.items()})
-            record.update({f"val_{k}": v for k, v in evaluate(eval_step, state["params"],
-                                                              val_batches, weights).items()})
-            record["lr"] = float(schedule(int(state["step"]) - 1))
-            record["seconds"] = round(time.time() - t0, 3)
-            record["params_digest"] = params_digest(state["params"])
+        graphdef, state, history = _start(bundle, workdir, ckpt, start_epoch, mesh, lead, log)
+        if lead:
+            wd.write_run_files(workdir, config, dataset, history)
+        loop = _Loop(bundle, dataset, graphdef, mesh, workdir, ckpt, lead, progress, log)
+        for epoch in range((start_epoch or 0) + 1, config.epochs + 1):
+            state, record = loop.epoch(state, epoch)
             history.append(record)
-            if lead:
-                with open(workdir / "history.jsonl", "a") as f:
-                    f.write(json.dumps(record) + "\n")
-                for k, v in record.items():
-                    if k not in ("epoch", "step", "params_digest"):
-                        writer.add_scalar(k.replace("_", "/", 1), v, epoch)
-                writer.flush()
-            if epoch % config.save_every == 0 or epoch == config.epochs:
-                ckpt.save(epoch, state, dict(meta, info=dict(meta["info"], epoch=epoch)))
-            if lead and (epoch % config.export_every == 0 or epoch == config.epochs):
-                export_sample(workdir / "samples" / f"epoch_{epoch:04d}.bvh", config, graphdef,
-                              state["params"], dataset, val_examples[0])
-            (log if lead else (lambda _: None))(f"epoch {epoch}: train loss {record.get('train_loss', float('nan')):.4f}, "
-                f"val loss {record.get('val_loss', float('nan')):.4f} ({record['seconds']:.1f}s)")
     except (OSError, checkpoint.CheckpointError) as e:  # a full disk, a vanished folder, ...
         saved = ckpt.epochs()
         what = str(e) if isinstance(e, checkpoint.CheckpointError) or e.filename else (
@@ -524,10 +300,114 @@ def train(config: Config | None, workdir: str | os.PathLike, data_root: str | os
                          f"already saved are intact (last: "
                          f"{'epoch ' + str(saved[-1]) if saved else 'none'})") from e
     finally:
-        if writer is not None:
-            writer.close()
+        if loop is not None:
+            loop.close()
         ckpt.close()
     return history
+
+
+def _start(bundle: checkpoint.Bundle, workdir: Path, ckpt: checkpoint.Checkpointer,
+           start_epoch: int | None, mesh: Mesh, lead: bool, log: Callable[[str], None]
+           ) -> tuple[nnx.GraphDef, State, list[dict]]:
+    """``(graphdef, replicated state, history so far)``: fresh, or restored from
+    ``start_epoch`` (later epochs set aside, the history cut after it)."""
+    config = bundle.config
+    replicated = NamedSharding(mesh, P())
+    if start_epoch is None:
+        graphdef, state = create_state(config, root_keys(config.seed)["init"])
+        return graphdef, jax.device_put(state, replicated), []
+    if lead:
+        wd.set_aside_later_epochs(workdir, ckpt, start_epoch, log)
+    graphdef, target = abstract_state(config)
+    target = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype,
+                                                         sharding=replicated), target)
+    state, _ = ckpt.restore(start_epoch, target)
+    history = [h for h in wd.read_history(workdir) if h["epoch"] <= start_epoch]
+    log(f"resuming from epoch {start_epoch} (step {int(state['step'])})")
+    return graphdef, jax.device_put(state, replicated), history
+
+
+class _Loop:
+    """One epoch at a time: the steps, the record, the logs, the checkpoint, the sample."""
+
+    def __init__(self, bundle: checkpoint.Bundle, dataset: data.Dataset, graphdef, mesh: Mesh,
+                 workdir: Path, ckpt: checkpoint.Checkpointer, lead: bool, progress: bool,
+                 log: Callable[[str], None]):
+        from tensorboardX import SummaryWriter
+
+        config = bundle.config
+        self.bundle, self.dataset, self.graphdef, self.mesh = bundle, dataset, graphdef, mesh
+        self.workdir, self.ckpt, self.lead, self.progress = workdir, ckpt, lead, progress
+        self.log = log if lead else (lambda _: None)
+        self.keys = root_keys(config.seed)
+        self.train_step, self.eval_step = make_steps(config, graphdef, dataset.skeleton, mesh)
+        self.schedule = make_schedule(config, config.epochs * config.steps_per_epoch)
+        self.val_examples = dataset.val or dataset.train[:1]
+        self.val_batches = [data.windows(ex, dataset.stats, config.seq_len + 1)
+                            for ex in self.val_examples]
+        self.writer = SummaryWriter(str(workdir / "tb")) if lead else None
+
+    def close(self) -> None:
+        if self.writer is not None:
+            self.writer.close()
+
+    def epoch(self, state: State, epoch: int) -> tuple[State, dict]:
+        config = self.bundle.config
+        t0 = time.time()
+        weights = weights_for(config, epoch)
+        state, sums = self._steps(state, epoch, weights)
+        record: dict[str, Any] = {"epoch": epoch, "step": int(state["step"])}
+        record.update({f"train_{k}": v / config.steps_per_epoch for k, v in sums.items()})
+        record.update({f"val_{k}": v for k, v in evaluate(self.eval_step, state["params"],
+                                                          self.val_batches, weights).items()})
+        record["lr"] = float(self.schedule(int(state["step"]) - 1))
+        record["seconds"] = round(time.time() - t0, 3)
+        record["params_digest"] = params_digest(state["params"])
+        if self.lead:
+            wd.append_history(self.workdir, record)
+            for k, v in record.items():
+                if k not in ("epoch", "step", "params_digest"):
+                    self.writer.add_scalar(k.replace("_", "/", 1), v, epoch)
+            self.writer.flush()
+        if epoch % config.save_every == 0 or epoch == config.epochs:
+            meta = self.bundle.replace(info=dict(self.bundle.info, epoch=epoch)).meta()
+            self.ckpt.save(epoch, state, meta)
+        if self.lead and (epoch % config.export_every == 0 or epoch == config.epochs):
+            export_sample(self.workdir / "samples" / f"epoch_{epoch:04d}.bvh", config,
+                          self.graphdef, state["params"], self.dataset, self.val_examples[0])
+        self.log(f"epoch {epoch}: train loss {record.get('train_loss', float('nan')):.4f}, "
+                 f"val loss {record.get('val_loss', float('nan')):.4f} "
+                 f"({record['seconds']:.1f}s)")
+        return state, record
+
+    def _steps(self, state: State, epoch: int, weights) -> tuple[State, dict[str, float]]:
+        from tqdm.auto import tqdm
+
+        config = self.bundle.config
+        sums: dict[str, float] = {}
+        bar = tqdm(data.batches(self.dataset.train, self.dataset.stats,
+                                batch_size=config.batch_size, seq_len=config.seq_len + 1,
+                                seed=config.seed, epoch=epoch, steps=config.steps_per_epoch,
+                                genre_balance=config.genre_balance,
+                                augment_turn=config.augment_turn),
+                   total=config.steps_per_epoch, desc=f"epoch {epoch}/{config.epochs}",
+                   disable=not (self.progress and self.lead), leave=False)
+        for batch in bar:
+            step = int(state["step"])
+            batch = shard_batch(dict(batch, loss_weights=weights), self.mesh)
+            state, metrics = self.train_step(state, batch, step_key(self.keys["train"], step))
+            metrics = jax.device_get(metrics)
+            if not all(math.isfinite(float(v)) for v in metrics.values()):
+                saved = self.ckpt.epochs()
+                raise TrainError(
+                    f"non-finite loss at epoch {epoch}, step {step} "
+                    f"({', '.join(f'{k}={float(v):.4g}' for k, v in metrics.items())}); "
+                    f"stopped; last good checkpoint: "
+                    f"{'epoch ' + str(saved[-1]) if saved else 'none'}")
+            for k, v in metrics.items():
+                sums[k] = sums.get(k, 0.0) + float(v)
+            bar.set_postfix(loss=f"{float(metrics['loss']):.4f}")
+        return state, sums
 
 
 def evaluate(eval_step: Callable, params: dict, val_batches: list[dict],
@@ -548,15 +428,12 @@ def export_sample(path: Path, config: Config, graphdef: nnx.GraphDef, params: di
                   dataset: data.Dataset, example: data.Example, max_frames: int = 600) -> None:
     """Write the model's prediction for (the start of) a validation clip as BVH, generated
     from the clip's first real pose with its paired music."""
-    from dancejax.model import generate
-
     n = min(example.num_frames, max_frames)
-    audio = data.normalize_audio(example.audio[:n], dataset.stats)[None]
+    audio = data.normalize_audio(example.audio[:n], dataset.stats)
     seed = example.quats[:1]
     genre = jnp.asarray([example.genre_id], jnp.int32)
-    poses = generate(merge(graphdef, params), jnp.asarray(audio[:, 1:]), jnp.asarray(seed),
-                     genre=genre)
-    quats = np.concatenate([seed, np.asarray(poses[0])], axis=0)
+    (poses,) = model.generate(graphdef, params, [audio[1:]], jnp.asarray(seed), genre=genre)
+    quats = np.concatenate([seed, poses], axis=0)
     root = np.repeat(dataset.stats.root_mean[None], n, axis=0)
     motion = skeleton.pose_to_motion(dataset.skeleton, root, quats, 1.0 / config.fps)
     path.parent.mkdir(parents=True, exist_ok=True)

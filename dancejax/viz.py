@@ -9,13 +9,12 @@
   when an audio file is given), or ``.gif`` with Pillow alone (no music, no ffmpeg).
   :func:`video_suffix` says which one this machine can make.
 
-Every file is written to a temporary sibling first and renamed into place.
+Every file is written whole or not at all (:func:`dancejax.io.atomic_path`).
 """
 
 from __future__ import annotations
 
 import os
-import secrets
 import shutil
 import subprocess
 from collections.abc import Sequence
@@ -24,7 +23,7 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from dancejax import bvh, quat, skeleton
+from dancejax import bvh, io, quat, shapes, skeleton
 
 __all__ = ["DEFAULT_JOINTS", "GIF_FPS", "GIF_MAX_SECONDS", "angular_dynamics", "find_joints",
            "plot_dynamics", "render_video", "video_suffix"]
@@ -38,18 +37,6 @@ GIF_FPS = 10.0  # a GIF holds every frame in memory: fewer frames per second ...
 GIF_MAX_SECONDS = 60.0  # ... and at most the first minute
 
 _angular_velocity = jax.jit(quat.angular_velocity, static_argnames=("axis", "exact"))
-
-
-def _tmp_sibling(path: Path) -> Path:
-    return path.with_name(f".{path.name}.{secrets.token_hex(4)}.tmp{path.suffix}")
-
-
-def _finish(tmp: Path, path: Path, overwrite: bool) -> Path:
-    if not overwrite and path.exists():
-        tmp.unlink(missing_ok=True)
-        raise FileExistsError(17, "file exists; pass --overwrite to replace it", str(path))
-    os.replace(tmp, path)
-    return path
 
 
 # ----------------------------------------------------------------------------------------
@@ -73,10 +60,9 @@ def angular_dynamics(quats, fps: float) -> tuple[np.ndarray, np.ndarray, np.ndar
         raise ValueError(f"quats: expected (F >= 2, J, 4), got {q.shape}")
     # Padded to a power of two (repeating the last frame) so that clips of every length
     # share a few compiled programs; the padding only adds zero rates at the end.
-    size = max(16, 1 << (q.shape[0] - 1).bit_length())
-    padded = np.pad(q, [(0, size - q.shape[0]), (0, 0), (0, 0)], mode="edge")
-    omega = np.asarray(_angular_velocity(padded, 1.0 / fps, axis=0, exact=True), np.float64)
-    omega = np.degrees(omega[:q.shape[0] - 1])  # (F-1, J, 3)
+    omega = shapes.bucketed(
+        lambda x: _angular_velocity(x, 1.0 / fps, axis=0, exact=True), q)
+    omega = np.degrees(omega.astype(np.float64))  # (F-1, J, 3)
     alpha = np.diff(omega, axis=0) * fps
     jerk = np.diff(alpha, axis=0) * fps
     return (np.linalg.norm(omega, axis=-1), np.linalg.norm(alpha, axis=-1),
@@ -146,15 +132,12 @@ def plot_dynamics(motion: bvh.Motion, path: str | os.PathLike, *,
     axes[-1].set_xlabel("time (s)")
     fig.suptitle(title or f"{motion.num_frames} frames at {fps:g} fps")
     fig.tight_layout()
-    tmp = _tmp_sibling(path)
     try:
-        fig.savefig(tmp, format="png")
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
+        with io.atomic_path(path, overwrite=overwrite) as tmp:
+            fig.savefig(tmp, format="png")
     finally:
         plt.close(fig)
-    return _finish(tmp, path, overwrite)
+    return path
 
 
 # ----------------------------------------------------------------------------------------
@@ -237,8 +220,6 @@ def render_video(skel: skeleton.Skeleton, positions, path: str | os.PathLike, fp
     suffix = path.suffix.lower()
     if suffix not in (".mp4", ".gif"):
         raise ValueError(f"{path}: a video must end in .mp4 or .gif")
-    if not overwrite and path.exists():
-        raise FileExistsError(17, "file exists; pass --overwrite to replace it", str(path))
     if stride is None:
         stride = max(1, round(fps / (GIF_FPS if suffix == ".gif" else 30.0)))
     if max_frames is None and suffix == ".gif":
@@ -247,16 +228,12 @@ def render_video(skel: skeleton.Skeleton, positions, path: str | os.PathLike, fp
         positions = positions[:max_frames]
     size += size % 2  # H.264 with yuv420p wants even sizes
     out_fps = fps / stride
-    tmp = _tmp_sibling(path)
-    try:
+    with io.atomic_path(path, overwrite=overwrite) as tmp:
         if suffix == ".gif":
             _write_gif(_frames(skel, positions, size, stride), tmp, out_fps)
         else:
             _write_mp4(_frames(skel, positions, size, stride), tmp, out_fps, size, audio_path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
-    return _finish(tmp, path, overwrite)
+    return path
 
 
 def _write_gif(frames, path: Path, fps: float) -> None:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 import pytest
@@ -108,6 +109,31 @@ def use_two_joint_skeleton(root: Path) -> Path:
 @pytest.fixture
 def tiny_corpus(tmp_path) -> Path:
     return build_corpus(tmp_path / "corpus")
+
+
+class TinyRun(NamedTuple):
+    corpus: Path
+    cache: Path
+    workdir: Path
+    history: list
+
+
+@pytest.fixture(scope="session")
+def tiny_run(tmp_path_factory) -> TinyRun:
+    """The one tiny training that the modules needing a trained run share (one compile
+    per test process): a corpus of 10-s clips, 3 per genre, and 7- and 8-s songs (a few
+    4-s windows each, for the evaluation), 4 epochs of the ``tiny`` preset saved and
+    exported every 2. Tests copy the workdir before they change it."""
+    from dancejax import train_lib
+    from dancejax.config import get_config
+
+    root = tmp_path_factory.mktemp("tiny-run")
+    # make_song fails on lengths that cut its last click short (e.g. 9 s at 80 bpm).
+    corpus = build_corpus(root / "corpus", clips_per_genre=3, frames=1200, song_seconds=7.0)
+    workdir = root / "run"
+    history = train_lib.train(get_config("tiny"), workdir, corpus, cache_dir=root / "cache",
+                              progress=False, log=lambda s: None)
+    return TinyRun(corpus, root / "cache", workdir, history)
 
 
 @pytest.fixture

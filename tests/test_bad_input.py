@@ -292,23 +292,24 @@ def model(tmp_path_factory) -> Path:
     import jax
 
     from conftest import make_bvh_text
-    from dancejax import checkpoint, skeleton, train_lib
+    from dancejax import checkpoint, data, model, skeleton
 
     motion = bvh.parse(make_bvh_text(8, seed=3))
     skel = skeleton.Skeleton.from_motion(motion)
     _, quats = skeleton.motion_to_pose(motion)
     config = get_config("tiny", num_joints=skel.num_joints, num_genres=2,
                         audio_dim=audio.FEATURE_DIM)
-    _, abstract = train_lib.abstract_state(config)
+    _, abstract = model.abstract(config)
     rng = np.random.default_rng(0)
     params = jax.tree.map(lambda x: (0.1 * rng.standard_normal(x.shape)).astype(x.dtype),
-                          abstract["params"])
+                          abstract)
     a = audio.FEATURE_DIM
-    stats = {"audio_mean": np.zeros(a, np.float32), "audio_std": np.ones(a, np.float32),
-             "root_mean": np.zeros(3, np.float32), "root_std": np.ones(3, np.float32),
-             "seed_poses": np.stack([quats[1], quats[1]]).astype(np.float32)}
-    meta = checkpoint.make_meta(config, skel.to_dict(), stats, ["indian", "salsa"])
-    return checkpoint.export(tmp_path_factory.mktemp("model") / "tiny", params, meta)
+    stats = data.Stats(audio_mean=np.zeros(a, np.float32), audio_std=np.ones(a, np.float32),
+                       root_mean=np.zeros(3, np.float32), root_std=np.ones(3, np.float32),
+                       seed_poses=np.stack([quats[1], quats[1]]).astype(np.float32))
+    bundle = checkpoint.Bundle(config=config, skeleton=skel, stats=stats,
+                               genres=("indian", "salsa"), params=params)
+    return bundle.save(tmp_path_factory.mktemp("model") / "tiny")
 
 
 @needs_sample
@@ -348,7 +349,7 @@ def _two_joint_corpus(root: Path) -> Path:
 @pytest.mark.parametrize("case", ["short_line.bvh", "text.mp3", "folder.bvh", "missing",
                                   "other_skeleton", "--songs text.mp3"])
 def test_evaluate_answers_bad_input_in_one_line(case, model, tmp_path, cache, capfd):
-    from dancejax import evaluate
+    from dancejax.evaluate.__main__ import main as evaluate_main
 
     out = tmp_path / "results.json"
     extra = []
@@ -365,7 +366,7 @@ def test_evaluate_answers_bad_input_in_one_line(case, model, tmp_path, cache, ca
         cause, extra = BAD_AUDIO[name], ["--songs", str(BAD / name)]
     else:
         corpus, name, cause = corpus_with(tmp_path, case), case, {**BAD_BVH, **BAD_AUDIO}[case]
-    rc = evaluate.main(["--checkpoint", str(model), "--data", str(corpus), "--out", str(out),
+    rc = evaluate_main(["--checkpoint", str(model), "--data", str(corpus), "--out", str(out),
                         "--cache", str(cache), "--quiet", *extra])
     assert_one_line_error(rc, capfd.readouterr().err, name, cause)
     assert not out.exists() and not list(tmp_path.glob("results.json*"))

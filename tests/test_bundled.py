@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from dancejax import audio, bvh, config as config_lib, quat, sample_lib
+from dancejax import audio, bvh, checkpoint, config as config_lib, quat, sample_lib
 
 REPO = Path(__file__).resolve().parents[1]
 MODEL = REPO / "models" / "default"
@@ -21,7 +21,7 @@ FRAMES = 90  # 3 s: enough to see the genre input act, quick on a CPU
 def loaded():
     if not MODEL.is_dir():
         pytest.fail(f"{MODEL}: the bundled model is missing")
-    return sample_lib.load_model(MODEL)
+    return checkpoint.Bundle.load(MODEL)
 
 
 @pytest.fixture(scope="module")

@@ -1,5 +1,6 @@
-"""Tests of dancejax.checkpoint: save/restore bit for bit, incomplete saves, meta, export,
-load, digests and every error path. Tiny pytrees only; one shared run of epochs 2, 4, 6."""
+"""Tests of dancejax.checkpoint: save/restore bit for bit, incomplete saves, the Bundle
+(meta, save, load), digests and every error path. A tiny model; one shared run of epochs
+2, 4, 6."""
 
 from __future__ import annotations
 
@@ -10,27 +11,31 @@ from pathlib import Path
 
 import jax
 import jax.numpy as jnp
-import ml_dtypes
 import numpy as np
 import optax
 import pytest
 
 from dancejax import checkpoint as ck
-from dancejax.checkpoint import CheckpointError, Checkpointer
+from dancejax import model
+from dancejax.checkpoint import Bundle, CheckpointError, Checkpointer
 from dancejax.config import get_config
+from dancejax.data import Stats
+from dancejax.skeleton import Skeleton
 
 A, J, G = 6, 3, 2
-GENRES = ["salsa", "indian"]
-SKELETON = {"names": ["Hips", "Spine", "Head"], "parents": [-1, 0, 1],
-            "offsets": [[0, 0, 0], [0, 10, 0], [0, 8, 0]], "orders": ["ZYX", "ZXY", "ZXY"]}
+GENRES = ("salsa", "indian")
+SKELETON = Skeleton(names=("Hips", "Spine", "Head"), parents=(-1, 0, 1),
+                    offsets=((0, 0, 0), (0, 10, 0), (0, 8, 0)),
+                    channels=(("Xposition", "Yposition", "Zposition", "Zrotation", "Yrotation",
+                               "Xrotation"), ("Zrotation", "Xrotation", "Yrotation"),
+                              ("Zrotation", "Xrotation", "Yrotation")),
+                    end_sites=((2, (0.0, 3.0, 0.0)),))
 
 
 def make_state(epoch: int) -> dict:
-    """A small training state that differs per epoch: float32, int32, bfloat16, optax."""
-    k = jax.random.key(epoch)
-    params = {"dense": {"kernel": jax.random.normal(k, (3, 4), jnp.float32),
-                        "bias": jnp.full((4,), epoch, jnp.float32)},
-              "embed": jnp.arange(6, dtype=jnp.int32).reshape(2, 3) * epoch}
+    """A small training state that differs per epoch: the tiny model's float32 params, an
+    optax state, an int32 count, bfloat16 and NumPy leaves."""
+    _, params = model.init(CONFIG, jax.random.key(epoch))
     return {"params": params,
             "opt_state": optax.adam(1e-3).init(params),
             "half": jnp.linspace(0, 1, 5, dtype=jnp.bfloat16) * epoch,
@@ -38,21 +43,28 @@ def make_state(epoch: int) -> dict:
             "step": jnp.int32(epoch * 10)}
 
 
-def make_stats() -> dict[str, np.ndarray]:
+def make_stats(**changes) -> Stats:
     rng = np.random.default_rng(0)
-    return {"audio_mean": rng.normal(size=A).astype(np.float32),
-            "audio_std": rng.uniform(0.1, 2, size=A).astype(np.float32),
-            "root_mean": np.array([0.1, 90.0, -1 / 3], np.float32),
-            "root_std": np.array([1e-3, 2.5, np.pi], np.float32),
-            "seed_poses": rng.normal(size=(G, J, 4)).astype(np.float32)}
+    stats = {"audio_mean": rng.normal(size=A).astype(np.float32),
+             "audio_std": rng.uniform(0.1, 2, size=A).astype(np.float32),
+             "root_mean": np.array([0.1, 90.0, -1 / 3], np.float32),
+             "root_std": np.array([1e-3, 2.5, np.pi], np.float32),
+             "seed_poses": rng.normal(size=(G, J, 4)).astype(np.float32)}
+    return Stats(**{**stats, **changes})
 
 
 CONFIG = get_config("tiny", audio_dim=A, num_joints=J, num_genres=G)
 
 
+def make_bundle(epoch: int, **changes) -> Bundle:
+    fields = dict(config=CONFIG, skeleton=SKELETON, stats=make_stats(), genres=GENRES,
+                  info={"epoch": epoch, "data_digest": "abc"},
+                  params=make_state(epoch)["params"])
+    return Bundle(**{**fields, **changes})
+
+
 def make_meta_for(epoch: int) -> dict:
-    return ck.make_meta(CONFIG, SKELETON, make_stats(), GENRES,
-                        info={"epoch": epoch, "data_digest": "abc"})
+    return make_bundle(epoch).meta()
 
 
 def assert_trees_equal(got, want):
@@ -176,12 +188,11 @@ def test_incomplete_checkpoints_are_never_listed_or_chosen(run, tmp_path):
         # saving the killed epoch again replaces Orbax's stale tmp folder
         c.save(8, make_state(8), make_meta_for(8))
         assert c.epochs() == [2, 4, 6, 8]
-    _, meta = ck.load(work)
-    assert meta["info"]["epoch"] == 8
+    assert Bundle.load(work).info["epoch"] == 8
     for bad in (root / f"8{ck.TMP_SUFFIX}x", root / "10"):
         bad.mkdir(exist_ok=True)
         with pytest.raises(CheckpointError, match="incomplete") as e:
-            ck.load(bad)
+            Bundle.load(bad)
         assert str(bad) in str(e.value)
 
 
@@ -191,24 +202,23 @@ def test_relative_workdir_is_absolutised(tmp_path, monkeypatch):
         assert c.directory.is_absolute()
         c.save(3, {"w": jnp.arange(4.0)}, make_meta_for(3))
         assert c.epochs() == [3]
-    tree, _ = ck.load("rel/work")
+    with Checkpointer("rel/work") as c:
+        tree, _ = c.restore(3)
     np.testing.assert_array_equal(tree["w"], np.arange(4.0, dtype=np.float32))
     assert (tmp_path / "rel" / "work" / "checkpoints" / "3" / "commit_success.txt").is_file()
 
 
-# --- meta ---------------------------------------------------------------------------------
+# --- the Bundle: meta ------------------------------------------------------------------
 
 
 def test_meta_round_trip_through_json():
-    stats = make_stats()
-    meta = ck.make_meta(CONFIG, SKELETON, stats, GENRES, info={"epoch": 7})
-    again = json.loads(json.dumps(meta, allow_nan=False))
-    config, skeleton, stats2, genres, info = ck.parse_meta(again)
-    assert config == CONFIG and skeleton == SKELETON and genres == GENRES
-    assert info == {"epoch": 7}
-    for name, want in stats.items():
-        assert stats2[name].dtype == np.float32
-        assert stats2[name].tobytes() == want.tobytes()
+    bundle = make_bundle(7)
+    again = Bundle.from_meta(json.loads(json.dumps(bundle.meta(), allow_nan=False)))
+    assert again.config == CONFIG and again.skeleton == SKELETON and again.genres == GENRES
+    assert again.info == bundle.info and again.params is None
+    for name in ck.STATS_KEYS:
+        got, want = getattr(again.stats, name), getattr(bundle.stats, name)
+        assert got.dtype == np.float32 and got.tobytes() == want.tobytes()
 
 
 def test_meta_saved_before_added_keys_loads_with_their_old_values():
@@ -216,22 +226,26 @@ def test_meta_saved_before_added_keys_loads_with_their_old_values():
     release) loads, with the value that reproduces how it was trained."""
     from dancejax.config import ADDED_KEYS
 
-    meta = json.loads(json.dumps(ck.make_meta(CONFIG.replace(genre_balance=True,
-                                                             augment_turn=True),
-                                              SKELETON, make_stats(), GENRES, info={})))
+    bundle = make_bundle(0, config=CONFIG.replace(genre_balance=True, augment_turn=True))
+    meta = json.loads(json.dumps(bundle.meta()))
     for key in ADDED_KEYS:
         meta["config"].pop(key)
-    config, *_ = ck.parse_meta(meta)
+    config = Bundle.from_meta(meta).config
     assert config.genre_balance is False and config.augment_turn is False
     assert config == CONFIG
 
 
-def test_meta_restored_from_checkpoint_equals_saved(run):
-    _, meta = ck.load(run / "checkpoints" / "2")
-    config, _, stats, genres, _ = ck.parse_meta(meta)
-    assert config == CONFIG and genres == GENRES
-    for name, want in make_stats().items():
-        np.testing.assert_array_equal(stats[name], want)
+def test_bundle_loaded_from_checkpoint_equals_saved(run):
+    bundle = Bundle.load(run / "checkpoints" / "2")
+    assert bundle.config == CONFIG and bundle.genres == GENRES and bundle.skeleton == SKELETON
+    assert bundle.info["epoch"] == 2 and bundle.path == run / "checkpoints" / "2"
+    for name in ck.STATS_KEYS:
+        np.testing.assert_array_equal(getattr(bundle.stats, name),
+                                      getattr(make_stats(), name))
+    assert_trees_equal(bundle.params, make_state(2)["params"])  # the model's own structure
+    poses, _ = bundle.model()(jnp.zeros((1, 3, A)), jnp.tile(jnp.eye(4)[0], (1, J, 1)),
+                              genre=None, deterministic=True)
+    assert poses.shape == (1, 3, J, 4)
 
 
 @pytest.mark.parametrize("mutate, match", [
@@ -240,6 +254,8 @@ def test_meta_restored_from_checkpoint_equals_saved(run):
     (lambda m: m.update(genres="salsa"), "genres"),
     (lambda m: m.update(genres=["salsa", "salsa"]), "genres"),
     (lambda m: m.update(skeleton=[1]), "skeleton"),
+    (lambda m: m["skeleton"].update(parents=[-1, 0, 5]), "bad skeleton"),
+    (lambda m: m["skeleton"].update(names=["a", "b"]), "bad skeleton"),
     (lambda m: m.update(info=3), "info"),
     (lambda m: m["stats"].pop("root_std"), "missing key"),
     (lambda m: m["stats"].update(root_mean=[1.0, 2.0]), "root_mean"),
@@ -247,71 +263,94 @@ def test_meta_restored_from_checkpoint_equals_saved(run):
     (lambda m: m["stats"].update(seed_poses=[[1.0], [1.0, 2.0]]), "seed_poses"),
     (lambda m: m["config"].update(bogus=1), "unknown config key"),
     (lambda m: m["config"].update(audio_dim=A + 1), "audio_mean"),
+    (lambda m: m["config"].update(num_joints=J + 1), "skeleton has 3 joints"),
     (lambda m: m.update(config="x"), "config"),
 ])
-def test_parse_meta_rejects(mutate, match):
+def test_from_meta_rejects(mutate, match):
     meta = make_meta_for(1)
     mutate(meta)
     with pytest.raises(CheckpointError, match=match):
-        ck.parse_meta(meta)
+        Bundle.from_meta(meta)
 
 
-def test_make_meta_rejects_bad_input():
+def test_meta_rejects_bad_input():
     with pytest.raises(CheckpointError, match="not JSON-ready"):
-        ck.make_meta(CONFIG, SKELETON, make_stats(), GENRES, info={"x": object()})
+        make_bundle(0, info={"x": object()}).meta()
     with pytest.raises(CheckpointError, match="not JSON-ready"):
-        ck.make_meta(CONFIG, SKELETON, {**make_stats(), "root_std": np.full(3, np.nan)},
-                     GENRES)
+        make_bundle(0, stats=make_stats(root_std=np.full(3, np.nan))).meta()
     with pytest.raises(CheckpointError, match="float32"):
-        ck.make_meta(CONFIG, SKELETON, {**make_stats(), "root_std": np.ones(3, np.int32)},
-                     GENRES)
+        make_bundle(0, stats=make_stats(root_std=np.ones(3, np.int32))).meta()
     with pytest.raises(CheckpointError, match="Config"):
-        ck.make_meta({"lr": 1}, SKELETON, make_stats(), GENRES)
+        make_bundle(0, config={"lr": 1}).meta()
 
 
-# --- export and load ------------------------------------------------------------------------
+# --- the Bundle: save and load ------------------------------------------------------------
 
 
-def test_export_load_round_trip_and_overwrite(tmp_path):
-    params = make_state(3)["params"]
-    meta = make_meta_for(3)
-    out = ck.export(tmp_path / "bundle", params, meta)
+def test_save_load_round_trip_and_overwrite(tmp_path):
+    bundle = make_bundle(3)
+    out = bundle.save(tmp_path / "bundle")
     assert out == tmp_path / "bundle" and (out / "params").is_dir()
     assert sorted(p.name for p in tmp_path.iterdir()) == ["bundle"]  # no temp left over
-    tree, meta2 = ck.load(out)
-    assert meta2 == meta
-    assert_trees_equal(tree, jax.tree.map(np.asarray, params))
-    assert ck.params_digest(tree) == ck.params_digest(params)
+    back = Bundle.load(out)
+    assert back.meta() == bundle.meta()
+    assert_trees_equal(jax.tree.map(np.asarray, back.params),
+                       jax.tree.map(np.asarray, bundle.params))
+    assert ck.params_digest(back.params) == ck.params_digest(bundle.params)
 
     with pytest.raises(CheckpointError, match="overwrite=True") as e:
-        ck.export(out, params, meta)
+        bundle.save(out)
     assert str(out) in str(e.value)
-    new = jax.tree.map(lambda x: x + 1, params)
-    ck.export(out, new, meta, overwrite=True)
-    assert ck.params_digest(ck.load(out)[0]) == ck.params_digest(new)
+    new = bundle.replace(params=jax.tree.map(lambda x: x + 1, bundle.params))
+    new.save(out, overwrite=True)
+    assert ck.params_digest(Bundle.load(out).params) == ck.params_digest(new.params)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["bundle"]
 
     other = tmp_path / "not-a-checkpoint"
     other.mkdir()
     (other / "notes.txt").write_text("keep me")
     with pytest.raises(CheckpointError, match="not a dancejax checkpoint"):
-        ck.export(other, params, meta, overwrite=True)
+        bundle.save(other, overwrite=True)
     assert (other / "notes.txt").read_text() == "keep me"
     (tmp_path / "empty").mkdir()
-    ck.export(tmp_path / "empty", params, meta)  # an empty folder may be filled
+    bundle.save(tmp_path / "empty")  # an empty folder may be filled
+    with pytest.raises(CheckpointError, match="no parameters"):
+        bundle.replace(params=None).save(tmp_path / "none")
+
+
+def test_export_records_its_source_not_this_machine(run, tmp_path):
+    out = Bundle.load(os.path.relpath(run)).export(tmp_path / "m")
+    info = Bundle.load(out).info
+    assert info["exported_from"] == os.path.relpath(run) and info["epoch"] == 6
 
 
 def test_load_step_dir_checkpoints_folder_and_workdir(run):
     root = run / "checkpoints"
-    tree4, meta4 = ck.load(root / "4")
-    assert meta4["info"]["epoch"] == 4
-    assert_leaves_equal(tree4, make_state(4))
-    assert all(isinstance(x, np.ndarray) for x in jax.tree.leaves(tree4))
-    assert tree4["half"].dtype == ml_dtypes.bfloat16
+    b4 = Bundle.load(root / "4")
+    assert b4.info["epoch"] == 4
+    assert ck.params_digest(b4.params) == ck.params_digest(make_state(4)["params"])
     for where in (run, root, os.path.relpath(run)):
-        tree, meta = ck.load(where)
-        assert meta["info"]["epoch"] == 6
-        assert ck.params_digest(tree["params"]) == ck.params_digest(make_state(6)["params"])
+        bundle = Bundle.load(where)
+        assert bundle.info["epoch"] == 6
+        assert ck.params_digest(bundle.params) == ck.params_digest(make_state(6)["params"])
+
+
+def test_load_arrays_of_another_model_names_the_parameter(tmp_path):
+    other = make_bundle(1, params=model.init(CONFIG.replace(lstm_a_size=8),
+                                             jax.random.key(0))[1])
+    other.save(tmp_path / "m")  # the meta says lstm_a_size 16: refused when read
+    with pytest.raises(CheckpointError, match="(?s)lstm_a.*has shape.*another model") as e:
+        Bundle.load(tmp_path / "m")
+    assert str(tmp_path / "m") in str(e.value)
+    params = dict(make_state(1)["params"])
+    params.pop("head")
+    make_bundle(1, params=params).save(tmp_path / "n")
+    with pytest.raises(CheckpointError, match="head.* is missing"):
+        Bundle.load(tmp_path / "n")
+    bad = jax.tree.map(lambda x: x * np.nan, make_state(1)["params"])
+    make_bundle(1, params=bad).save(tmp_path / "nan")
+    with pytest.raises(CheckpointError, match="non-finite"):
+        Bundle.load(tmp_path / "nan")
 
 
 def test_load_errors_name_the_path(tmp_path, run):
@@ -327,7 +366,7 @@ def test_load_errors_name_the_path(tmp_path, run):
                         (tmp_path / "w", "no complete checkpoint"),
                         (a_file, "not a checkpoint")]:
         with pytest.raises(CheckpointError, match=match) as e:
-            ck.load(path)
+            Bundle.load(path)
         assert str(path) in str(e.value) and "\n" not in str(e.value)
 
 
@@ -338,29 +377,29 @@ def test_load_corrupt_or_invalid_meta(tmp_path, run):
 
     meta_file.write_text(good[: len(good) // 2])  # truncated JSON
     with pytest.raises(CheckpointError, match="not valid JSON") as e:
-        ck.load(step)
+        Bundle.load(step)
     assert str(meta_file) in str(e.value)
 
     bad = json.loads(good)
     bad["config"]["no_such_key"] = 1
     meta_file.write_text(json.dumps(bad))
     with pytest.raises(CheckpointError, match="unknown config key.*no_such_key") as e:
-        ck.load(step)
+        Bundle.load(step)
     assert str(meta_file) in str(e.value)
 
     bad = json.loads(good)
     bad["config"]["lr"] = "fast"
     meta_file.write_text(json.dumps(bad))
     with pytest.raises(CheckpointError, match="'lr'"):
-        ck.load(step)
+        Bundle.load(step)
 
     meta_file.write_bytes(b"\xff\xfe\x00")
     with pytest.raises(CheckpointError, match="unreadable"):
-        ck.load(step)
+        Bundle.load(step)
 
     meta_file.unlink()
     with pytest.raises(CheckpointError, match="missing") as e:
-        ck.load(step)
+        Bundle.load(step)
     assert str(meta_file) in str(e.value)
 
 
@@ -369,7 +408,7 @@ def test_load_damaged_arrays_is_checkpoint_error(tmp_path, run):
     shutil.rmtree(step / "state")
     (step / "state").mkdir()
     with pytest.raises(CheckpointError, match="cannot read arrays") as e:
-        ck.load(step)
+        Bundle.load(step)
     assert str(step / "state") in str(e.value)
 
 
@@ -397,10 +436,10 @@ import jax.numpy as jnp
 from orbax.checkpoint._src.path import atomicity
 from dancejax.checkpoint import Checkpointer
 sys.path.insert(0, {tests!r})
-from test_checkpoint import make_meta_for
+from test_checkpoint import make_meta_for, make_state
 
 c = Checkpointer({work!r})
-c.save(2, {{"w": jnp.ones(3)}}, make_meta_for(2))
+c.save(2, make_state(2), make_meta_for(2))
 
 async def killed(self, *a, **k):  # SIGKILL just before Orbax's commit (marker + rename)
     os.kill(os.getpid(), signal.SIGKILL)
@@ -422,4 +461,4 @@ def test_real_sigkill_mid_save_leaves_nothing_listed(tmp_path):
     assert names == ["2", f"4{ck.TMP_SUFFIX}"]  # what Orbax 0.12 really leaves
     with Checkpointer(work) as c:
         assert c.epochs() == [2] and c.latest() == 2
-    assert ck.load(work)[1]["info"]["epoch"] == 2
+    assert Bundle.load(work).info["epoch"] == 2

@@ -249,11 +249,24 @@ def test_summary_cli_bad_bvh_one_line(tmp_path, capsys):
     assert err.count("\n") == 1 and "take0_01.bvh" in err
 
 
+def manifest_motion(root: Path) -> dict[str, list[int]]:
+    """Per genre the frame count of each clip, as the corpus's MANIFEST.md table lists it
+    (``| <genre>/motion/<clip>.bvh.gz | source | trial | joints | channels | frames | ...``)."""
+    out: dict[str, list[int]] = {}
+    for line in (root / "MANIFEST.md").read_text().splitlines():
+        cells = [c.strip() for c in line.strip().strip("|").split("|")]
+        if len(cells) > 5 and "/motion/" in cells[0] and cells[5].isdigit():
+            out.setdefault(cells[0].split("/")[0], []).append(int(cells[5]))
+    return out
+
+
 def test_real_corpus_summary():
     root = shared_data_or_skip()
     rows = {r["genre"]: r for r in data.summary(root)}
-    assert rows["salsa"]["clips"] == 28 and rows["indian"]["clips"] == 7
-    # MANIFEST: 55,018 and 17,927 frames including one reference frame per file
-    assert rows["salsa"]["motion_frames"] == 55018 - 28
-    assert rows["indian"]["motion_frames"] == 17927 - 7
-    assert rows["salsa"]["takes"] == 14
+    listed = manifest_motion(root)
+    assert set(listed) == set(rows) == {"salsa", "indian"}
+    for genre, frames in listed.items():
+        assert rows[genre]["clips"] == len(frames)
+        # every file starts with one reference frame, which the summary leaves out
+        assert rows[genre]["motion_frames"] == sum(frames) - len(frames)
+    assert rows["salsa"]["takes"] == len(listed["salsa"]) // 2  # two partners per take

@@ -7,32 +7,26 @@ import json
 import numpy as np
 import pytest
 
-from conftest import build_corpus
-from dancejax import evaluate, train_lib
-from dancejax.config import get_config
+from dancejax import checkpoint, data, evaluate
+from dancejax.evaluate.__main__ import main as evaluate_main
 
 LONG = 150  # frames of the frozen test (13000 in real use)
 
 
 @pytest.fixture(scope="module")
-def corpus(tmp_path_factory):
+def corpus(tiny_run):
     # 10-s clips (300 frames at 30 fps: a few 4-s windows each) and 7- and 8-s songs
-    # (make_song fails on lengths that cut its last click short, e.g. 9 s at 80 bpm).
-    return build_corpus(tmp_path_factory.mktemp("corpus") / "c", clips_per_genre=3,
-                        frames=1200, song_seconds=7.0)
+    return tiny_run.corpus
 
 
 @pytest.fixture(scope="module")
-def cache(tmp_path_factory):
-    return tmp_path_factory.mktemp("cache")
+def cache(tiny_run):
+    return tiny_run.cache
 
 
 @pytest.fixture(scope="module")
-def workdir(corpus, cache, tmp_path_factory):
-    wd = tmp_path_factory.mktemp("runs") / "tiny"
-    train_lib.train(get_config("tiny", epochs=2), wd, corpus, cache_dir=cache, progress=False,
-                    log=lambda s: None)
-    return wd
+def workdir(tiny_run):
+    return tiny_run.workdir
 
 
 @pytest.fixture(scope="module")
@@ -46,11 +40,11 @@ def results(workdir, corpus, cache, tmp_path_factory):
 
 def test_cli_prints_table_and_writes_json(results, capsys):
     out, argv = results
-    assert evaluate.main(argv) == 0
+    assert evaluate_main(argv) == 0
     printed = capsys.readouterr().out
     header = printed.splitlines()[0].split()
     assert header == list(evaluate.COLUMNS)
-    for word in ("salsa", "indian", "model (epoch 2)", "replica (plain MSE)", "mean pose",
+    for word in ("salsa", "indian", "model (epoch 4)", "replica (plain MSE)", "mean pose",
                  "real clip", "real clips"):
         assert word in printed
     res = json.loads(out.read_text())
@@ -80,13 +74,13 @@ def test_cli_refuses_to_overwrite(results, capsys):
     out, argv = results
     if not out.exists():
         out.write_text("{}")
-    code = evaluate.main(argv)
+    code = evaluate_main(argv)
     assert code == 2
     assert "exists; pass --overwrite" in capsys.readouterr().err
 
 
 def test_cli_bad_checkpoint_is_one_line(tmp_path, corpus, capsys):
-    code = evaluate.main(["--checkpoint", str(tmp_path / "nope"), "--data", str(corpus),
+    code = evaluate_main(["--checkpoint", str(tmp_path / "nope"), "--data", str(corpus),
                           "--out", str(tmp_path / "r.json")])
     err = capsys.readouterr().err
     assert code == 2 and err.count("\n") == 1 and "nope" in err
@@ -94,12 +88,17 @@ def test_cli_bad_checkpoint_is_one_line(tmp_path, corpus, capsys):
 
 
 def test_songs_genre_from_folder_and_unknown_genre(workdir, corpus, cache, tmp_path, capsys):
-    song = corpus / "salsa" / "music" / "song0.wav"
-    res = evaluate.evaluate(workdir, corpus, songs=[song], long_frames=0, cache_dir=cache)
+    parts = data.split(data.discover(corpus), checkpoint.Bundle.load(workdir).config)
+    (trained,), (held_out,) = parts["salsa"]["train_songs"], parts["salsa"]["val_songs"]
+    res = evaluate.evaluate(workdir, corpus, songs=[trained, held_out], long_frames=0,
+                            cache_dir=cache)
     assert list(res["genres"]) == ["salsa"]
+    assert res["genres"]["salsa"]["songs"] == [trained.name, held_out.name]
     assert res["genres"]["salsa"]["rows"]["replica"] == "not given"
-    assert any("training songs" in n for n in res["notes"]) or res["notes"] == []
-    code = evaluate.main(["--checkpoint", str(workdir), "--data", str(corpus), "--songs",
+    assert [n for n in res["notes"] if "training songs" in n] == [
+        f"{trained.name} is one of the training songs"]
+    song = held_out
+    code = evaluate_main(["--checkpoint", str(workdir), "--data", str(corpus), "--songs",
                           str(song), "--song-genre", "tango", "--out", str(tmp_path / "r.json"),
                           "--quiet", "--cache", str(cache)])
     assert code == 2 and "tango" in capsys.readouterr().err

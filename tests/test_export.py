@@ -5,25 +5,18 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from conftest import build_corpus
-from dancejax import checkpoint, export, sample_lib, train_lib
-from dancejax.config import get_config
+from dancejax import checkpoint, export
 
 
 @pytest.fixture(scope="module")
-def run(tmp_path_factory):
-    root = tmp_path_factory.mktemp("export")
-    corpus = build_corpus(root / "corpus")
-    workdir = root / "run"
-    train_lib.train(get_config("tiny", epochs=2), workdir, corpus, cache_dir=root / "cache",
-                    progress=False, log=lambda s: None)
-    return workdir
+def run(tiny_run):
+    return tiny_run.workdir
 
 
 def test_export_matches_the_checkpoint_and_is_smaller(run, tmp_path):
     out = tmp_path / "model"
     assert export.main(["--checkpoint", str(run), "--out", str(out)]) == 0
-    a, b = sample_lib.load_model(run), sample_lib.load_model(out)
+    a, b = checkpoint.Bundle.load(run), checkpoint.Bundle.load(out)
     assert checkpoint.params_digest(a.params) == checkpoint.params_digest(b.params)
     assert a.config == b.config and a.genres == b.genres
     np.testing.assert_array_equal(a.stats.audio_mean, b.stats.audio_mean)

@@ -34,6 +34,7 @@ import pytest
 
 from conftest import build_corpus, use_two_joint_skeleton
 from dancejax import checkpoint, data, train_lib
+from dancejax import workdir as workdir_lib
 from dancejax.config import get_config
 
 REPO = Path(__file__).resolve().parents[1]
@@ -173,7 +174,7 @@ def test_sigkill_mid_run_then_resume_ends_like_an_uninterrupted_run(corpus, cach
         shutil.rmtree(half / "meta")
     with open(workdir / "history.jsonl", "a") as f:
         f.write('{"epoch": 99, "step": 1, "train_lo')
-    assert checkpoint.load(workdir)[1]["info"]["epoch"] == latest  # inference ignores it too
+    assert checkpoint.Bundle.load(workdir).info["epoch"] == latest  # inference ignores it too
 
     resume_log = tmp_path / "resume.log"
     resumed = train_process(["--resume", "--workdir", workdir, *common], resume_log, jax_cache)
@@ -200,7 +201,8 @@ def short_run(workdir: Path, corpus: Path, cache: Path) -> int:
 def assert_epoch_1_intact(workdir: Path) -> None:
     assert complete_epochs(workdir) == [1]
     assert sorted(p.name for p in (workdir / "checkpoints").iterdir()) == ["1"]
-    tree, meta = checkpoint.load(workdir)
+    with checkpoint.Checkpointer(workdir) as ckpt:
+        tree, meta = ckpt.restore(1)
     assert meta["info"]["epoch"] == 1 and int(tree["step"]) == 2
     assert [h["epoch"] for h in read_history(workdir)][:1] == [1]
 
@@ -239,7 +241,7 @@ def test_disk_full_when_appending_to_the_history(no_compile, corpus, cache, tmp_
                 raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
         return open(path, mode, *args, **kwargs)
 
-    monkeypatch.setattr(train_lib, "open", full_disk_open, raising=False)
+    monkeypatch.setattr(workdir_lib, "open", full_disk_open, raising=False)
     workdir = tmp_path / "full"
     line = one_line_error(short_run(workdir, corpus, cache), capfd.readouterr().err)
     assert line == (f"error: {workdir}: [Errno 28] No space left on device; training "

@@ -7,8 +7,13 @@ import pytest
 from flax import nnx
 
 from dancejax.config import get_config
-from dancejax.model import (Carry, DanceModel, FinalState, count_params, feed_mask,
-                            generate)
+from dancejax import model as model_lib
+from dancejax.model import Carry, DanceModel, FinalState, count_params, feed_mask
+
+
+def generate(m, audio, seed, **kwargs) -> np.ndarray:
+    """:func:`dancejax.model.generate` of a model object, as one (B, T, J, 4) array."""
+    return np.stack(model_lib.generate(*model_lib.split(m), audio, seed, **kwargs))
 
 J, A, B, T = 5, 24, 2, 8
 
@@ -264,6 +269,36 @@ def test_call_chunks_continue_from_final_state(model, data):
     np.testing.assert_allclose(jnp.concatenate([first, second], 1), whole, atol=1e-5)
     for x, y in zip(jax.tree.leaves(end), jax.tree.leaves(final)):
         np.testing.assert_allclose(x, y, atol=1e-5)
+
+
+def test_init_split_merge_abstract():
+    cfg = tiny(genre_embedding=3)
+    graphdef, params = model_lib.init(cfg, jax.random.key(0))
+    assert set(params) == {"encoder", "genre_embed", "lstm_a", "lstm_b", "head"}
+    shapes, _ = jax.tree.flatten(jax.tree.map(lambda x: (x.shape, x.dtype), params))
+    abs_graphdef, abstract = model_lib.abstract(cfg)
+    assert all(isinstance(x, jax.ShapeDtypeStruct) for x in jax.tree.leaves(abstract))
+    assert jax.tree.structure(abstract) == jax.tree.structure(params)
+    assert jax.tree.flatten(jax.tree.map(lambda x: (x.shape, x.dtype), abstract))[0] == shapes
+    assert abs_graphdef == graphdef
+    again = model_lib.split(model_lib.merge(graphdef, params))[1]
+    for a, b in zip(jax.tree.leaves(again), jax.tree.leaves(params)):
+        np.testing.assert_array_equal(a, b)
+
+
+def test_generate_songs_of_different_lengths(genre_model):
+    audio = np.asarray(jax.random.normal(jax.random.key(5), (B, 9, A)))
+    seed = unit(jnp.ones((B, J, 4)))
+    genre = jnp.array([0, 1], jnp.int32)
+    whole = generate(genre_model, audio, seed, genre=genre)
+    short = model_lib.generate(*model_lib.split(genre_model), [audio[0], audio[1, :4]], seed,
+                               genre=genre, chunk_size=3)
+    assert [x.shape for x in short] == [(9, J, 4), (4, J, 4)]
+    np.testing.assert_allclose(short[0], whole[0], atol=1e-5)
+    np.testing.assert_allclose(short[1], whole[1, :4], atol=1e-5)
+    with pytest.raises(ValueError, match="chunk_size"):
+        model_lib.generate(*model_lib.split(genre_model), audio, seed, genre=genre,
+                           chunk_size=0)
 
 
 @pytest.mark.parametrize("chunk", [1, 3, 4])

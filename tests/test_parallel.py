@@ -87,8 +87,7 @@ def test_train_cli_devices_4_equals_1(tmp_path):
                             "--cache", str(tmp_path / "cache")],
                            env=_env(4), capture_output=True, text=True, timeout=300)
         assert r.returncode == 0, r.stderr[-2000:]
-        state, _ = checkpoint.load(workdir)
-        params[n] = state["params"]
+        params[n] = checkpoint.Bundle.load(workdir).params
     import jax
 
     diffs = jax.tree.leaves(jax.tree.map(lambda a, b: float(np.max(np.abs(a - b))),

@@ -20,6 +20,7 @@ import numpy as np
 import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
+from jax.test_util import check_grads
 from scipy.spatial.transform import Rotation
 
 from dancejax import quat
@@ -117,16 +118,37 @@ def gimbal_lock_middles(order):
     return (0.0, 180.0) if order[0] == order[2] else (90.0, -90.0)
 
 
-def batched_grads(f, *points):
-    """Value and ``jax.grad`` of scalar ``f`` at each row of ``points`` (one jit).
+def batched_grads(f, *points, exact=(), offset=0.05):
+    """``jax.grad`` of scalar ``f`` at each row of ``points``, checked two ways.
 
-    Asserts both are finite; returns the gradients, one array per argument.
+    1. At the rows themselves (singular points: identity, 180° turns, zero, gimbal lock),
+       value and gradient are finite: the NaN guards hold (one jit, float32).
+    2. Against central finite differences (``jax.test_util.check_grads``, float64), at
+       each row moved by a small fixed offset (there ``f`` is smooth, and the gradient must
+       be right, not only finite), and at the rows ``exact`` themselves: the singular
+       points where ``f`` is smooth (a Taylor-series branch, say), so the guard's branch
+       must give the true derivative.
+
+    Returns the float32 gradients at the rows, one array per argument.
     """
     argnums = tuple(range(len(points)))
     val, g = jax.jit(jax.vmap(jax.value_and_grad(f, argnums=argnums)))(*points)
     assert np.all(np.isfinite(np.asarray(val))), val
     for gi in g:
         assert np.all(np.isfinite(np.asarray(gi))), gi
+    rng = np.random.default_rng(7)
+    moves = [offset * rng.standard_normal(np.shape(p)) for p in points]
+    with jax.enable_x64(True):
+        for i in range(len(points[0])):
+            rows = [(np.asarray(p[i], np.float64), m[i]) for p, m in zip(points, moves)]
+            for at, args in (("near", [r + d for r, d in rows]),
+                             ("at", [r for r, _ in rows] if i in exact else None)):
+                if args is not None:
+                    try:
+                        check_grads(f, args, order=1, modes=("rev",), eps=1e-6,
+                                    atol=1e-5, rtol=1e-5)
+                    except AssertionError as e:
+                        raise AssertionError(f"gradient {at} row {i}: {e}") from None
     return [np.asarray(gi) for gi in g]
 
 
@@ -533,34 +555,36 @@ WEIGHTS = jnp.arange(1.0, 5.0)
 
 def test_grad_normalize_and_inv():
     pts = np.stack([IDENTITY, HALF_TURN, Q, np.zeros(4, np.float32)])
-    (g,) = batched_grads(lambda x: jnp.sum(quat.normalize(x) * WEIGHTS), pts)
+    (g,) = batched_grads(lambda x: jnp.sum(quat.normalize(x) * WEIGHTS), pts,
+                         exact=(0, 1, 2))
     for q, gi in zip(pts[:3], g[:3]):  # d(q/|q|) = (I - q qᵀ) at a unit q
         np.testing.assert_allclose(gi, (np.eye(4) - np.outer(q, q)) @ np.arange(1.0, 5.0),
                                    atol=1e-6)  # fmt: skip
     np.testing.assert_array_equal(g[3], 0.0)
-    batched_grads(lambda x: jnp.sum(quat.inv(x) * WEIGHTS), pts)
+    batched_grads(lambda x: jnp.sum(quat.inv(x) * WEIGHTS), pts, exact=(0, 1, 2))
 
 
 def test_grad_log():
     pts = np.stack([IDENTITY, -IDENTITY, HALF_TURN, HALF_TURN_MIXED, -HALF_TURN, Q])
-    (g,) = batched_grads(lambda x: jnp.sum(quat.log(x)), pts)
+    (g,) = batched_grads(lambda x: jnp.sum(quat.log(x)), pts, exact=(0, 1, 5))
     np.testing.assert_allclose(g[0], [0.0, 2.0, 2.0, 2.0], atol=1e-6)  # log ≈ 2·vec/w
     np.testing.assert_allclose(g[1], [0.0, -2.0, -2.0, -2.0], atol=1e-6)
 
 
 def test_grad_exp_and_axis_angle():
     pts = np.array([[0.0, 0, 0], [np.pi, 0, 0], [0, 0, 2 * np.pi], [0, 1e-4, 0]], np.float32)
-    (g,) = batched_grads(lambda x: jnp.sum(quat.exp(x) * WEIGHTS), pts)
+    (g,) = batched_grads(lambda x: jnp.sum(quat.exp(x) * WEIGHTS), pts, exact=(0, 1, 2, 3))
     np.testing.assert_allclose(g[0], [1.0, 1.5, 2.0], atol=1e-6)  # exp ≈ (1, v/2)
-    batched_grads(lambda x, a: jnp.sum(quat.from_axis_angle(x, a) * WEIGHTS), pts, pts[:, 0])
+    batched_grads(lambda x, a: jnp.sum(quat.from_axis_angle(x, a) * WEIGHTS), pts, pts[:, 0],
+                  exact=(1, 2))
 
 
 def test_grad_geodesic_angle():
     pairs = [(IDENTITY, IDENTITY), (Q, Q), (Q, -Q), (IDENTITY, HALF_TURN), (Q, HALF_TURN_MIXED)]
     a, b = (np.stack(x) for x in zip(*pairs))
-    ga, gb = batched_grads(quat.geodesic_angle, a, b)
+    ga, gb = batched_grads(quat.geodesic_angle, a, b, exact=(4,))
     np.testing.assert_array_equal(ga[:3], 0.0)  # minimum of the cone at a == ±b
-    batched_grads(lambda x, y: quat.geodesic_angle(x, y) ** 2, a, b)
+    batched_grads(lambda x, y: quat.geodesic_angle(x, y) ** 2, a, b, exact=(0, 1, 2, 4))
 
 
 @pytest.mark.parametrize("exact", [False, True])
@@ -578,7 +602,7 @@ def test_grad_angular_velocity(exact):
         w = quat.angular_velocity(q, 1.0 / 30.0, exact=exact)
         return jnp.sum(w**2) + jnp.sum(w) + jnp.sum(quat.make_continuous(q) * WEIGHTS)
 
-    batched_grads(f, seqs)
+    batched_grads(f, seqs, exact=(0, 1))  # 2, 3: the sign rule steps where a dot is 0
 
 
 @pytest.mark.parametrize("order", quat.EULER_ORDERS)
@@ -591,7 +615,9 @@ def test_grad_to_euler_singular_points(order):
     def f(q):
         return jnp.sum(quat.to_euler(q, order) * jnp.array([1.0, 2.0, 3.0]))
 
-    batched_grads(f, pts)
+    # The identity is smooth for Tait-Bryan orders, gimbal lock for proper Euler ones
+    # (first axis = last); the other rows are ±180° wraps and gimbal lock.
+    batched_grads(f, pts, exact=(0, 1) if order[0] != order[2] else ())
 
 
 def test_grad_slerp():
@@ -599,7 +625,8 @@ def test_grad_slerp():
     a, b = (np.stack(x) for x in zip(*pairs))
     t = np.array([0.0, 0.3, 1.0], np.float32)
     a, b, t = np.repeat(a, 3, 0), np.repeat(b, 3, 0), np.tile(t, len(pairs))
-    batched_grads(lambda x, y, s: jnp.sum(quat.slerp(x, y, s) * WEIGHTS), a, b, t)
+    batched_grads(lambda x, y, s: jnp.sum(quat.slerp(x, y, s) * WEIGHTS), a, b, t,
+                  exact=(0, 1, 2, 3, 4, 5, 6, 7, 8, 12, 13, 14))  # 9-11: a·b = 0, a flip
 
 
 def test_grad_rotation_helpers():
@@ -611,4 +638,4 @@ def test_grad_rotation_helpers():
             quat.rotate(q, jnp.ones(3))
         )
 
-    batched_grads(f, pts)
+    batched_grads(f, pts, exact=(0,))  # 180° turns: from_matrix picks a sign

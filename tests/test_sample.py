@@ -9,6 +9,7 @@ fast.
 from __future__ import annotations
 
 import importlib.util
+import json
 import math
 import subprocess
 import sys
@@ -24,6 +25,8 @@ import soundfile as sf
 
 from conftest import make_bvh_text, make_song
 from dancejax import audio, bvh, checkpoint, data, quat, sample_lib, skeleton, train_lib
+from dancejax import model as model_lib
+from dancejax.checkpoint import Bundle
 from dancejax.config import get_config
 from dancejax.model import generate
 
@@ -39,14 +42,15 @@ def tiny_skeleton() -> tuple[skeleton.Skeleton, np.ndarray, np.ndarray]:
     return skeleton.Skeleton.from_motion(motion), root[1], quats[1]
 
 
-def model_meta(skel, config, seed_pose, root_mean, genres=GENRES) -> dict:
+def make_bundle(skel, config, seed_pose, root_mean, genres=GENRES, params=None) -> Bundle:
     a = config.audio_dim
-    stats = {"audio_mean": np.full(a, 1.0, np.float32), "audio_std": np.full(a, 2.0, np.float32),
-             "root_mean": np.asarray(root_mean, np.float32),
-             "root_std": np.ones(3, np.float32),
-             "seed_poses": np.stack([seed_pose] * len(genres)).astype(np.float32)}
-    return checkpoint.make_meta(config, skel.to_dict(), stats, list(genres),
-                                info={"note": "test"})
+    stats = data.Stats(audio_mean=np.full(a, 1.0, np.float32),
+                       audio_std=np.full(a, 2.0, np.float32),
+                       root_mean=np.asarray(root_mean, np.float32),
+                       root_std=np.ones(3, np.float32),
+                       seed_poses=np.stack([seed_pose] * len(genres)).astype(np.float32))
+    return Bundle(config=config, skeleton=skel, stats=stats, genres=tuple(genres),
+                  info={"note": "test"}, params=params)
 
 
 def export_random_model(path: Path, skel, seed_pose, root_mean, *, init_seed: int = 0,
@@ -55,9 +59,8 @@ def export_random_model(path: Path, skel, seed_pose, root_mean, *, init_seed: in
     make a checkpoint whose arrays disagree with its meta)."""
     config = get_config("tiny", num_joints=skel.num_joints, num_genres=len(genres),
                         audio_dim=audio.FEATURE_DIM, **overrides)
-    _, params = train_lib.init_model(params_config or config, jax.random.key(init_seed))
-    return checkpoint.export(path, params, model_meta(skel, config, seed_pose, root_mean,
-                                                      genres))
+    _, params = model_lib.init(params_config or config, jax.random.key(init_seed))
+    return make_bundle(skel, config, seed_pose, root_mean, genres, params).save(path)
 
 
 @pytest.fixture(scope="module")
@@ -71,7 +74,7 @@ def models(tmp_path_factory):
                         audio_dim=audio.FEATURE_DIM)
     _, state = train_lib.create_state(config, jax.random.key(0))
     with checkpoint.Checkpointer(root / "workdir") as ckpt:
-        ckpt.save(3, state, model_meta(skel, config, pose, root_pos))
+        ckpt.save(3, state, make_bundle(skel, config, pose, root_pos).meta())
     genre = export_random_model(root / "genre", skel, pose, root_pos, init_seed=1,
                                 genre_embedding=4)
     return {"plain": plain, "workdir": root / "workdir", "genre": genre}
@@ -79,12 +82,12 @@ def models(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def loaded(models):
-    return sample_lib.load_model(models["plain"])
+    return Bundle.load(models["plain"])
 
 
 @pytest.fixture(scope="module")
 def loaded_genre(models):
-    return sample_lib.load_model(models["genre"])
+    return Bundle.load(models["genre"])
 
 
 @pytest.fixture(scope="module")
@@ -115,17 +118,17 @@ def random_features(rng, frames: int) -> np.ndarray:
 def test_load_model_export_and_workdir(models, loaded):
     assert loaded.skeleton.names == ("Hips", "Spine", "Head", "LeftLeg")
     assert loaded.genres == GENRES and not loaded.has_genre_embedding
-    _, fresh = train_lib.init_model(loaded.config, jax.random.key(0))
+    _, fresh = model_lib.init(loaded.config, jax.random.key(0))
     assert jax.tree.structure(loaded.params) == jax.tree.structure(fresh)
     assert checkpoint.params_digest(jax.device_get(loaded.params)) == \
         checkpoint.params_digest(jax.device_get(fresh))
-    from_run = sample_lib.load_model(models["workdir"])  # full training state, latest epoch
+    from_run = Bundle.load(models["workdir"])  # full training state, latest epoch
     assert from_run.info == {"note": "test"}
     assert checkpoint.params_digest(jax.device_get(from_run.params)) == \
         checkpoint.params_digest(jax.device_get(fresh))
     # the step folder and the checkpoints folder mean the same checkpoint
     for p in (models["workdir"] / "checkpoints", models["workdir"] / "checkpoints" / "3"):
-        assert sample_lib.load_model(p).config == from_run.config
+        assert Bundle.load(p).config == from_run.config
 
 
 def test_load_model_rejects_another_skeleton(tmp_path):
@@ -135,17 +138,18 @@ def test_load_model_rejects_another_skeleton(tmp_path):
     path = export_random_model(tmp_path / "m", skel, pose, root_pos, params_config=other)
     with pytest.raises(checkpoint.CheckpointError,
                        match=r"m: parameter \S+ has shape .* another model or skeleton"):
-        sample_lib.load_model(path)
-    # a skeleton that disagrees with the config's joint count
-    config = get_config("tiny", num_joints=5, num_genres=2, audio_dim=audio.FEATURE_DIM)
-    _, params = train_lib.init_model(config, jax.random.key(0))
-    five = checkpoint.export(tmp_path / "five", params, model_meta(
-        skel, config, np.concatenate([pose, pose[:1]]), root_pos))
+        Bundle.load(path)
+    # a skeleton that disagrees with the config's joint count (a meta edited by hand)
+    five = export_random_model(tmp_path / "five", skel, pose, root_pos)
+    meta_file = five / "meta" / "meta.json"
+    meta = json.loads(meta_file.read_text())
+    meta["config"]["num_joints"] = 5
+    meta_file.write_text(json.dumps(meta))
     with pytest.raises(checkpoint.CheckpointError, match="skeleton has 4 joints but its model "
                                                          "was built for 5"):
-        sample_lib.load_model(five)
+        Bundle.load(five)
     with pytest.raises(checkpoint.CheckpointError, match="no such file"):
-        sample_lib.load_model(tmp_path / "missing")
+        Bundle.load(tmp_path / "missing")
 
 
 # ----------------------------------------------------------------------------------------
@@ -174,8 +178,8 @@ def test_chunked_generation_equals_one_scan(which, loaded, loaded_genre):
     rng = np.random.default_rng(1)
     feats = random_features(rng, 150)
     genre = 1
-    reference = generate(train_lib.merge(model.graphdef, model.params),
-                         jnp.asarray(data.normalize_audio(feats, model.stats)[None]),
+    reference = generate(model.graphdef, model.params,
+                         [data.normalize_audio(feats, model.stats)],
                          jnp.asarray(model.stats.seed_poses[genre][None]),
                          genre=jnp.asarray([genre], jnp.int32))[0]
     for chunk in ((1, 7, 1024) if which == "plain" else (7,)):
@@ -186,11 +190,11 @@ def test_chunked_generation_equals_one_scan(which, loaded, loaded_genre):
 def test_one_compiled_chunk_shape_for_every_length(loaded):
     rng = np.random.default_rng(2)
     sample_lib.generate_poses(loaded, [random_features(rng, 5)], chunk_size=32)
-    before = sample_lib._unroll_chunk_jit._cache_size()
+    before = model_lib._unroll_chunk_jit._cache_size()
     for n in (1, 31, 33, 100):
         out = sample_lib.generate_poses(loaded, [random_features(rng, n)], chunk_size=32)
         assert out[0].shape == (n, 4, 4)
-    assert sample_lib._unroll_chunk_jit._cache_size() == before
+    assert model_lib._unroll_chunk_jit._cache_size() == before
 
 
 def test_seed_picks_the_seed_pose(loaded):

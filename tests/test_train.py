@@ -13,7 +13,6 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from conftest import build_corpus
 from dancejax import bvh, checkpoint, losses, train_lib
 from dancejax.config import get_config
 
@@ -21,22 +20,19 @@ REPO = Path(__file__).resolve().parents[1]
 
 
 @pytest.fixture(scope="module")
-def corpus(tmp_path_factory):
-    return build_corpus(tmp_path_factory.mktemp("corpus") / "c")
+def corpus(tiny_run):
+    return tiny_run.corpus
 
 
 @pytest.fixture(scope="module")
-def cache(tmp_path_factory):
-    return tmp_path_factory.mktemp("cache")
+def cache(tiny_run):
+    return tiny_run.cache
 
 
 @pytest.fixture(scope="module")
-def baseline(corpus, cache, tmp_path_factory):
-    """An uninterrupted 4-epoch tiny run (save and export every 2 epochs)."""
-    workdir = tmp_path_factory.mktemp("runs") / "base"
-    history = train_lib.train(get_config("tiny"), workdir, corpus, cache_dir=cache,
-                              progress=False, log=lambda s: None)
-    return workdir, history
+def baseline(tiny_run):
+    """An uninterrupted 4-epoch tiny run (save and export every 2 epochs): conftest's."""
+    return tiny_run.workdir, tiny_run.history
 
 
 def test_run_writes_everything(baseline):
@@ -71,8 +67,8 @@ def test_resume_from_middle_epoch_is_bit_identical(baseline, corpus, cache, tmp_
     base, history = baseline
     workdir = tmp_path / "resumed"
     shutil.copytree(base, workdir)
-    resumed = train_lib.train(None, workdir, corpus, resume_from=2, cache_dir=cache,
-                              progress=False, log=lambda s: None)
+    resumed = train_lib.resume(workdir, corpus, epoch=2, cache_dir=cache, progress=False,
+                               log=lambda s: None)
     assert [h["epoch"] for h in resumed] == [1, 2, 3, 4]
     assert resumed[-1]["params_digest"] == history[-1]["params_digest"]
     assert resumed[2]["params_digest"] == history[2]["params_digest"]
@@ -84,8 +80,8 @@ def test_resume_latest_with_more_epochs_and_new_lr(baseline, corpus, cache, tmp_
     base, history = baseline
     workdir = tmp_path / "more"
     shutil.copytree(base, workdir)
-    out = train_lib.train(None, workdir, corpus, resume=True, epochs=6, lr=5e-4,
-                          cache_dir=cache, progress=False, log=lambda s: None)
+    out = train_lib.resume(workdir, corpus, epochs=6, lr=5e-4, cache_dir=cache,
+                           progress=False, log=lambda s: None)
     assert [h["epoch"] for h in out] == [1, 2, 3, 4, 5, 6]
     assert out[3]["params_digest"] == history[3]["params_digest"]
     stored = json.loads((workdir / "config.json").read_text())
@@ -109,11 +105,10 @@ def test_workdir_of_another_run_is_refused(baseline, corpus, cache, tmp_path):
 
 def test_resume_errors(tmp_path, corpus, cache, baseline):
     with pytest.raises(train_lib.TrainError, match="nothing to resume"):
-        train_lib.train(None, tmp_path / "empty", corpus, resume=True, cache_dir=cache,
-                        progress=False)
+        train_lib.resume(tmp_path / "empty", corpus, cache_dir=cache, progress=False)
     base, _ = baseline
     with pytest.raises(train_lib.TrainError, match="no checkpoint of epoch 3; saved epochs: 2, 4"):
-        train_lib.train(None, base, corpus, resume_from=3, cache_dir=cache, progress=False)
+        train_lib.resume(base, corpus, epoch=3, cache_dir=cache, progress=False)
 
 
 def test_non_finite_loss_stops_and_keeps_last_good_checkpoint(corpus, cache, tmp_path,

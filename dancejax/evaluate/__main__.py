@@ -1,0 +1,72 @@
+"""``python -m dancejax.evaluate``: flags -> :func:`dancejax.evaluate.evaluate` -> the
+table on stdout and the JSON file. Bad input is one line and exit code 2."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Sequence
+
+from dancejax import errors, io
+from dancejax.evaluate.pipeline import DEFAULT_CHECKPOINT, LONG_FRAMES, evaluate
+from dancejax.evaluate.references import EvaluateError
+from dancejax.evaluate.report import format_table, json_ready
+
+
+def evaluate_command(args: argparse.Namespace) -> int:
+    out = Path(args.out)
+    if out.is_dir():
+        raise EvaluateError(f"--out {out}: is a folder, not a file")
+    if out.exists() and not args.overwrite:
+        raise EvaluateError(f"--out {out}: exists; pass --overwrite to replace it")
+    if args.song_genre and not args.songs:
+        raise EvaluateError("--song-genre needs --songs")
+    log = (lambda s: None) if args.quiet else (lambda s: print(s, file=sys.stderr))
+    results = evaluate(args.checkpoint, args.data, songs=args.songs, song_genre=args.song_genre,
+                       baseline_checkpoint=args.baseline_checkpoint,
+                       long_frames=args.long_frames, raw=args.raw, cache_dir=args.cache,
+                       progress=not args.quiet, log=log)
+    print(format_table(results))
+    for n in results["notes"]:
+        print(f"note: {n}")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    io.write_text(out, json.dumps(json_ready(results), indent=1, allow_nan=False) + "\n",
+                  overwrite=args.overwrite)
+    print(f"wrote {out}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="python -m dancejax.evaluate",
+        description="Score a model's dances on the validation songs against real motion.")
+    p.add_argument("--checkpoint", default=str(DEFAULT_CHECKPOINT),
+                   help="exported model, step folder, checkpoints folder or training workdir "
+                        "(default: models/default)")
+    p.add_argument("--data", default="data", help="the corpus the model was trained on")
+    p.add_argument("--songs", nargs="+", metavar="PATH",
+                   help="evaluate on these songs instead of the validation songs; genre from "
+                        "the folder (<genre>/music/x.ogg) or --song-genre")
+    p.add_argument("--song-genre", help="the genre of every --songs song")
+    p.add_argument("--baseline-checkpoint", metavar="CKPT",
+                   help="the thesis replica (plain MSE) for the baseline row")
+    p.add_argument("--out", default="results.json", help="JSON file (default %(default)s)")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing --out")
+    p.add_argument("--long-frames", type=int, default=LONG_FRAMES,
+                   help="length of the frozen test's generation (default %(default)s; 0: off)")
+    p.add_argument("--raw", action="store_true",
+                   help="measure the raw model output, not the filtered BVH")
+    p.add_argument("--cache", help="feature cache folder (default ~/.cache/dancejax)")
+    p.add_argument("--quiet", action="store_true", help="no progress lines")
+    p.add_argument("--debug", action="store_true", help="show tracebacks")
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    return errors.run(evaluate_command, build_parser().parse_args(argv))
+
+
+if __name__ == "__main__":
+    sys.exit(main())

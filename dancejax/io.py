@@ -1,0 +1,113 @@
+"""Writing files so that nothing is ever half-written or silently replaced.
+
+Every file or folder that dancejax writes (BVH, plots, videos, JSON, cache entries,
+exported models) goes through :func:`atomic_path`: the writer fills a temporary sibling
+(same folder, so the final move is a rename on one file system), and only a complete
+result is moved into place. Without ``overwrite`` an existing path is never replaced, not
+even one that appeared while the writer was busy (files are moved with a hard link, which
+fails on an existing name).
+
+NumPy and the standard library only; nothing here knows about dancejax's formats.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import secrets
+import shutil
+from collections.abc import Iterator
+from pathlib import Path
+
+__all__ = ["atomic_path", "write_bytes", "write_text"]
+
+
+def _exists_error(path: Path) -> FileExistsError:
+    return FileExistsError(17, "file exists; pass overwrite=True (--overwrite) to replace it",
+                           str(path))
+
+
+def _remove(path: Path) -> None:
+    """Remove a file or folder tree if it is there; never raises."""
+    if path.is_dir() and not path.is_symlink():
+        shutil.rmtree(path, ignore_errors=True)
+    else:
+        with contextlib.suppress(OSError):
+            path.unlink()
+
+
+def _move_file_no_clobber(tmp: Path, path: Path) -> None:
+    """Move ``tmp`` to ``path`` unless ``path`` exists (atomically where links work)."""
+    try:
+        os.link(tmp, path)  # fails if path exists, even if it appeared a moment ago
+    except FileExistsError:
+        raise _exists_error(path) from None
+    except OSError:  # no hard links on this file system: check, then move
+        if path.exists():
+            raise _exists_error(path) from None
+        os.replace(tmp, path)
+        return
+    os.unlink(tmp)
+
+
+def _move_dir(tmp: Path, path: Path, overwrite: bool) -> None:
+    """Move the folder ``tmp`` to ``path``; an existing ``path`` is replaced only with
+    ``overwrite`` (set aside first, removed once the new folder is in place)."""
+    if not (path.exists() or path.is_symlink()):
+        os.rename(tmp, path)
+        return
+    if not overwrite:
+        raise _exists_error(path)
+    old = path.with_name(f".{path.name}.{secrets.token_hex(4)}.old")
+    os.rename(path, old)
+    try:
+        os.rename(tmp, path)
+    except BaseException:
+        os.rename(old, path)
+        raise
+    _remove(old)
+
+
+@contextlib.contextmanager
+def atomic_path(path: str | os.PathLike, *, overwrite: bool = False) -> Iterator[Path]:
+    """Write ``path`` through a temporary sibling: ``with atomic_path(p) as tmp: <write tmp>``.
+
+    ``tmp`` (``.<name>.<random>.tmp<suffix>``, in ``path``'s folder, which must exist) keeps
+    ``path``'s suffix, for writers that look at it (``np.savez`` adds ``.npz`` otherwise).
+    The writer may make a file or a folder there. On a clean exit it is moved to ``path``;
+    on any exception it is removed and the exception goes on. Raises FileExistsError,
+    before and after the writing, if ``path`` exists and ``overwrite`` is False.
+    """
+    path = Path(os.fspath(path))
+    if not overwrite and (path.exists() or path.is_symlink()):
+        raise _exists_error(path)
+    tmp = path.with_name(f".{path.name}.{secrets.token_hex(4)}.tmp{path.suffix}")
+    try:
+        yield tmp
+        if tmp.is_dir() and not tmp.is_symlink():
+            _move_dir(tmp, path, overwrite)
+        elif overwrite:
+            os.replace(tmp, path)
+        else:
+            _move_file_no_clobber(tmp, path)
+    finally:
+        _remove(tmp)
+
+
+def write_bytes(path: str | os.PathLike, data: bytes, *, overwrite: bool = False) -> Path:
+    """Write ``data`` to ``path`` whole or not at all (flushed to disk before the move);
+    returns the path. See :func:`atomic_path`."""
+    path = Path(os.fspath(path))
+    with atomic_path(path, overwrite=overwrite) as tmp:
+        # os.open with mode 0o666 lets the umask decide permissions, as open() would.
+        fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+    return path
+
+
+def write_text(path: str | os.PathLike, text: str, *, overwrite: bool = False) -> Path:
+    """:func:`write_bytes` of UTF-8 ``text``."""
+    return write_bytes(path, text.encode("utf-8"), overwrite=overwrite)
