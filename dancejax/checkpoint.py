@@ -52,7 +52,7 @@ import orbax.checkpoint as ocp
 from flax import nnx
 
 from dancejax import config as config_lib
-from dancejax import io, model
+from dancejax import io, model, recognizer
 from dancejax.config import Config
 from dancejax.model import Stats
 from dancejax.errors import DancejaxError
@@ -71,6 +71,7 @@ COMMIT_FILE = "commit_success.txt"
 
 STATS_KEYS = tuple(f.name for f in dataclasses.fields(Stats))
 _META_KEYS = ("format", "config", "skeleton", "stats", "genres", "info")
+_OPTIONAL_META_KEYS = ("recognizer",)  # added later: older checkpoints have none
 _EPOCH_NAME = re.compile(r"(0|[1-9][0-9]*)")
 
 
@@ -128,7 +129,9 @@ class Bundle:
     (:class:`dancejax.model.Stats`); genres: the G genre names (genre id = index); info:
     free-form JSON (epoch, data digest, ...); params: a pure nested dict of arrays with
     the structure of :func:`dancejax.model.init`'s, or None for the meta alone; path:
-    where it was loaded from (for messages), or None.
+    where it was loaded from (for messages), or None; recognizer: the music-genre
+    recognizer fitted on the run's training songs (:mod:`dancejax.recognizer`), or None
+    (models saved before it existed).
     """
 
     config: Config
@@ -138,6 +141,7 @@ class Bundle:
     info: dict[str, Any] = dataclasses.field(default_factory=dict)
     params: dict | None = None
     path: Path | None = None
+    recognizer: recognizer.Recognizer | None = None
 
     # --- what it is ---------------------------------------------------------------------
 
@@ -186,6 +190,8 @@ class Bundle:
             "genres": _json_ready(list(self.genres), "genres"),
             "info": _json_ready(dict(self.info), "info"),
         }
+        if self.recognizer is not None:
+            meta["recognizer"] = _json_ready(self.recognizer.to_dict(), "recognizer")
         Bundle.from_meta(meta)
         return meta
 
@@ -200,7 +206,7 @@ class Bundle:
         """
         if not isinstance(meta, dict):
             raise CheckpointError(f"meta must be a JSON object, got {type(meta).__name__}")
-        _check_keys("meta", meta, _META_KEYS)
+        _check_keys("meta", meta, _META_KEYS, _OPTIONAL_META_KEYS)
         if meta["format"] != META_FORMAT:
             raise CheckpointError(f"meta format {meta['format']!r} is not {META_FORMAT!r}")
         try:
@@ -229,8 +235,17 @@ class Bundle:
         if config.num_genres != g:
             raise CheckpointError(f"meta: config num_genres={config.num_genres} but "
                                   f"{g} genre name(s)")
+        recog = None
+        if meta.get("recognizer") is not None:
+            try:
+                recog = recognizer.Recognizer.from_dict(meta["recognizer"])
+            except ValueError as e:
+                raise CheckpointError(f"meta recognizer: {_one_line(e)}") from None
+            if recog.genres != tuple(genres):
+                raise CheckpointError(f"meta recognizer: its genres {list(recog.genres)} are "
+                                      f"not the model's {genres}")
         return cls(config=config, skeleton=skel, stats=Stats(**stats), genres=tuple(genres),
-                   info=dict(info), params=params, path=path)
+                   info=dict(info), params=params, path=path, recognizer=recog)
 
     # --- files --------------------------------------------------------------------------
 
@@ -293,9 +308,10 @@ class Bundle:
         return self.replace(info=info).save(path, overwrite=overwrite)
 
 
-def _check_keys(what: str, raw: dict, keys: tuple[str, ...]) -> None:
+def _check_keys(what: str, raw: dict, keys: tuple[str, ...],
+                optional: tuple[str, ...] = ()) -> None:
     missing = [k for k in keys if k not in raw]
-    unknown = sorted(set(raw) - set(keys))
+    unknown = sorted(set(raw) - set(keys) - set(optional))
     if missing or unknown:
         raise CheckpointError(f"{what}: " + "; ".join(
             ([f"missing key(s) {', '.join(missing)}"] if missing else [])

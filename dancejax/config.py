@@ -22,6 +22,7 @@ from typing import Any
 from dancejax.errors import DancejaxError
 
 LOSSES = ("mse", "laban", "mse+laban", "mse+laban-every-4")
+GENRE_CONDITIONING = ("input", "every_layer", "film")
 LR_SCHEDULES = ("constant", "cosine")
 
 
@@ -50,7 +51,11 @@ class Config:
     lstm_b_size: int = 256  # LSTM stack B
     lstm_b_layers: int = 2
     dropout: float = 0.25  # on the output of stack A, training only
-    genre_embedding: int = 0  # size of an explicit genre embedding fed to stack A; 0 = none
+    genre_embedding: int = 0  # size of an explicit genre embedding; 0 = none
+    # Where the genre embedding enters: "input" (stack A's input only), "every_layer" (the
+    # input of every LSTM layer of both stacks and of the head), "film" (a learned scale and
+    # shift of every LSTM layer's output, per genre).
+    genre_conditioning: str = "input"
 
     # --- feeding back the previous pose -------------------------------------------------
     teacher_forcing: float = 0.3  # probability per step of feeding the ground-truth pose
@@ -65,6 +70,15 @@ class Config:
     genre_balance: bool = False  # draw each genre equally often (else clips by length)
     augment_turn: bool = False  # turn each window about the vertical axis by a random angle
     audio_dropout: float = 0.0  # probability per training window of hiding its music (zeros)
+    # Probability per training window of music of another genre than its motion (the genre
+    # input stays the motion's): no pairing is a real performance, so any is as true.
+    cross_genre: float = 0.0
+    # Probability per training window of the learned "unknown genre" input (one more
+    # embedding row) instead of its genre; such a window keeps music of its own genre.
+    genre_dropout: float = 0.0
+
+    # --- the music-genre recognizer (saved with the model) -----------------------------
+    recognizer_augment: int = 3  # augmented copies of each training song (pitch, tempo, ...)
 
     # --- optimisation -----------------------------------------------------------------
     lr: float = 1e-3
@@ -102,6 +116,7 @@ _PRESETS: dict[str, dict[str, Any]] = {
                     audio_dropout=0.5),
     # For tests: seconds on a CPU.
     "tiny": dict(
+        recognizer_augment=1,
         encoder_sizes=(32, 16),
         lstm_a_size=16,
         lstm_a_layers=1,
@@ -157,7 +172,9 @@ def _check_type(name: str, value: Any, hint: Any) -> Any:
 # Keys added after the first release, with the value that reproduces how a run saved
 # before them was trained; a saved config without them gets these values.
 ADDED_KEYS: dict[str, Any] = {"genre_balance": False, "augment_turn": False,
-                              "audio_dropout": 0.0}
+                              "audio_dropout": 0.0, "genre_conditioning": "input",
+                              "cross_genre": 0.0, "genre_dropout": 0.0,
+                              "recognizer_augment": 0}
 
 
 def from_dict(data: dict[str, Any]) -> Config:
@@ -190,15 +207,22 @@ def _check_values(c: Config) -> None:
         raise ConfigError(f"config key 'teacher_forcing': {c.teacher_forcing} is not in [0, 1]")
     if not 0.0 <= c.dropout < 1.0:
         raise ConfigError(f"config key 'dropout': {c.dropout} is not in [0, 1)")
-    if not 0.0 <= c.audio_dropout <= 1.0:
-        raise ConfigError(f"config key 'audio_dropout': {c.audio_dropout} is not in [0, 1]")
+    for name in ("audio_dropout", "cross_genre", "genre_dropout"):
+        if not 0.0 <= getattr(c, name) <= 1.0:
+            raise ConfigError(f"config key {name!r}: {getattr(c, name)} is not in [0, 1]")
+    if c.genre_conditioning not in GENRE_CONDITIONING:
+        raise ConfigError(f"config key 'genre_conditioning': {c.genre_conditioning!r} is not "
+                          f"one of {', '.join(GENRE_CONDITIONING)}")
+    if c.genre_embedding == 0 and (c.genre_dropout > 0 or c.cross_genre > 0):
+        raise ConfigError("config keys 'cross_genre' and 'genre_dropout' need a genre input "
+                          "(genre_embedding > 0): without one the genre is only in the music")
     for name in ("audio_dim", "num_joints", "num_genres", "lstm_a_size", "lstm_a_layers",
                  "lstm_b_size", "lstm_b_layers", "batch_size", "seq_len", "steps_per_epoch",
                  "epochs", "save_every", "export_every"):
         if getattr(c, name) < 1:
             raise ConfigError(f"config key {name!r}: must be at least 1, got {getattr(c, name)}")
     for name in ("condition_length", "genre_embedding", "warmup_steps", "val_songs_per_genre",
-                 "val_clips_per_genre"):
+                 "val_clips_per_genre", "recognizer_augment"):
         if getattr(c, name) < 0:
             raise ConfigError(f"config key {name!r}: must not be negative, got {getattr(c, name)}")
     if not c.encoder_sizes or min(c.encoder_sizes) < 1:

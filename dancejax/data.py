@@ -419,32 +419,43 @@ def turn_about_vertical(quats: np.ndarray, root: np.ndarray,
 
 def batches(examples: Sequence[Example], stats: Stats, *, batch_size: int, seq_len: int,
             seed: int, epoch: int, steps: int, genre_balance: bool = False,
-            augment_turn: bool = False) -> Iterator[dict[str, np.ndarray]]:
+            augment_turn: bool = False, cross_genre: float = 0.0,
+            genre_dropout: float = 0.0, num_genres: int | None = None
+            ) -> Iterator[dict[str, np.ndarray]]:
     """A seeded iterator of ``steps`` batches of random windows.
 
     Windows are drawn with clips weighted by length (``genre_balance``: by length within
     their genre, each genre equally often), uniformly in start time; the same (seed, epoch)
     gives the same batches, so a resumed run sees exactly the batches an uninterrupted one
-    would. ``augment_turn`` turns each window about the vertical axis by a uniform random
-    angle (:func:`turn_about_vertical`, its own seeded stream, so the windows drawn are the
-    same with and without it). Clips shorter than ``seq_len`` are padded by repeating their
-    last frame. Yields dicts of NumPy arrays:
-    audio (B, T, A) float32 normalised, poses (B, T, J, 4), root (B, T, 3), genre (B,) int32.
+    would. Clips shorter than ``seq_len`` are padded by repeating their last frame.
+
+    Each of these has its own seeded stream, so the windows drawn are the same with and
+    without it: ``augment_turn`` turns each window about the vertical axis by a uniform
+    random angle (:func:`turn_about_vertical`); ``genre_dropout`` gives a window the
+    "unknown genre" id ``num_genres`` (keeping its own music) with that probability;
+    otherwise ``cross_genre`` pairs it, with that probability, with the music of a window
+    of another genre's clip (:func:`other_music`), its genre id staying its motion's.
+
+    Yields dicts of NumPy arrays: audio (B, T, A) float32 normalised, poses (B, T, J, 4),
+    root (B, T, 3), genre (B,) int32 (the genre input), music_genre (B,) int32 (the genre
+    of the music in the window).
     """
     if not examples:
         raise DataError("no examples to draw batches from")
     rng = np.random.default_rng([seed, epoch, 31337])
     turn_rng = np.random.default_rng([seed, epoch, 4242])
+    genre_rng = np.random.default_rng([seed, epoch, 2718])
     lengths = np.array([ex.num_frames for ex in examples], np.float64)
+    gids = np.array([ex.genre_id for ex in examples])
     if genre_balance:
-        gids = np.array([ex.genre_id for ex in examples])
         per_genre = {g: lengths[gids == g].sum() for g in np.unique(gids)}
         weights = np.array([n / per_genre[g] for n, g in zip(lengths, gids)]) / len(per_genre)
     else:
         weights = lengths / lengths.sum()
+    unknown = int(gids.max()) + 1 if num_genres is None else num_genres
     for _ in range(steps):
         which = rng.choice(len(examples), size=batch_size, p=weights)
-        audio_b, poses_b, root_b, genre_b = [], [], [], []
+        rows = {"audio": [], "poses": [], "root": [], "genre": [], "music_genre": []}
         for i in which:
             ex = examples[int(i)]
             start = int(rng.integers(max(ex.num_frames - seq_len, 0) + 1))
@@ -453,16 +464,46 @@ def batches(examples: Sequence[Example], stats: Stats, *, batch_size: int, seq_l
             if augment_turn:
                 quats, root = turn_about_vertical(quats, root,
                                                   float(turn_rng.uniform(0.0, 2.0 * math.pi)))
-            audio_b.append(ex.audio[idx])
-            poses_b.append(quats)
-            root_b.append(root)
-            genre_b.append(ex.genre_id)
+            genre, music, music_genre = ex.genre_id, ex.audio[idx], ex.genre_id
+            drop, cross, pick = genre_rng.random(), genre_rng.random(), genre_rng.random(3)
+            if drop < genre_dropout:
+                genre = unknown
+            elif cross < cross_genre:
+                music, music_genre = other_music(examples, gids, weights, ex.genre_id,
+                                                 seq_len, pick, music)
+            rows["audio"].append(music)
+            rows["poses"].append(quats)
+            rows["root"].append(root)
+            rows["genre"].append(genre)
+            rows["music_genre"].append(music_genre)
         yield {
-            "audio": normalize_audio(np.stack(audio_b), stats),
-            "poses": np.stack(poses_b),
-            "root": np.stack(root_b),
-            "genre": np.asarray(genre_b, np.int32),
+            "audio": normalize_audio(np.stack(rows["audio"]), stats),
+            "poses": np.stack(rows["poses"]),
+            "root": np.stack(rows["root"]),
+            "genre": np.asarray(rows["genre"], np.int32),
+            "music_genre": np.asarray(rows["music_genre"], np.int32),
         }
+
+
+def other_music(examples: Sequence[Example], gids: np.ndarray, weights: np.ndarray,
+                genre: int, seq_len: int, pick: np.ndarray, own: np.ndarray
+                ) -> tuple[np.ndarray, int]:
+    """``(audio (seq_len, A), its genre id)``: the music of a window of a clip of another
+    genre than ``genre`` (the genre uniformly, the clip by ``weights`` within it, the start
+    uniformly), chosen by the three uniform numbers ``pick``; ``own`` and ``genre`` back
+    when no other genre has clips."""
+    others = sorted(set(gids.tolist()) - {genre})
+    if not others:
+        return own, genre
+    g = others[min(int(pick[0] * len(others)), len(others) - 1)]
+    members = np.flatnonzero(gids == g)
+    cdf = np.cumsum(weights[members]) / weights[members].sum()
+    ex = examples[int(members[min(np.searchsorted(cdf, pick[1], side="right"),
+                                  len(members) - 1)])]
+    start = min(int(pick[2] * (max(ex.num_frames - seq_len, 0) + 1)),
+                max(ex.num_frames - seq_len, 0))
+    idx = np.minimum(start + np.arange(seq_len), ex.num_frames - 1)
+    return ex.audio[idx], int(g)
 
 
 def windows(example: Example, stats: Stats, seq_len: int) -> dict[str, np.ndarray]:
@@ -474,6 +515,7 @@ def windows(example: Example, stats: Stats, seq_len: int) -> dict[str, np.ndarra
         "poses": example.quats[idx],
         "root": example.root[idx],
         "genre": np.full((n,), example.genre_id, np.int32),
+        "music_genre": np.full((n,), example.genre_id, np.int32),
     }
 
 

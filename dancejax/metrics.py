@@ -26,7 +26,6 @@ an empty list): the figures stay finite, or are NaN only where the docstring say
 
 from __future__ import annotations
 
-import dataclasses
 import functools
 from typing import NamedTuple
 
@@ -37,6 +36,8 @@ import scipy.ndimage
 import scipy.signal
 
 from dancejax import shapes
+from dancejax.classify import (Classifier, fit_classifier, predict, predict_proba,
+                               zscore_stats)
 from dancejax import skeleton as skeleton_lib
 
 __all__ = [
@@ -44,7 +45,8 @@ __all__ = [
     "classifier_features", "diversity", "fid", "fit_classifier", "frozen_windows",
     "heading_angle", "hip_flips", "jerk", "joint_speed", "kinetic_features",
     "leave_one_clip_out_accuracy", "leave_one_out_predictions", "motion_beats", "novelty",
-    "positions", "predict", "predict_proba", "typical_distance", "windows", "zscore", "zscore_stats",
+    "positions", "predict", "predict_proba", "typical_distance", "windows", "zscore",
+    "zscore_stats",
 ]
 
 _FK_CHUNK = 2048  # frames per jitted forward-kinematics call: one compiled shape
@@ -223,17 +225,6 @@ def kinetic_features(pos, fps: float, sliding_window: int = 2) -> np.ndarray:
     a = _window_mean(acc, lo - 1, hi - 1)
     energy = np.mean(np.linalg.norm(a, axis=-1), axis=0)
     return np.stack([ke_h, ke_v, energy], axis=-1).reshape(-1)
-
-
-def zscore_stats(real_feats) -> tuple[np.ndarray, np.ndarray]:
-    """``(mean (D,), std (D,))`` of real feature rows ``(N, D)``; std floored at 1e-8.
-
-    Bailando's ``normalize``: both sets are z-scored by the real (ground-truth) rows.
-    """
-    x = np.asarray(real_feats, np.float64)
-    if x.ndim != 2 or x.shape[0] < 1:
-        raise ValueError(f"real_feats: expected (N >= 1, D), got {x.shape}")
-    return x.mean(axis=0), np.maximum(x.std(axis=0), 1e-8)
 
 
 def zscore(feats, stats: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
@@ -478,71 +469,6 @@ def classifier_features(pos, fps: float) -> np.ndarray:
     height = pos[..., 1] - pos[:, :1, 1]
     return np.concatenate([k, height.mean(0)[:, None], height.std(0)[:, None]],
                           axis=1).reshape(-1)
-
-
-@dataclasses.dataclass(frozen=True)
-class Classifier:
-    """Multinomial logistic regression on z-scored features.
-
-    mean, std: (D,) the training rows' statistics; weights (D, C); bias (C,).
-    """
-
-    mean: np.ndarray
-    std: np.ndarray
-    weights: np.ndarray
-    bias: np.ndarray
-
-
-def _softmax(z: np.ndarray) -> np.ndarray:
-    z = z - z.max(axis=1, keepdims=True)
-    e = np.exp(z)
-    return e / e.sum(axis=1, keepdims=True)
-
-
-def fit_classifier(feats, labels, num_classes: int, *, l2: float = 1e-2, steps: int = 500,
-                   lr: float = 0.5) -> Classifier:
-    """Fit multinomial logistic regression by full-batch gradient descent.
-
-    Args:
-      feats: ``(N, D)`` feature rows (e.g. :func:`classifier_features` of real windows).
-      labels: ``(N,)`` ints in ``[0, num_classes)``.
-      l2: weight decay on the weights (not the bias). Classes are weighted by the inverse
-        of their frequency, so a genre with few windows is not simply outvoted.
-
-    The loss is convex and the features z-scored, so a fixed step size converges; the
-    result is deterministic (zero initialisation, no randomness).
-    """
-    x = np.asarray(feats, np.float64)
-    y = np.asarray(labels, np.int64)
-    if x.ndim != 2 or y.shape != (x.shape[0],) or x.shape[0] == 0:
-        raise ValueError(f"fit_classifier: expected (N >= 1, D) and (N,), got {x.shape}, "
-                         f"{y.shape}")
-    if y.min() < 0 or y.max() >= num_classes:
-        raise ValueError(f"labels must lie in [0, {num_classes}), got {y.min()}..{y.max()}")
-    mean, std = zscore_stats(x)
-    x = (x - mean) / std
-    onehot = np.eye(num_classes)[y]
-    counts = np.maximum(onehot.sum(0), 1.0)
-    sample_w = (x.shape[0] / (num_classes * counts))[y]
-    sample_w = sample_w / sample_w.sum()
-    w = np.zeros((x.shape[1], num_classes))
-    b = np.zeros(num_classes)
-    for _ in range(steps):
-        grad_z = (_softmax(x @ w + b) - onehot) * sample_w[:, None]
-        w -= lr * (x.T @ grad_z + l2 * w)
-        b -= lr * grad_z.sum(0)
-    return Classifier(mean=mean, std=std, weights=w, bias=b)
-
-
-def predict_proba(clf: Classifier, feats) -> np.ndarray:
-    """``(N, D)`` -> ``(N, C)`` class probabilities."""
-    x = (np.asarray(feats, np.float64) - clf.mean) / clf.std
-    return _softmax(x @ clf.weights + clf.bias)
-
-
-def predict(clf: Classifier, feats) -> np.ndarray:
-    """``(N, D)`` -> ``(N,)`` int64 most likely class."""
-    return np.argmax(predict_proba(clf, feats), axis=1)
 
 
 def leave_one_out_predictions(feats, labels, clip_ids, num_classes: int,

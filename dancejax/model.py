@@ -5,6 +5,8 @@ Per frame ``t`` (thesis sizes in brackets)::
     e_t   = MLP(audio_t)                          audio_dim [6150] -> ... -> E [172], ReLU
     x_t   = e_t ++ flatten(prev_pose_t) [++ g]    E + J*4 [+ genre_embedding]
     h^A_t = LSTM_A(x_t)                           lstm_a_layers x lstm_a_size [2 x 500]
+            (genre_conditioning "every_layer": g beside every layer's input and the head's;
+             "film": no g in x_t, each layer's output scaled and shifted per genre instead)
     h^A_t = dropout(h^A_t)                        training only, rate config.dropout
     h^B_t = LSTM_B(h^A_t)                         lstm_b_layers x lstm_b_size [2 x 500]
     pose_t = normalize(reshape(Dense(h^B_t)))     (J, 4) unit wxyz quaternions
@@ -112,18 +114,31 @@ class DanceModel(nnx.Module):
         sizes = (config.audio_dim, *config.encoder_sizes)
         self.encoder = nnx.List(
             [nnx.Linear(i, o, rngs=rngs) for i, o in zip(sizes[:-1], sizes[1:])])
-        if config.genre_embedding > 0:
-            self.genre_embed = nnx.Embed(config.num_genres, config.genre_embedding, rngs=rngs)
+        g = config.genre_embedding
+        mode = config.genre_conditioning if g else "none"
+        self.conditioning = mode
+        if g:  # one more row for the "unknown genre" of genre dropout
+            rows = config.num_genres + (1 if config.genre_dropout > 0 else 0)
+            self.genre_embed = nnx.Embed(rows, g, rngs=rngs)
         else:
             self.genre_embed = None
-        a_in = config.encoder_sizes[-1] + pose_dim + config.genre_embedding
+        every = g if mode == "every_layer" else 0  # the genre beside every layer's input
+        a_in = config.encoder_sizes[-1] + pose_dim + (g if mode in ("input", "every_layer")
+                                                      else 0)
         a_sizes = (a_in,) + (config.lstm_a_size,) * config.lstm_a_layers
-        self.lstm_a = nnx.List([nnx.OptimizedLSTMCell(i, o, rngs=rngs)
-                                for i, o in zip(a_sizes[:-1], a_sizes[1:])])
+        self.lstm_a = nnx.List([nnx.OptimizedLSTMCell(i + every * (k > 0), o, rngs=rngs)
+                                for k, (i, o) in enumerate(zip(a_sizes[:-1], a_sizes[1:]))])
         b_sizes = (config.lstm_a_size,) + (config.lstm_b_size,) * config.lstm_b_layers
-        self.lstm_b = nnx.List([nnx.OptimizedLSTMCell(i, o, rngs=rngs)
+        self.lstm_b = nnx.List([nnx.OptimizedLSTMCell(i + every, o, rngs=rngs)
                                 for i, o in zip(b_sizes[:-1], b_sizes[1:])])
-        self.head = nnx.Linear(config.lstm_b_size, pose_dim, rngs=rngs)
+        self.head = nnx.Linear(config.lstm_b_size + every, pose_dim, rngs=rngs)
+        if mode == "film":  # per layer: genre -> (scale, shift), zero at first: identity
+            def film(size):
+                return nnx.Linear(g, 2 * size, kernel_init=nnx.initializers.zeros, rngs=rngs)
+            self.film_a = nnx.List([film(config.lstm_a_size)
+                                    for _ in range(config.lstm_a_layers)])
+            self.film_b = nnx.List([film(config.lstm_b_size)
+                                    for _ in range(config.lstm_b_layers)])
 
     # --- pieces -----------------------------------------------------------------------
 
@@ -135,7 +150,8 @@ class DanceModel(nnx.Module):
         return x
 
     def embed_genre(self, genre: Array | None, batch_size: int) -> Array | None:
-        """``genre (B,) int`` -> ``(B, genre_embedding)``; None when the model has none."""
+        """``genre (B,) int`` -> ``(B, genre_embedding)``; None when the model has none.
+        With genre dropout, id ``num_genres`` is the learned "unknown genre"."""
         if self.genre_embed is None:
             return None
         if genre is None:
@@ -168,24 +184,37 @@ class DanceModel(nnx.Module):
           ``(new_carry, pose)`` with ``pose (B, J, 4)`` unit quaternions.
         """
         b = prev_pose.shape[0]
+        mode = self.conditioning
         parts = [emb_t, prev_pose.reshape(b, -1)]
-        if genre_emb is not None:
+        if mode in ("input", "every_layer"):
             parts.append(genre_emb)
         x = jnp.concatenate(parts, axis=-1)
-        new_a = []
-        for cell, state in zip(self.lstm_a, carry.a):
-            state, x = cell(state, x)
-            new_a.append(state)
+        x, new_a = self._stack(self.lstm_a, carry.a, x, genre_emb, "film_a", first=True)
         rate = self.config.dropout
         if dropout_key is not None and rate > 0.0:
             keep = jax.random.bernoulli(dropout_key, 1.0 - rate, x.shape)
             x = jnp.where(keep, x / (1.0 - rate), 0.0)
-        new_b = []
-        for cell, state in zip(self.lstm_b, carry.b):
-            state, x = cell(state, x)
-            new_b.append(state)
+        x, new_b = self._stack(self.lstm_b, carry.b, x, genre_emb, "film_b", first=False)
+        if mode == "every_layer":
+            x = jnp.concatenate([x, genre_emb], axis=-1)
         pose = quat.normalize(self.head(x).reshape(b, self.num_joints, 4))
         return Carry(a=tuple(new_a), b=tuple(new_b)), pose
+
+    def _stack(self, cells, states, x: Array, genre_emb: Array | None, film: str,
+               first: bool) -> tuple[Array, list]:
+        """One LSTM stack over ``x (B, D)``: ``(its output (B, H), new states)``, with the
+        genre conditioning of ``config.genre_conditioning`` (stack A's first input already
+        holds the genre where it is an input)."""
+        new = []
+        for k, (cell, state) in enumerate(zip(cells, states)):
+            if self.conditioning == "every_layer" and (k > 0 or not first):
+                x = jnp.concatenate([x, genre_emb], axis=-1)
+            state, x = cell(state, x)
+            if self.conditioning == "film":
+                scale, shift = jnp.split(getattr(self, film)[k](genre_emb), 2, axis=-1)
+                x = x * (1.0 + scale) + shift
+            new.append(state)
+        return x, new
 
     # --- the unroll -------------------------------------------------------------------
 

@@ -23,9 +23,9 @@ What is fixed here, and why:
   ``seed=0`` uses it as it is; any other seed rotates each of its joints by a small random
   rotation (about 5°, from ``jax.random.key(seed)``), which gives another dance on the
   same song. The model itself is deterministic.
-* **Genre.** ``genre=None`` means genre 0 (the first in the checkpoint's list), with a
-  note when that choice matters; the checkpoint's statistics hold no per-genre audio
-  centroids, so the genre is not guessed from the music.
+* **Genre.** ``genre=None`` means: the genre the model's music-genre recognizer hears in
+  each song (:func:`choose_genres`; a ``heard:`` line says which, a ``warning:`` where it
+  cannot place a song); models saved without a recognizer dance genre 0, with a note.
 * **Chunks.** The scan runs ``chunk_size`` frames at a time (default 1024), every song of
   the batch padded to the same chunk grid, so one compiled shape serves every song
   length, device memory stays bounded for a 10-minute song, and only one chunk of
@@ -49,6 +49,7 @@ import os
 import tempfile
 from collections.abc import Callable, Sequence
 from pathlib import Path
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -56,13 +57,13 @@ import numpy as np
 import scipy.signal
 from flax import nnx
 
-from dancejax import audio, bvh, checkpoint, data, model, quat, skeleton, viz
+from dancejax import audio, bvh, checkpoint, data, model, quat, recognizer, skeleton, viz
 from dancejax.errors import DancejaxError
 
 __all__ = ["DEFAULT_CHUNK", "DEFAULT_CUTOFF_HZ", "DEFAULT_FILTER_ORDER", "SampleError",
            "check_filter", "continuous_euler", "enable_compilation_cache", "frozen_after",
            "generate_poses", "genre_id", "lowpass", "out_paths_for", "sample", "seed_pose",
-           "to_motion"]
+           "to_motion", "Choice", "choose_genres", "has_unknown_genre"]
 
 DEFAULT_CHUNK = 1024  # frames per compiled scan chunk (34 s at 30 fps)
 DEFAULT_CUTOFF_HZ = 6.0
@@ -115,6 +116,62 @@ def genre_id(loaded: checkpoint.Bundle, name: str | None) -> int:
     raise SampleError(f"unknown genre {name!r}; this model knows {', '.join(loaded.genres)}")
 
 
+def has_unknown_genre(loaded: checkpoint.Bundle) -> bool:
+    """Whether the model learned an "unknown genre" input (trained with genre dropout)."""
+    return loaded.has_genre_embedding and loaded.config.genre_dropout > 0
+
+
+class Choice(NamedTuple):
+    """The genre a song is danced in: ``genre`` (the conditioning id; the unknown genre
+    is ``len(genres)``), ``seed_genre`` (whose seed pose starts it), and how it was
+    chosen: ``asked`` (--genre), ``heard`` (the recognizer, sure), ``unsure`` (the
+    recognizer, under its threshold) or ``default`` (genre 0: the model has no
+    recognizer); ``heard`` is what the recognizer heard, if it was asked."""
+
+    genre: int
+    seed_genre: int
+    how: str
+    heard: recognizer.Heard | None = None
+
+
+def choose_genres(loaded: checkpoint.Bundle, songs: Sequence[Path], genre: str | None,
+                  log: Callable[[str], None] = lambda s: None) -> list[Choice]:
+    """Per song the genre to dance: ``genre`` if given; else the genre its music is heard
+    as (the model's music-genre recognizer), said in a ``heard:`` line, or a ``warning:``
+    where the recognizer cannot place the song (then a model with an unknown-genre input
+    dances that, following the music; others dance the likeliest genre). Models without a
+    recognizer dance genre 0, with a note."""
+    if genre is not None:
+        gid = genre_id(loaded, genre)
+        if not loaded.has_genre_embedding:
+            log(f"note: this model has no genre conditioning; --genre {loaded.genres[gid]} only "
+                f"picks its seed pose")
+        return [Choice(gid, gid, "asked")] * len(songs)
+    if loaded.recognizer is None:
+        if loaded.has_genre_embedding and len(loaded.genres) > 1:
+            log(f"note: no --genre given and this model has no music-genre recognizer; "
+                f"dancing {loaded.genres[0]!r} (the model knows {', '.join(loaded.genres)})")
+        return [Choice(0, 0, "default")] * len(songs)
+    out = []
+    for song in songs:
+        heard = loaded.recognizer.hear(song)
+        gid = loaded.genres.index(heard.genre)
+        where = f" ({song.name})" if len(songs) > 1 else ""
+        if heard.confident:
+            log(f"heard: {heard.genre} ({heard.probability:.2f}); dancing {heard.genre}{where}")
+            out.append(Choice(gid, gid, "heard", heard))
+            continue
+        odds = ", ".join(f"{g} {p:.2f}" for g, p in heard.probabilities.items())
+        if has_unknown_genre(loaded):
+            what, chosen = "with no genre (the unknown-genre input: the music leads)", len(
+                loaded.genres)
+        else:
+            what, chosen = heard.genre, gid
+        log(f"warning: {song}: cannot place its genre ({odds}); dancing {what}")
+        out.append(Choice(chosen, gid, "unsure", heard))
+    return out
+
+
 def seed_pose(loaded: checkpoint.Bundle, genre: int, seed: int = 0) -> np.ndarray:
     """The pose generation starts from, ``(J, 4)``: the genre's stored seed pose, rotated
     per joint by a small random rotation from ``jax.random.key(seed)`` unless seed is 0."""
@@ -128,8 +185,8 @@ def seed_pose(loaded: checkpoint.Bundle, genre: int, seed: int = 0) -> np.ndarra
 
 def generate_poses(loaded: checkpoint.Bundle, features_list: Sequence[np.ndarray], *,
                    genre_ids: Sequence[int] | None = None, seed: int = 0,
-                   chunk_size: int = DEFAULT_CHUNK,
-                   graphdef: nnx.GraphDef | None = None) -> list[np.ndarray]:
+                   chunk_size: int = DEFAULT_CHUNK, graphdef: nnx.GraphDef | None = None,
+                   seed_genre_ids: Sequence[int] | None = None) -> list[np.ndarray]:
     """Dance for several songs at once: one batch of B = ``len(features_list)``
     (:func:`dancejax.model.generate`, features normalised inside the compiled chunk).
 
@@ -138,7 +195,10 @@ def generate_poses(loaded: checkpoint.Bundle, features_list: Sequence[np.ndarray
       features_list: per song its raw features ``(T_i, A)`` (:func:`dancejax.audio.features`,
         float16 or float32; normalised here, one chunk at a time).
       genre_ids: per song a genre index (default 0 each). It picks the seed pose and, if
-        the model has a genre embedding, the conditioning.
+        the model has a genre embedding, the conditioning; ``len(loaded.genres)`` is the
+        "unknown genre" of a model trained with genre dropout.
+      seed_genre_ids: per song the genre whose seed pose starts the dance (default
+        ``genre_ids``; needed with the unknown genre).
       seed: see :func:`seed_pose`.
       chunk_size: frames per compiled scan; every song is padded to a multiple of it.
       graphdef: another structure to run the parameters in (default the bundle's own).
@@ -159,10 +219,14 @@ def generate_poses(loaded: checkpoint.Bundle, features_list: Sequence[np.ndarray
         raise ValueError(f"chunk_size must be a positive int, got {chunk_size!r}")
     bsz = len(feats)
     genres = np.zeros(bsz, np.int32) if genre_ids is None else np.asarray(genre_ids, np.int32)
-    if genres.shape != (bsz,) or genres.min() < 0 or genres.max() >= len(loaded.genres):
-        raise ValueError(f"genre_ids: expected {bsz} indices in [0, {len(loaded.genres)}), "
-                         f"got {genre_ids!r}")
-    pose = jnp.asarray(np.stack([seed_pose(loaded, int(g), seed) for g in genres]))
+    top = len(loaded.genres) + (1 if has_unknown_genre(loaded) else 0)
+    if genres.shape != (bsz,) or genres.min() < 0 or genres.max() >= top:
+        raise ValueError(f"genre_ids: expected {bsz} indices in [0, {top}), got {genre_ids!r}")
+    seeds = genres if seed_genre_ids is None else np.asarray(seed_genre_ids, np.int32)
+    if seeds.shape != (bsz,) or seeds.min() < 0 or seeds.max() >= len(loaded.genres):
+        raise ValueError(f"seed_genre_ids: expected {bsz} indices in "
+                         f"[0, {len(loaded.genres)}), got {seed_genre_ids!r}")
+    pose = jnp.asarray(np.stack([seed_pose(loaded, int(g), seed) for g in seeds]))
     stats = (jnp.asarray(loaded.stats.audio_mean, jnp.float32),
              jnp.asarray(loaded.stats.audio_std, jnp.float32))
     return model.generate(graphdef or loaded.graphdef, loaded.params, feats, pose,
@@ -389,24 +453,17 @@ def sample(checkpoint_path: str | os.PathLike, audio_paths: Sequence[str | os.Pa
     if loaded.config.audio_dim != audio.FEATURE_DIM:
         raise SampleError(f"{checkpoint_path}: the model takes {loaded.config.audio_dim} "
                           f"audio values per frame, dancejax.audio makes {audio.FEATURE_DIM}")
-    gid = genre_id(loaded, genre)
-    if genre is None and loaded.has_genre_embedding and len(loaded.genres) > 1:
-        log(f"note: no --genre given; dancing {loaded.genres[gid]!r} (the model knows "
-            f"{', '.join(loaded.genres)})")
-    elif genre is not None and not loaded.has_genre_embedding:
-        log(f"note: this model has no genre conditioning; --genre {loaded.genres[gid]} only "
-            f"picks its seed pose")
-
+    choices = choose_genres(loaded, audio_paths, genre, log)
     feats = [data.song_features(p, loaded.fps, None) for p in audio_paths]  # float16
-    quats = generate_poses(loaded, feats, genre_ids=[gid] * len(feats), seed=seed,
-                           chunk_size=chunk_size)
+    quats = generate_poses(loaded, feats, genre_ids=[c.genre for c in choices], seed=seed,
+                           chunk_size=chunk_size, seed_genre_ids=[c.seed_genre for c in choices])
     del feats
     written: list[Path] = []
-    for song, out, q, extra in zip(audio_paths, out_paths, quats, extras):
+    for song, out, q, extra, c in zip(audio_paths, out_paths, quats, extras, choices):
+        name = loaded.genres[c.genre] if c.genre < len(loaded.genres) else "no genre"
         written += _write_dance(loaded, song, out, q, extra, fps_out=fps_out,
                                 filter_order=filter_order, cutoff=cutoff,
-                                title=f"{song.name}: {loaded.genres[gid]}",
-                                overwrite=overwrite, log=log)
+                                title=f"{song.name}: {name}", overwrite=overwrite, log=log)
     return written
 
 

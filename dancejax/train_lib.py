@@ -27,7 +27,7 @@ import optax
 from flax import nnx
 from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
 
-from dancejax import bvh, checkpoint, data, losses, model, skeleton
+from dancejax import bvh, checkpoint, data, losses, model, recognizer, skeleton
 from dancejax import workdir as wd
 from dancejax.config import Config
 from dancejax.workdir import TrainError
@@ -281,7 +281,8 @@ def train(config: Config, workdir: str | os.PathLike, data_root: str | os.PathLi
         wd.check_fresh(workdir, config, force=force)
     bundle = checkpoint.Bundle(config=config, skeleton=dataset.skeleton, stats=dataset.stats,
                                genres=tuple(dataset.genres),
-                               info={"data_digest": data.data_digest(data_root)})
+                               info={"data_digest": data.data_digest(data_root)},
+                               recognizer=fit_recognizer(config, dataset, cache, log))
     ckpt = checkpoint.Checkpointer(workdir)
     loop = None
     try:
@@ -304,6 +305,22 @@ def train(config: Config, workdir: str | os.PathLike, data_root: str | os.PathLi
             loop.close()
         ckpt.close()
     return history
+
+
+def fit_recognizer(config: Config, dataset: data.Dataset, cache_dir: Path | None,
+                   log: Callable[[str], None] = print) -> recognizer.Recognizer:
+    """The music-genre recognizer saved with the run: fitted on its training songs only
+    (the validation songs stay unheard, as for the dance model), each heard
+    ``config.recognizer_augment`` more times augmented. Deterministic, so a resumed run
+    fits the same one (and its window features come from the cache)."""
+    t0 = time.time()
+    recog = recognizer.fit(dataset.train_songs, dataset.genres,
+                           augment=config.recognizer_augment, cache_dir=cache_dir,
+                           info={"fitted_on": "the run's training songs"})
+    log(f"music-genre recognizer: {recog.info['songs']} songs, {recog.info['windows']} "
+        f"10-s windows, {config.recognizer_augment} augmented copies each "
+        f"({time.time() - t0:.0f} s)")
+    return recog
 
 
 def _start(bundle: checkpoint.Bundle, workdir: Path, ckpt: checkpoint.Checkpointer,
@@ -389,7 +406,10 @@ class _Loop:
                                 batch_size=config.batch_size, seq_len=config.seq_len + 1,
                                 seed=config.seed, epoch=epoch, steps=config.steps_per_epoch,
                                 genre_balance=config.genre_balance,
-                                augment_turn=config.augment_turn),
+                                augment_turn=config.augment_turn,
+                                cross_genre=config.cross_genre,
+                                genre_dropout=config.genre_dropout,
+                                num_genres=config.num_genres),
                    total=config.steps_per_epoch, desc=f"epoch {epoch}/{config.epochs}",
                    disable=not (self.progress and self.lead), leave=False)
         for batch in bar:

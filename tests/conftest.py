@@ -76,6 +76,23 @@ def make_song(path: Path, seconds: float, *, seed: int, sr: int = 22050, bpm: fl
     sf.write(path, y.astype(np.float32), sr)
 
 
+def make_genre_song(path, seconds: float, *, fast: bool, seed: int):
+    """A song of one of two synthetic "genres", as far apart as two genres can be: fast
+    (clicks at 150-170 BPM over a high tone) or slow (70-85 BPM over a low tone)."""
+    rng = np.random.default_rng(seed)
+    n = int(seconds * 22050)
+    t = np.arange(n) / 22050
+    tone = rng.uniform(900, 1400) if fast else rng.uniform(110, 180)
+    y = 0.15 * np.sin(2 * np.pi * tone * t) + 0.05 * np.sin(2 * np.pi * 2 * tone * t)
+    bpm = rng.uniform(150, 170) if fast else rng.uniform(70, 85)
+    period = int(22050 * 60 / bpm)
+    click = np.hanning(300) * (rng.uniform(0.4, 0.7) if fast else 0.3)
+    for start in range(0, n - 300, period):
+        y[start:start + 300] += click * (np.sign(np.sin(np.arange(300) * 0.9)) if fast else 1)
+    sf.write(path, y.astype(np.float32), 22050)
+    return path
+
+
 def build_corpus(root: Path, *, clips_per_genre: int = 2, frames: int = 400,
                  songs_per_genre: int = 2, song_seconds: float = 4.0) -> Path:
     """root/<genre>/{motion,music}: genres 'salsa' (fast) and 'indian' (slow)."""

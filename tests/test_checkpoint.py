@@ -232,7 +232,8 @@ def test_meta_saved_before_added_keys_loads_with_their_old_values():
         meta["config"].pop(key)
     config = Bundle.from_meta(meta).config
     assert config.genre_balance is False and config.augment_turn is False
-    assert config == CONFIG
+    assert config.genre_conditioning == "input" and config.cross_genre == 0.0
+    assert config == CONFIG.replace(**ADDED_KEYS)
 
 
 def test_bundle_loaded_from_checkpoint_equals_saved(run):
@@ -462,3 +463,27 @@ def test_real_sigkill_mid_save_leaves_nothing_listed(tmp_path):
     with Checkpointer(work) as c:
         assert c.epochs() == [2] and c.latest() == 2
     assert Bundle.load(work).info["epoch"] == 2
+
+
+def test_bundle_carries_its_recognizer(tmp_path):
+    from dancejax import classify, recognizer
+
+    d = recognizer.FEATURE_DIM
+    rng = np.random.default_rng(0)
+    clf = classify.Classifier(mean=rng.normal(size=d), std=rng.uniform(0.5, 2, size=d),
+                              weights=rng.normal(size=(d, G)), bias=rng.normal(size=G))
+    rec = recognizer.Recognizer(GENRES, clf, {"songs": 4})
+    out = make_bundle(1, recognizer=rec).save(tmp_path / "m")
+    back = Bundle.load(out).recognizer
+    assert back.genres == GENRES and back.info == {"songs": 4}
+    for name in ("mean", "std", "weights", "bias"):
+        assert getattr(back.classifier, name).tobytes() == getattr(clf, name).tobytes()
+    assert Bundle.load(tmp_path / "m").meta() == make_bundle(1, recognizer=rec).meta()
+    assert make_bundle(1).meta().get("recognizer") is None  # older checkpoints: none
+    meta = make_bundle(1, recognizer=rec).meta()
+    meta["recognizer"]["genres"] = ["salsa", "tango"]
+    with pytest.raises(CheckpointError, match="recognizer: its genres"):
+        Bundle.from_meta(meta)
+    meta["recognizer"].pop("classifier")
+    with pytest.raises(CheckpointError, match="meta recognizer"):
+        Bundle.from_meta(meta)

@@ -270,3 +270,54 @@ def test_real_corpus_summary():
         # every file starts with one reference frame, which the summary leaves out
         assert rows[genre]["motion_frames"] == sum(frames) - len(frames)
     assert rows["salsa"]["takes"] == len(listed["salsa"]) // 2  # two partners per take
+
+
+def _windows_of(example, seq_len: int) -> np.ndarray:
+    """Every ``seq_len`` window of the example's music, normalised as batches does it."""
+    idx = np.arange(example.num_frames - seq_len + 1)[:, None] + np.arange(seq_len)[None]
+    return example.audio[idx]
+
+
+@pytest.mark.parametrize("rate", [0.0, 0.5, 1.0])
+def test_cross_genre_pairing(tiny_corpus, cfg, cache_dir, rate):
+    """At the configured rate a window's music is a window of another genre's clip; its
+    genre input stays its motion's genre, and the motion windows drawn are unchanged."""
+    ds = data.load_dataset(tiny_corpus, cfg, cache_dir=cache_dir, progress=False)
+    kw = dict(batch_size=40, seq_len=8, seed=5, epoch=1, steps=5)
+    plain = list(data.batches(ds.train, ds.stats, **kw))
+    crossed = list(data.batches(ds.train, ds.stats, cross_genre=rate, **kw))
+    music_of = {g: data.normalize_audio(np.concatenate(
+        [_windows_of(ex, 8) for ex in ds.train if ex.genre_id == g]), ds.stats)
+        for g in range(len(ds.genres))}
+    shares = []
+    for p, c in zip(plain, crossed):
+        np.testing.assert_array_equal(p["poses"], c["poses"])  # the same motion windows
+        np.testing.assert_array_equal(p["genre"], c["genre"])  # genre input = motion's genre
+        moved = c["music_genre"] != c["genre"]
+        shares.append(moved.mean())
+        for b in range(len(c["genre"])):
+            if moved[b]:  # another genre's music: one of its clips' windows, not its own
+                same = (music_of[int(c["music_genre"][b])] == c["audio"][b][None])
+                assert same.all(axis=(1, 2)).any()
+                assert not np.allclose(c["audio"][b], p["audio"][b])
+            else:
+                np.testing.assert_array_equal(c["audio"][b], p["audio"][b])
+    assert abs(np.mean(shares) - rate) < 0.1
+
+
+def test_genre_dropout_gives_the_unknown_genre_and_keeps_own_music(tiny_corpus, cfg,
+                                                                   cache_dir):
+    ds = data.load_dataset(tiny_corpus, cfg, cache_dir=cache_dir, progress=False)
+    kw = dict(batch_size=40, seq_len=8, seed=5, epoch=1, steps=5, num_genres=2)
+    plain = list(data.batches(ds.train, ds.stats, **kw))
+    both = list(data.batches(ds.train, ds.stats, genre_dropout=0.3, cross_genre=1.0, **kw))
+    dropped = []
+    for p, b in zip(plain, both):
+        unknown = b["genre"] == 2
+        dropped.append(unknown.mean())
+        np.testing.assert_array_equal(b["genre"][~unknown], p["genre"][~unknown])
+        # an unknown-genre window keeps its own music (the music must tell the genre)
+        np.testing.assert_array_equal(b["audio"][unknown], p["audio"][unknown])
+        assert np.all(b["music_genre"][unknown] == p["genre"][unknown])
+        assert np.all(b["music_genre"][~unknown] != b["genre"][~unknown])
+    assert abs(np.mean(dropped) - 0.3) < 0.1

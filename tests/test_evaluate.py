@@ -45,7 +45,8 @@ def test_cli_prints_table_and_writes_json(results, capsys):
     header = printed.splitlines()[0].split()
     assert header == list(evaluate.COLUMNS)
     for word in ("salsa", "indian", "model (epoch 4)", "replica (plain MSE)", "mean pose",
-                 "real clip", "real clips"):
+                 "real clip", "real clips", "model, asked salsa, other genres' songs",
+                 "model, no genre asked (heard)"):
         assert word in printed
     res = json.loads(out.read_text())
     assert set(res["genres"]) == {"salsa", "indian"}
@@ -67,6 +68,22 @@ def test_cli_prints_table_and_writes_json(results, capsys):
         assert real["novelty"] == pytest.approx(1.0)  # held out: not a copy of training
         assert genre["rows"]["replica"]["fid_k"] == pytest.approx(model["fid_k"])
         assert genre["real clips"]["clips"] >= 1
+        # asked this genre on the other genre's songs; no genre asked (the recognizer)
+        other = genre["rows"]["other songs"]
+        assert other["songs"] == [s for h, r in res["genres"].items() if h != g
+                                  for s in r["songs"]]
+        assert 0.0 <= other["genre_accuracy"] <= 1.0
+        heard = genre["rows"]["heard"]
+        assert set(heard["heard"]) == set(genre["songs"])
+        for choice in heard["heard"].values():
+            assert choice["genre"] in ("salsa", "indian") and choice["how"] in ("heard",
+                                                                                "unsure")
+        assert genre["genre_effect_deg"] > 0.0
+    rec = res["recognizer"]
+    assert rec["songs"] == 4 and set(rec["per_genre"]) == {"salsa", "indian"}
+    assert all(0.0 <= v <= 1.0 for v in rec["per_genre"].values())
+    for line in ("genre effect (mean angle", "music-genre recognizer, leave-one-song-out"):
+        assert line in printed
     assert 0.0 <= res["classifier"]["leave_one_take_out_accuracy"] <= 1.0
 
 

@@ -368,3 +368,53 @@ def test_genre_changes_output(genre_model, data):
     p1, _ = genre_model(audio, seed, genre=jnp.array([1, 1]))
     assert_unit(p0)
     assert float(jnp.abs(p0 - p1).max()) > 1e-4
+
+
+# --- where the genre enters ----------------------------------------------------------------
+
+
+def _genre_gap(m, data, genres=((0, 0), (1, 1))) -> float:
+    audio, seed, _ = data
+    a, _ = m(audio, seed, genre=jnp.array(genres[0]), deterministic=True)
+    b, _ = m(audio, seed, genre=jnp.array(genres[1]), deterministic=True)
+    return float(jnp.abs(a - b).max())
+
+
+@pytest.mark.parametrize("mode", ["input", "every_layer", "film"])
+def test_genre_conditioning_modes(mode, data):
+    cfg = tiny(genre_embedding=3, num_genres=2, genre_conditioning=mode, lstm_a_layers=2,
+               lstm_b_layers=2)
+    graphdef, params = model_lib.init(cfg, jax.random.key(4))
+    m = model_lib.merge(graphdef, params)
+    g, ha, hb, e = 3, cfg.lstm_a_size, cfg.lstm_b_size, cfg.encoder_sizes[-1]
+    a_in = [c["dense_i"]["kernel"].shape[0] for c in params["lstm_a"].values()]
+    b_in = [c["dense_i"]["kernel"].shape[0] for c in params["lstm_b"].values()]
+    head_in = params["head"]["kernel"].shape[0]
+    if mode == "input":  # the genre beside the first layer's input only
+        assert (a_in, b_in, head_in) == ([e + 4 * J + g, ha], [ha, hb], hb)
+    elif mode == "every_layer":
+        assert (a_in, b_in, head_in) == ([e + 4 * J + g, ha + g], [ha + g, hb + g], hb + g)
+    else:  # FiLM: no genre in any input; a scale and shift per layer, zero at first
+        assert (a_in, b_in, head_in) == ([e + 4 * J, ha], [ha, hb], hb)
+        assert len(params["film_a"]) == 2 and len(params["film_b"]) == 2
+        assert _genre_gap(m, data) == 0.0  # identity at initialisation
+        params = jax.tree.map(lambda x: x, params)
+        for stack in ("film_a", "film_b"):
+            for layer in params[stack].values():
+                layer["kernel"] = 0.5 * jax.random.normal(jax.random.key(1),
+                                                          layer["kernel"].shape)
+        m = model_lib.merge(graphdef, params)
+    assert _genre_gap(m, data) > 1e-3  # the genre changes the dance
+    grads = jax.grad(lambda p: jnp.sum(model_lib.merge(graphdef, p)(
+        data[0], data[1], genre=jnp.array([0, 1]), deterministic=True)[0] ** 2))(params)
+    assert float(jnp.abs(grads["genre_embed"]["embedding"]).max()) > 0.0
+
+
+def test_genre_dropout_adds_the_unknown_genre_row(data):
+    cfg = tiny(genre_embedding=3, num_genres=2, genre_dropout=0.3)
+    graphdef, params = model_lib.init(cfg, jax.random.key(4))
+    assert params["genre_embed"]["embedding"].shape == (3, 3)  # 2 genres + unknown
+    m = model_lib.merge(graphdef, params)
+    assert _genre_gap(m, data, ((0, 1), (2, 2))) > 1e-3
+    assert model_lib.init(tiny(genre_embedding=3, num_genres=2), jax.random.key(4))[1][
+        "genre_embed"]["embedding"].shape == (2, 3)

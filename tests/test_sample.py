@@ -11,6 +11,7 @@ from __future__ import annotations
 import importlib.util
 import json
 import math
+import re
 import subprocess
 import sys
 from fractions import Fraction
@@ -460,8 +461,97 @@ def test_cli_genre_note_and_default_checkpoint(models, songs, tmp_path, capsys):
     assert bvh.read(tmp_path / "g.bvh").num_frames == 30
     code = main(["--checkpoint", str(models["genre"]), "--audio", str(songs[1.0]),
                  "--out", str(tmp_path / "h.bvh")])
-    assert code == 0 and "note: no --genre given; dancing 'indian'" in capsys.readouterr().out
+    assert code == 0 and ("note: no --genre given and this model has no music-genre recognizer; "
+                          "dancing 'indian'") in capsys.readouterr().out
     spec = importlib.util.spec_from_file_location("sample_script", REPO / "sample.py")
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     assert module.DEFAULT_CHECKPOINT == REPO / "models" / "default"
+
+
+# ----------------------------------------------------------------------------------------
+# The genre: heard in the music unless asked
+
+
+@pytest.fixture(scope="module")
+def heard_model(tmp_path_factory, models):
+    """The genre model with a music-genre recognizer that knows the two synthetic
+    genres of conftest: "slow" songs are indian here, "fast" ones salsa."""
+    from conftest import make_genre_song
+    from dancejax import recognizer
+
+    root = tmp_path_factory.mktemp("heard")
+    train = {"indian": [make_genre_song(root / f"i{i}.wav", 11.0, fast=False, seed=i)
+                        for i in range(3)],
+             "salsa": [make_genre_song(root / f"s{i}.wav", 11.0, fast=True, seed=10 + i)
+                       for i in range(3)]}
+    rec = recognizer.fit(train, GENRES, augment=0)
+    bundle = Bundle.load(models["genre"]).replace(recognizer=rec)
+    unknown = bundle.replace(config=bundle.config.replace(genre_dropout=0.2), params=None)
+    _, params = model_lib.init(unknown.config, jax.random.key(2))
+    songs = {"slow": make_genre_song(root / "slow.wav", 3.0, fast=False, seed=7),
+             "fast": make_genre_song(root / "fast.wav", 3.0, fast=True, seed=17)}
+    return {"path": bundle.save(root / "model"), "songs": songs,
+            "unknown": unknown.replace(params=params).save(root / "unknown")}
+
+
+def test_heard_line_and_genre_of_each_song(heard_model, tmp_path, capsys):
+    main = _sample_main()
+    songs = heard_model["songs"]
+    assert main(["--checkpoint", str(heard_model["path"]), "--audio", str(songs["slow"]),
+                 "--out", str(tmp_path / "a.bvh")]) == 0
+    out = capsys.readouterr().out
+    assert re.search(r"^heard: indian \((0\.[6-9]\d|1\.00)\); dancing indian$", out, re.M), out
+    # several songs: one line each, naming the song; each danced in its own genre
+    loaded = Bundle.load(heard_model["path"])
+    choices = sample_lib.choose_genres(loaded, [songs["slow"], songs["fast"]], None)
+    assert [(loaded.genres[c.genre], c.how) for c in choices] == [("indian", "heard"),
+                                                                ("salsa", "heard")]
+    assert main(["--checkpoint", str(heard_model["path"]), "--audio", str(songs["slow"]),
+                 str(songs["fast"]), "--out-dir", str(tmp_path / "d")]) == 0
+    out = capsys.readouterr().out
+    assert "dancing indian (slow.wav)" in out and "dancing salsa (fast.wav)" in out
+    feats = [data.song_features(songs[k], 30, None) for k in ("slow", "fast")]
+    want = sample_lib.generate_poses(loaded, feats, genre_ids=[0, 1])
+    for name, q in zip(("slow", "fast"), want):
+        got = skeleton.motion_to_pose(bvh.read(tmp_path / "d" / f"{name}.bvh"))[1]
+        expect = skeleton.motion_to_pose(sample_lib.to_motion(loaded, q))[1]
+        np.testing.assert_allclose(np.abs(np.sum(got * expect, -1)), 1.0, atol=1e-4)
+
+
+def test_genre_flag_overrides_what_is_heard(heard_model, tmp_path, capsys):
+    main = _sample_main()
+    slow = heard_model["songs"]["slow"]
+    assert main(["--checkpoint", str(heard_model["path"]), "--audio", str(slow), "--out",
+                 str(tmp_path / "forced.bvh"), "--genre", "salsa"]) == 0
+    assert main(["--checkpoint", str(heard_model["path"]), "--audio", str(slow), "--out",
+                 str(tmp_path / "heard.bvh")]) == 0
+    out = capsys.readouterr().out
+    assert out.count("heard:") == 1  # asked: the recognizer is not consulted
+    loaded = Bundle.load(heard_model["path"])
+    assert [c.how for c in sample_lib.choose_genres(loaded, [slow], "salsa")] == ["asked"]
+    forced, heard = (bvh.read(tmp_path / f"{n}.bvh").values for n in ("forced", "heard"))
+    assert not np.allclose(forced, heard, atol=1e-3)
+
+
+def test_a_song_it_cannot_place_is_a_warning(heard_model, tmp_path, monkeypatch, capsys):
+    from dancejax import recognizer
+
+    def unsure(self, path):
+        return recognizer.Heard("salsa", 0.52, {"indian": 0.48, "salsa": 0.52})
+
+    monkeypatch.setattr(recognizer.Recognizer, "hear", unsure)
+    main = _sample_main()
+    slow = heard_model["songs"]["slow"]
+    assert main(["--checkpoint", str(heard_model["path"]), "--audio", str(slow), "--out",
+                 str(tmp_path / "a.bvh")]) == 0
+    out = capsys.readouterr().out
+    assert f"warning: {slow}: cannot place its genre (indian 0.48, salsa 0.52); dancing " \
+           f"salsa" in out and "heard:" not in out
+    # a model with the unknown-genre input dances that, from the heard genre's seed pose
+    (choice,) = sample_lib.choose_genres(Bundle.load(heard_model["unknown"]), [slow], None)
+    assert (choice.genre, choice.seed_genre, choice.how) == (2, 1, "unsure")
+    assert main(["--checkpoint", str(heard_model["unknown"]), "--audio", str(slow), "--out",
+                 str(tmp_path / "u.bvh")]) == 0
+    assert "dancing with no genre" in capsys.readouterr().out
+    assert bvh.read(tmp_path / "u.bvh").num_frames == 90

@@ -53,6 +53,10 @@ def test_run_writes_everything(baseline):
     assert motion.num_joints == 4 and motion.frame_time == pytest.approx(1 / 30)
     pairing = json.loads((workdir / "pairing.json").read_text())
     assert {row["split"] for row in pairing} == {"train", "val"}
+    # the music-genre recognizer, fitted on the training songs only, rides in the checkpoint
+    rec = checkpoint.Bundle.load(workdir).recognizer
+    train_songs = {(row["genre"], row["song"]) for row in pairing if row["split"] == "train"}
+    assert rec.genres == ("indian", "salsa") and rec.info["songs"] == len(train_songs)
 
 
 def test_laban_every_4th_epoch_in_history(baseline):

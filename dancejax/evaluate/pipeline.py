@@ -9,7 +9,7 @@ from typing import Any, Callable, Sequence
 
 import numpy as np
 
-from dancejax import audio, checkpoint, data, sample_lib, skeleton
+from dancejax import audio, checkpoint, data, recognizer, sample_lib, skeleton
 from dancejax.evaluate.references import EvaluateError, build_references
 from dancejax.evaluate.scores import (NOVELTY_FRAC, Segment, Songs, figures, loudness,
                                       mean_pose, yardstick)
@@ -38,36 +38,56 @@ def measured_dance(loaded, quats: np.ndarray, raw: bool) -> np.ndarray:
     return q
 
 
-def _generate(loaded, songs: dict[str, list[Path]], genres: Sequence[str], long_frames: int,
-              raw: bool, cache: Path | None, songs_info: Songs
-              ) -> tuple[dict[str, list[Segment]], dict[str, Segment | None]]:
-    """Per genre: a segment per song and one long generation (the first song looped)."""
-    fps = loaded.config.fps
-    feats, ids, keys = [], [], []
-    for g, paths in songs.items():
-        song_feats = [data.song_features(p, fps, cache) for p in paths]
-        feats += song_feats
-        ids += [genres.index(g)] * len(paths)
-        keys += [(g, p, False) for p in paths]
-        if paths and long_frames > 0:  # the first song, looped to long_frames
-            first = song_feats[0]
-            feats.append(first[np.arange(long_frames) % len(first)])
-            ids.append(genres.index(g))
-            keys.append((g, paths[0], True))
-    out = sample_lib.generate_poses(loaded, feats, genre_ids=ids)
-    segs: dict[str, list[Segment]] = {g: [] for g in songs}
-    longs: dict[str, Segment | None] = {g: None for g in songs}
-    louds = [loudness(f) for f in feats]
-    del feats
-    for (g, p, is_long), q, loud in zip(keys, out, louds):
-        seg = Segment(quats=measured_dance(loaded, q, raw), raw_root=q[:, 0],
-                      music_beats=np.zeros(0) if is_long else songs_info.beats(p)[0],
-                      loudness=loud)
-        if is_long:
-            longs[g] = seg
-        else:
-            segs[g].append(seg)
-    return segs, longs
+class _Dances:
+    """Every dance of one model, generated in one batch: per (genre asked, song) the dance
+    as measured, and one long generation per genre (its first song, looped)."""
+
+    def __init__(self, loaded: checkpoint.Bundle, jobs: Sequence[tuple[int, Path]],
+                 longs: Sequence[tuple[int, Path]], long_frames: int, raw: bool,
+                 cache: Path | None, songs_info: Songs,
+                 seeds: dict[tuple[int, Path], int] | None = None):
+        fps = loaded.config.fps
+        keys = [(gid, path, False) for gid, path in dict.fromkeys(jobs)]
+        keys += [(gid, path, True) for gid, path in longs] if long_frames > 0 else []
+        feats = []
+        song_feats: dict[Path, np.ndarray] = {}
+        for gid, path, is_long in keys:
+            if path not in song_feats:
+                song_feats[path] = data.song_features(path, fps, cache)
+            f = song_feats[path]
+            feats.append(f[np.arange(long_frames) % len(f)] if is_long else f)
+        seeds = seeds or {}
+        out = sample_lib.generate_poses(loaded, feats, genre_ids=[k[0] for k in keys],
+                                        seed_genre_ids=[seeds.get(k[:2], k[0]) for k in keys])
+        self.segments: dict[tuple[int, Path], Segment] = {}
+        self.long: dict[int, Segment] = {}
+        for (gid, path, is_long), q, f in zip(keys, out, feats):
+            seg = Segment(quats=measured_dance(loaded, q, raw), raw_root=q[:, 0],
+                          music_beats=np.zeros(0) if is_long else songs_info.beats(path)[0],
+                          loudness=loudness(f))
+            if is_long:
+                self.long[gid] = seg
+            else:
+                self.segments[(gid, path)] = seg
+
+    def of(self, gid: int, paths: Sequence[Path]) -> list[Segment]:
+        return [self.segments[(gid, p)] for p in paths]
+
+
+def _generate(loaded: checkpoint.Bundle, by_genre: dict[str, list[Path]],
+              genres: Sequence[str], long_frames: int, raw: bool, cache: Path | None,
+              songs_info: Songs, heard: dict[Path, sample_lib.Choice] | None = None
+              ) -> _Dances:
+    """Each genre danced to its songs (with the long test) and to every other genre's
+    songs; and, given ``heard``, each song danced in the genre chosen for it."""
+    every = [p for v in by_genre.values() for p in v]
+    jobs = [(genres.index(g), p) for g in by_genre for p in every]
+    seeds = {}
+    for p, c in (heard or {}).items():
+        jobs.append((c.genre, p))
+        seeds[(c.genre, p)] = c.seed_genre
+    longs = [(genres.index(g), v[0]) for g, v in by_genre.items() if v]
+    return _Dances(loaded, jobs, longs, long_frames, raw, cache, songs_info, seeds)
 
 
 def _check_match(loaded, dataset: data.Dataset, where: str) -> None:
@@ -110,18 +130,39 @@ def evaluate(checkpoint_path: str | os.PathLike, data_root: str | os.PathLike = 
     log("generating: " + ", ".join(f"{g}: {', '.join(p.name for p in v)}"
                                    for g, v in by_genre.items())
         + (f" (+ {long_frames} frames per genre)" if long_frames else ""))
-    gen = _generate(loaded, by_genre, dataset.genres, long_frames, raw, cache, songs_info)
+    every = [p for v in by_genre.values() for p in v]
+    heard = (dict(zip(every, sample_lib.choose_genres(loaded, every, None)))
+             if loaded.recognizer is not None else None)
+    gen = _generate(loaded, by_genre, dataset.genres, long_frames, raw, cache, songs_info,
+                    heard)
     rep = None
     if replica is not None:
         log("generating with the replica")
         rep = _generate(replica, by_genre, dataset.genres, long_frames, raw, cache, songs_info)
     results = _header(loaded, refs, checkpoint_path, data_root, baseline_checkpoint,
                       long_frames, raw, notes)
+    results["recognizer"] = _recognizer_figures(loaded, dataset, cache, log)
     real = _RealClips(dataset, songs_info)
     for g, paths in by_genre.items():
         log(f"scoring {g}")
-        results["genres"][g] = _score_genre(g, paths, refs, gen, rep, real, long_frames)
+        results["genres"][g] = _score_genre(g, paths, refs, gen, rep, real, long_frames,
+                                            by_genre, heard)
     return results
+
+
+def _recognizer_figures(loaded: checkpoint.Bundle, dataset: data.Dataset,
+                        cache: Path | None, log) -> dict[str, Any] | None:
+    """The model's music-genre recognizer, leave-one-song-out over every song of the
+    corpus (training and validation), per 10-s window; None for a model without one."""
+    if loaded.recognizer is None:
+        return None
+    songs = {g: list(dataset.train_songs[g]) + list(dataset.val_songs[g])
+             for g in dataset.genres}
+    log("the music-genre recognizer, leave-one-song-out")
+    res = recognizer.leave_one_song_out(songs, dataset.genres,
+                                        augment=loaded.config.recognizer_augment,
+                                        cache_dir=cache)
+    return dict(res, augment=loaded.config.recognizer_augment)
 
 
 def _check_models(loaded: checkpoint.Bundle, replica: checkpoint.Bundle | None,
@@ -219,15 +260,22 @@ def _mean_pose_segments(mean: np.ndarray, segs: list[Segment], long: Segment | N
     return const, const_long
 
 
-def _score_genre(g: str, paths: list[Path], refs, gen, rep, real: _RealClips,
-                 long_frames: int) -> dict[str, Any]:
-    """Every row of one genre, and the real clips' yardstick."""
-    ref = refs.genres[real.genres.index(g)]
-    (segs, longs) = gen
-    rows: dict[str, Any] = {"model": figures(segs[g], ref, refs, long=longs[g])}
-    rows["replica"] = (figures(rep[0][g], ref, refs, long=rep[1][g]) if rep is not None
-                       else "not given")
-    const, const_long = _mean_pose_segments(mean_pose(ref.quats), segs[g], longs[g],
+def _score_genre(g: str, paths: list[Path], refs, gen: _Dances, rep: _Dances | None,
+                 real: _RealClips, long_frames: int, by_genre: dict[str, list[Path]],
+                 heard: dict[Path, sample_lib.Choice] | None) -> dict[str, Any]:
+    """Every row of one genre, the genre effect, and the real clips' yardstick."""
+    gi = real.genres.index(g)
+    ref = refs.genres[gi]
+    segs = gen.of(gi, paths)
+    rows: dict[str, Any] = {"model": figures(segs, ref, refs, long=gen.long.get(gi))}
+    others = [p for h, v in by_genre.items() if h != g for p in v]
+    rows["other songs"] = (dict(figures(gen.of(gi, others), ref, refs),
+                                songs=[p.name for p in others])
+                           if others else "no song of another genre")
+    rows["heard"] = _heard_row(gen, paths, heard, ref, refs, real.genres)
+    rows["replica"] = (figures(rep.of(gi, paths), ref, refs, long=rep.long.get(gi))
+                       if rep is not None else "not given")
+    const, const_long = _mean_pose_segments(mean_pose(ref.quats), segs, gen.long.get(gi),
                                             long_frames)
     rows["mean pose"] = figures(const, ref, refs, long=const_long)
     same = real.val.get(g) or []
@@ -239,4 +287,32 @@ def _score_genre(g: str, paths: list[Path], refs, gen, rep, real: _RealClips,
                            if others else "no validation clip of another genre")
     extra = [(ex.clip, data.take_of(Path(ex.clip)), ex.quats) for ex in same]
     return {"songs": [p.name for p in paths], "rows": rows,
+            "genre_effect_deg": _genre_effect(gen, gi, paths, len(real.genres)),
             "real clips": yardstick(ref, extra, refs)}
+
+
+def _heard_row(gen: _Dances, paths: list[Path], heard, ref, refs, genres) -> Any:
+    """The dances with no genre asked (the recognizer chooses, as sample.py does), scored
+    against the songs' own genre."""
+    if heard is None:
+        return "no music-genre recognizer in this model"
+    row = figures([gen.segments[(heard[p].genre, p)] for p in paths], ref, refs)
+    row["heard"] = {p.name: {"genre": (genres[heard[p].genre]
+                                       if heard[p].genre < len(genres) else "unknown"),
+                             "how": heard[p].how,
+                             "probability": heard[p].heard.probability} for p in paths}
+    return row
+
+
+def _genre_effect(gen: _Dances, gi: int, paths: list[Path], num_genres: int) -> float | None:
+    """Mean angle (degrees) per joint and frame between this genre's dance to each of its
+    songs and every other genre's dance to the same song: how much ``--genre`` changes."""
+    angles = []
+    for p in paths:
+        mine = gen.segments[(gi, p)].quats.astype(np.float64)
+        for h in range(num_genres):
+            if h != gi and (h, p) in gen.segments:
+                other = gen.segments[(h, p)].quats.astype(np.float64)
+                dot = np.clip(np.abs(np.sum(mine * other, axis=-1)), 0.0, 1.0)
+                angles.append(np.degrees(2.0 * np.arccos(dot)).mean())
+    return float(np.mean(angles)) if angles else None

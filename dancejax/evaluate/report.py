@@ -42,6 +42,8 @@ def table_rows(results: dict[str, Any]) -> list[list[str]]:
     for g, res in results["genres"].items():
         for key, row in res["rows"].items():
             label = {"model": "model" + (f" (epoch {epoch})" if epoch is not None else ""),
+                     "other songs": f"model, asked {g}, other genres' songs",
+                     "heard": "model, no genre asked (heard)",
                      "replica": "replica (plain MSE)", "mean pose": "mean pose"}.get(key, key)
             if isinstance(row, str):
                 out.append([g, label, row] + [""] * (len(COLUMNS) - 3))
@@ -66,6 +68,26 @@ def table_rows(results: dict[str, Any]) -> list[list[str]]:
     return out
 
 
+def summary_lines(results: dict[str, Any]) -> list[str]:
+    """The figures beside the table: how much the asked genre changes the dance, and how
+    well the model's music-genre recognizer hears genres."""
+    lines = []
+    effect = {g: r.get("genre_effect_deg") for g, r in results["genres"].items()}
+    if any(v is not None for v in effect.values()):
+        lines.append("genre effect (mean angle per joint between the genres' dances to the "
+                     "same song): " + ", ".join(f"{g} songs {_num(v, '.1f')}°"
+                                                 for g, v in effect.items()))
+    rec = results.get("recognizer")
+    if rec:
+        lines.append(f"music-genre recognizer, leave-one-song-out per 10-s window "
+                     f"({rec['songs']} songs, {rec['augment']} augmented copies each): "
+                     + ", ".join(f"{g} {_num(v)} ({rec['windows'][g]} windows)"
+                                 for g, v in rec["per_genre"].items()))
+    elif "recognizer" in results:
+        lines.append("music-genre recognizer: none in this model")
+    return lines
+
+
 def format_table(results: dict[str, Any]) -> str:
     """One aligned plain-text table (first two columns left-aligned, the rest right)."""
     rows = table_rows(results)
@@ -76,7 +98,7 @@ def format_table(results: dict[str, Any]) -> str:
         lines.append("  ".join(cells).rstrip())
         if n == 0:
             lines.append("-" * len(lines[0]))
-    return "\n".join(lines)
+    return "\n".join(lines + summary_lines(results))
 
 
 # ----------------------------------------------------------------------------------------
