@@ -24,7 +24,9 @@ def main(argv=None) -> int:
     p.add_argument("--checkpoint", default=str(DEFAULT_CHECKPOINT),
                    help="exported model, step folder, checkpoints folder or training workdir "
                         "(default: the bundled models/default)")
-    p.add_argument("--genre", help="dance in this genre (default: the model's first)")
+    p.add_argument("--genre", help="dance in this genre (default: the genre heard in each song)")
+    p.add_argument("--in-place", action="store_true",
+                   help="keep the dancer on the spot (the root does not travel)")
     p.add_argument("--seed", type=int, default=0,
                    help="0: the genre's seed pose; other values: a slightly varied one")
     p.add_argument("--fps", type=int, choices=(30, 120), help="BVH frame rate (default 30)")

@@ -77,6 +77,18 @@ class Config:
     # embedding row) instead of its genre; such a window keeps music of its own genre.
     genre_dropout: float = 0.0
 
+    # --- travel and feet ----------------------------------------------------------------
+    # Also predict the root's horizontal velocity in its own heading frame, its height and
+    # which feet are planted (3 + 2 outputs per frame, the root fed back like the pose), so
+    # that the dancer travels the floor and planted feet can be held (dancejax.floor).
+    predict_root: bool = False
+    # Pair each training window with a training song played so that its beats fall on the
+    # window's kinematic beats (dancejax.beats.align), instead of each clip's fixed song:
+    # then the music tells the model *when* to move.
+    beat_pairing: bool = False
+    root_weight: float = 1.0  # weight of the root features' squared error
+    contact_weight: float = 0.5  # weight of the foot contacts' cross-entropy
+
     # --- the music-genre recognizer (saved with the model) -----------------------------
     recognizer_augment: int = 3  # augmented copies of each training song (pitch, tempo, ...)
 
@@ -174,7 +186,9 @@ def _check_type(name: str, value: Any, hint: Any) -> Any:
 ADDED_KEYS: dict[str, Any] = {"genre_balance": False, "augment_turn": False,
                               "audio_dropout": 0.0, "genre_conditioning": "input",
                               "cross_genre": 0.0, "genre_dropout": 0.0,
-                              "recognizer_augment": 0}
+                              "recognizer_augment": 0, "predict_root": False,
+                              "beat_pairing": False,
+                              "root_weight": 1.0, "contact_weight": 0.5}
 
 
 def from_dict(data: dict[str, Any]) -> Config:

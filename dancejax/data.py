@@ -40,7 +40,7 @@ from typing import Iterator, Sequence
 
 import numpy as np
 
-from dancejax import audio, bvh, errors, io, quat, skeleton
+from dancejax import audio, beats, bvh, errors, floor, io, quat, skeleton
 from dancejax.model import Stats  # what compute_stats makes; the model runs with it
 from dancejax.config import Config
 from dancejax.errors import DancejaxError
@@ -214,6 +214,32 @@ def song_features(path: str | os.PathLike, fps: float, cache_dir: Path | None) -
     return feats
 
 
+def song_beats(path: str | os.PathLike, fps: float, cache_dir: Path | None) -> np.ndarray:
+    """A song's beats in frames at ``fps`` (float64, :func:`dancejax.audio.beat_times`),
+    through the cache like :func:`song_features`."""
+    path = Path(path)
+    entry = None
+    if cache_dir is not None:
+        key = hashlib.sha256(f"{_file_digest(path)}:{audio.SAMPLE_RATE}:beats:"
+                             f"{FEATURE_VERSION}".encode()).hexdigest()[:24]
+        entry = Path(cache_dir) / f"beats-{key}.npz"
+        if entry.exists():
+            try:
+                with np.load(entry, allow_pickle=False) as z:
+                    return z["beats"] * fps
+            except Exception:  # a damaged cache entry is recomputed, never trusted
+                pass
+    seconds = audio.beat_times(audio.load(path))
+    if entry is not None:
+        try:
+            entry.parent.mkdir(parents=True, exist_ok=True)
+            with io.atomic_path(entry, overwrite=True) as tmp:
+                np.savez(tmp, beats=seconds)
+        except OSError:  # a cache that cannot be written is only slower
+            pass
+    return seconds * fps
+
+
 def data_digest(root: str | os.PathLike) -> str:
     """sha256 over the corpus files' relative paths and bytes (what a model was fed)."""
     corpus = discover(root)
@@ -234,7 +260,8 @@ class Example:
     """One motion clip paired with music of its genre, at the model's fps.
 
     audio is the raw feature (F, A) float16 (normalise with :func:`normalize_audio`);
-    root (F, 3) and quats (F, J, 4) are float32.
+    root (F, 3) and quats (F, J, 4) are float32; root_feat and contacts are what a model
+    that travels learns (:func:`floor_labels`).
     """
 
     clip: str
@@ -245,6 +272,9 @@ class Example:
     root: np.ndarray
     quats: np.ndarray
     audio: np.ndarray
+    root_feat: np.ndarray | None = None  # (F, 3) floor.root_features: heading-frame v, height
+    contacts: np.ndarray | None = None  # (F, 2) float32 1 = left/right foot planted
+    beats: np.ndarray | None = None  # (K,) its kinematic beats, frames (beats.motion_beats)
 
     @property
     def num_frames(self) -> int:
@@ -266,6 +296,17 @@ class Dataset:
     stats: Stats
     val_songs: dict[str, tuple[Path, ...]]  # whole held-out songs per genre (for evaluation)
     train_songs: dict[str, tuple[Path, ...]]
+    songs: dict[str, tuple["Song", ...]] = dataclasses.field(default_factory=dict)  # beat_pairing
+
+
+@dataclasses.dataclass(frozen=True)
+class Song:
+    """A training song whole, for beat-aware pairing: its raw features ``(N, A)`` float16
+    and its beats in frames ``(K,)``."""
+
+    name: str
+    features: np.ndarray
+    beats: np.ndarray
 
 
 def split(corpus: Corpus, config: Config) -> dict[str, dict[str, tuple[Path, ...]]]:
@@ -344,9 +385,13 @@ def load_dataset(root: str | os.PathLike, config: Config, *,
             r, q = motions[c]
             song = songs[int(rng.integers(len(songs)))]
             offset = int(rng.integers(feats[song].shape[0]))
+            root_feat, contacts = floor_labels(skel0, r, q, config.fps)
+            pinned = skeleton.positions(skel0, np.zeros_like(r), q)
             out.append(Example(clip=_stem(c), genre=genre, genre_id=gid, song=song.name,
                                offset=offset, root=r, quats=q,
-                               audio=_pair(q.shape[0], feats[song], offset)))
+                               audio=_pair(q.shape[0], feats[song], offset),
+                               root_feat=root_feat, contacts=contacts,
+                               beats=beats.motion_beats(pinned, config.fps) * config.fps))
         return out
 
     train, val = [], []
@@ -357,10 +402,30 @@ def load_dataset(root: str | os.PathLike, config: Config, *,
         val += make(genre, p["val_clips"], val_songs)
 
     stats = compute_stats(train, len(corpus.genres))
+    songs = {}
+    if config.beat_pairing:  # every training song whole, with its beats
+        songs = {g: tuple(Song(p.name, feats[p], song_beats(p, config.fps, cache_dir))
+                          for p in parts[g]["train_songs"]) for g in corpus.genres}
     return Dataset(skeleton=skel0, genres=corpus.genres, train=tuple(train), val=tuple(val),
                    stats=stats,
                    val_songs={g: parts[g]["val_songs"] for g in corpus.genres},
-                   train_songs={g: parts[g]["train_songs"] for g in corpus.genres})
+                   train_songs={g: parts[g]["train_songs"] for g in corpus.genres},
+                   songs=songs)
+
+
+def floor_labels(skel: skeleton.Skeleton, root: np.ndarray, quats: np.ndarray,
+                 fps: float) -> tuple[np.ndarray, np.ndarray]:
+    """What a model that travels learns of one clip: ``(root_feat (F, 3), contacts (F, 2))``
+    float32, the root's heading-frame velocity and height (:func:`floor.root_features`)
+    and the planted frames of the left and right foot (:func:`floor.foot_contacts`, on
+    the clip's own floor); all contacts 0 for a skeleton without named feet."""
+    root_feat = floor.root_features(root, quats[:, 0], fps).astype(np.float32)
+    feet = floor.find_feet(skel.names)
+    if feet is None:
+        return root_feat, np.zeros((len(root), 2), np.float32)
+    pts = skeleton.foot_points(skel, root, quats, feet)  # (F, 2, P, 3)
+    ground = floor.floor_height(pts[..., floor.UP].reshape(len(pts), -1))
+    return root_feat, floor.foot_contacts(pts, fps, ground).astype(np.float32)
 
 
 def compute_stats(train: Sequence[Example], num_genres: int) -> Stats:
@@ -420,7 +485,8 @@ def turn_about_vertical(quats: np.ndarray, root: np.ndarray,
 def batches(examples: Sequence[Example], stats: Stats, *, batch_size: int, seq_len: int,
             seed: int, epoch: int, steps: int, genre_balance: bool = False,
             augment_turn: bool = False, cross_genre: float = 0.0,
-            genre_dropout: float = 0.0, num_genres: int | None = None
+            genre_dropout: float = 0.0, num_genres: int | None = None,
+            songs: dict[int, Sequence[Song]] | None = None
             ) -> Iterator[dict[str, np.ndarray]]:
     """A seeded iterator of ``steps`` batches of random windows.
 
@@ -435,10 +501,15 @@ def batches(examples: Sequence[Example], stats: Stats, *, batch_size: int, seq_l
     "unknown genre" id ``num_genres`` (keeping its own music) with that probability;
     otherwise ``cross_genre`` pairs it, with that probability, with the music of a window
     of another genre's clip (:func:`other_music`), its genre id staying its motion's.
+    ``songs`` (genre id -> its training songs, :class:`Song`) makes the pairing
+    beat-aware instead: each window gets a song of its music's genre (own, or another's
+    by ``cross_genre``), played from where and at the rate (within ±10%) that put the
+    song's beats on the window's kinematic beats (:func:`dancejax.beats.align`).
 
     Yields dicts of NumPy arrays: audio (B, T, A) float32 normalised, poses (B, T, J, 4),
     root (B, T, 3), genre (B,) int32 (the genre input), music_genre (B,) int32 (the genre
-    of the music in the window).
+    of the music in the window), root_feat (B, T, 3) the root's heading-frame velocity and
+    height (:func:`normalize_root`), contacts (B, T, 2) float32 the planted feet.
     """
     if not examples:
         raise DataError("no examples to draw batches from")
@@ -455,7 +526,8 @@ def batches(examples: Sequence[Example], stats: Stats, *, batch_size: int, seq_l
     unknown = int(gids.max()) + 1 if num_genres is None else num_genres
     for _ in range(steps):
         which = rng.choice(len(examples), size=batch_size, p=weights)
-        rows = {"audio": [], "poses": [], "root": [], "genre": [], "music_genre": []}
+        rows = {"audio": [], "poses": [], "root": [], "genre": [], "music_genre": [],
+                "root_feat": [], "contacts": []}
         for i in which:
             ex = examples[int(i)]
             start = int(rng.integers(max(ex.num_frames - seq_len, 0) + 1))
@@ -466,7 +538,15 @@ def batches(examples: Sequence[Example], stats: Stats, *, batch_size: int, seq_l
                                                   float(turn_rng.uniform(0.0, 2.0 * math.pi)))
             genre, music, music_genre = ex.genre_id, ex.audio[idx], ex.genre_id
             drop, cross, pick = genre_rng.random(), genre_rng.random(), genre_rng.random(3)
-            if drop < genre_dropout:
+            if songs:
+                music_genre = ex.genre_id
+                if drop >= genre_dropout and cross < cross_genre:
+                    others = sorted(set(songs) - {ex.genre_id})
+                    music_genre = others[min(int(pick[0] * len(others)), len(others) - 1)]
+                music = beat_paired_music(songs[music_genre], ex, start, seq_len,
+                                          genre_rng.random(3))
+                genre = unknown if drop < genre_dropout else genre
+            elif drop < genre_dropout:
                 genre = unknown
             elif cross < cross_genre:
                 music, music_genre = other_music(examples, gids, weights, ex.genre_id,
@@ -476,13 +556,64 @@ def batches(examples: Sequence[Example], stats: Stats, *, batch_size: int, seq_l
             rows["root"].append(root)
             rows["genre"].append(genre)
             rows["music_genre"].append(music_genre)
+            rows["root_feat"].append(_root_feat(ex, idx))
+            rows["contacts"].append(_contacts(ex, idx))
         yield {
             "audio": normalize_audio(np.stack(rows["audio"]), stats),
             "poses": np.stack(rows["poses"]),
             "root": np.stack(rows["root"]),
             "genre": np.asarray(rows["genre"], np.int32),
             "music_genre": np.asarray(rows["music_genre"], np.int32),
+            "root_feat": normalize_root(np.stack(rows["root_feat"]), stats),
+            "contacts": np.stack(rows["contacts"]),
         }
+
+
+def _root_feat(ex: Example, idx: np.ndarray) -> np.ndarray:
+    if ex.root_feat is None:
+        return np.zeros((len(idx), 3), np.float32)
+    return ex.root_feat[idx]
+
+
+def _contacts(ex: Example, idx: np.ndarray) -> np.ndarray:
+    if ex.contacts is None:
+        return np.zeros((len(idx), 2), np.float32)
+    return ex.contacts[idx]
+
+
+def root_scale(stats: Stats) -> np.ndarray:
+    """``(3,)``: what :func:`normalize_root` divides the root features by: the horizontal
+    spread of the training clips' root positions for both velocities (units/s come out
+    near 1), the height's own spread for the height."""
+    horizontal = float(np.hypot(stats.root_std[0], stats.root_std[2]))
+    return np.asarray([horizontal, horizontal, stats.root_std[1]], np.float32)
+
+
+def normalize_root(root_feat: np.ndarray, stats: Stats) -> np.ndarray:
+    """``(..., 3)`` root features (:func:`floor.root_features`) -> z-scale, float32: the
+    velocities divided by :func:`root_scale`, the height centred on the mean root height."""
+    centre = np.asarray([0.0, 0.0, stats.root_mean[1]], np.float32)
+    return ((np.asarray(root_feat, np.float32) - centre) / root_scale(stats)).astype(np.float32)
+
+
+def denormalize_root(z: np.ndarray, stats: Stats) -> np.ndarray:
+    """Inverse of :func:`normalize_root`."""
+    centre = np.asarray([0.0, 0.0, stats.root_mean[1]], np.float32)
+    return np.asarray(z, np.float32) * root_scale(stats) + centre
+
+
+def beat_paired_music(songs: Sequence[Song], ex: Example, start: int, seq_len: int,
+                      pick: np.ndarray) -> np.ndarray:
+    """``(seq_len, A)`` raw features: one of ``songs`` (by ``pick[0]``) played under the
+    window of ``ex`` from frame ``start`` so that its beats fall on the window's kinematic
+    beats (:func:`dancejax.beats.align`, anchored by ``pick[1:]``; nearest music frame)."""
+    song = songs[min(int(pick[0] * len(songs)), len(songs) - 1)]
+    mine = ex.beats if ex.beats is not None else np.zeros(0)
+    mine = mine[(mine >= start) & (mine < start + seq_len)] - start
+    n = len(song.features)
+    offset, rate = beats.align(mine, song.beats, seq_len, n, pick[1:])
+    idx = np.floor(offset + rate * np.arange(seq_len) + 0.5).astype(np.int64) % n
+    return song.features[idx]
 
 
 def other_music(examples: Sequence[Example], gids: np.ndarray, weights: np.ndarray,
@@ -516,6 +647,9 @@ def windows(example: Example, stats: Stats, seq_len: int) -> dict[str, np.ndarra
         "root": example.root[idx],
         "genre": np.full((n,), example.genre_id, np.int32),
         "music_genre": np.full((n,), example.genre_id, np.int32),
+        "root_feat": normalize_root(_root_feat(example, idx.reshape(-1)).reshape(n, -1, 3),
+                                    stats),
+        "contacts": _contacts(example, idx.reshape(-1)).reshape(n, -1, 2),
     }
 
 

@@ -269,9 +269,34 @@ def loss_weights(name: str, epoch: int, laban_weight: float = 1.0) -> dict[str, 
     return {"mse": 1.0, "laban": w if epoch % 4 == 0 else 0.0}
 
 
+def root_mse(pred: Array, target: Array) -> Array:
+    """Squared error of the root features (normalised heading-frame velocity and height),
+    mean over the 3: ``(B, T, 3)`` x2 -> ``(B, T)``."""
+    if np.shape(pred) != np.shape(target) or np.shape(pred)[-1:] != (3,):
+        raise ValueError(f"root features: expected two (B, T, 3), got {np.shape(pred)} and "
+                         f"{np.shape(target)}")
+    return jnp.mean(jnp.square(pred - target), axis=-1)
+
+
+def contact_bce(logits: Array, labels: Array) -> Array:
+    """Binary cross-entropy of foot-contact logits against 0/1 labels, elementwise:
+    ``(B, T, 2)`` x2 -> ``(B, T, 2)``.
+
+    NaN-safe: ``softplus(x) - x y`` with ``softplus = logaddexp(x, 0)``, which never
+    exponentiates a large number and is smooth everywhere (gradient ``sigmoid(x) - y``,
+    also at 0, where ``max(x, 0) + log1p(exp(-|x|))`` would give a one-sided one).
+    """
+    if np.shape(logits) != np.shape(labels):
+        raise ValueError(f"contacts: shapes differ, {np.shape(logits)} and {np.shape(labels)}")
+    x = jnp.asarray(logits)
+    return jax.nn.softplus(x) - x * labels
+
+
 def total_loss(pred: Array, target: Array, weights: Mapping[str, Any], fps: float, *,
                skel: Any = None, root_pos: Array | None = None, fk_weight: Any = 0.0,
-               exact: bool = False) -> tuple[Array, dict[str, Array]]:
+               exact: bool = False, root: tuple[Array, Array, Array] | None = None,
+               root_weight: Any = 1.0, contact_weight: Any = 0.5
+               ) -> tuple[Array, dict[str, Array]]:
     """The weighted training loss and the mean of every term, for logging.
 
     ::
@@ -292,9 +317,13 @@ def total_loss(pred: Array, target: Array, weights: Mapping[str, Any], fps: floa
       skel, root_pos: see :func:`fk_position`.
       fk_weight: weight of the FK term (a scalar, may be traced).
       exact: passed to :func:`effort`.
+      root: for a model that travels, ``(root_out (B, T, 5), root_target (B, T, 3),
+        contacts (B, T, 2))``: adds ``root_weight * mean(root_mse)`` and
+        ``contact_weight * mean(contact_bce)``, reported as ``"root"`` and ``"contact"``.
 
     Returns:
-      ``(loss, terms)``: a scalar and ``{"mse", "geodesic", "laban", "fk"}`` scalars.
+      ``(loss, terms)``: a scalar and ``{"mse", "geodesic", "laban", "fk"}`` scalars (and
+      ``"root"``, ``"contact"`` given ``root``).
     """
     _check_pair(pred, target)
     missing = sorted({"mse", "laban"} - set(weights))
@@ -319,4 +348,9 @@ def total_loss(pred: Array, target: Array, weights: Mapping[str, Any], fps: floa
             + weights.get("geodesic", 0.0) * terms["geodesic"])
     if skel is not None:
         loss = loss + fk_weight * terms["fk"]
+    if root is not None:
+        out, root_target, contacts = root
+        terms["root"] = jnp.mean(root_mse(out[..., :3], root_target))
+        terms["contact"] = jnp.mean(contact_bce(out[..., 3:], contacts))
+        loss = loss + root_weight * terms["root"] + contact_weight * terms["contact"]
     return jnp.asarray(loss), terms

@@ -26,18 +26,17 @@ an empty list): the figures stay finite, or are NaN only where the docstring say
 
 from __future__ import annotations
 
-import functools
 from typing import NamedTuple
 
-import jax
 import numpy as np
 import scipy.linalg
 import scipy.ndimage
 import scipy.signal
 
-from dancejax import shapes
 from dancejax.classify import (Classifier, fit_classifier, predict, predict_proba,
                                zscore_stats)
+from dancejax import floor as floor_lib
+from dancejax.beats import beat_align_score, joint_speed, motion_beats
 from dancejax import skeleton as skeleton_lib
 
 __all__ = [
@@ -46,35 +45,16 @@ __all__ = [
     "heading_angle", "hip_flips", "jerk", "joint_speed", "kinetic_features",
     "leave_one_clip_out_accuracy", "leave_one_out_predictions", "motion_beats", "novelty",
     "positions", "predict", "predict_proba", "typical_distance", "windows", "zscore",
-    "zscore_stats",
+    "zscore_stats", "travel_speed", "max_distance", "foot_figures",
 ]
 
-_FK_CHUNK = 2048  # frames per jitted forward-kinematics call: one compiled shape
 
 
 # ----------------------------------------------------------------------------------------
 # Positions and windows
 
 
-@functools.lru_cache(maxsize=8)
-def _fk(skel: skeleton_lib.Skeleton):
-    return jax.jit(functools.partial(skeleton_lib.forward_kinematics, skel))
-
-
-def positions(skel: skeleton_lib.Skeleton, root, quats) -> np.ndarray:
-    """Joint world positions ``(T, J, 3)`` float32 of ``root (T, 3)``, ``quats (T, J, 4)``.
-
-    :func:`dancejax.skeleton.forward_kinematics`, run in chunks of a fixed size
-    (:func:`dancejax.shapes.chunked`) so that clips of every length share one compiled
-    program.
-    """
-    root = np.asarray(root, np.float32)
-    quats = np.asarray(quats, np.float32)
-    if quats.ndim != 3 or quats.shape[1:] != (skel.num_joints, 4):
-        raise ValueError(f"quats: expected (T, {skel.num_joints}, 4), got {quats.shape}")
-    if root.shape != (quats.shape[0], 3):
-        raise ValueError(f"root: expected ({quats.shape[0]}, 3), got {root.shape}")
-    return shapes.chunked(_fk(skel), root, quats, chunk=_FK_CHUNK).astype(np.float32)
+positions = skeleton_lib.positions  # joint world positions (T, J, 3), any length
 
 
 def windows(x: np.ndarray, length: int, stride: int) -> np.ndarray:
@@ -102,15 +82,6 @@ def _check_pos(pos, min_frames: int = 1) -> np.ndarray:
     if pos.shape[0] < min_frames:
         raise ValueError(f"pos: needs at least {min_frames} frames, got {pos.shape[0]}")
     return pos
-
-
-def joint_speed(pos, fps: float) -> np.ndarray:
-    """Mean over joints of each joint's speed: ``(T, J, 3)`` -> ``(T - 1,)``, units/s.
-
-    ``mean_j |p[t+1, j] - p[t, j]| * fps``.
-    """
-    pos = _check_pos(pos, 1)
-    return np.linalg.norm(np.diff(pos, axis=0), axis=-1).mean(axis=-1) * fps
 
 
 def jerk(pos, fps: float) -> np.ndarray:
@@ -284,14 +255,7 @@ def diversity(feats) -> float:
 # Novelty
 
 
-def heading_angle(root_quats) -> np.ndarray:
-    """The root's heading about the vertical (Y) axis, radians: ``(..., 4)`` -> ``(...)``.
-
-    The twist of the rotation about Y (swing-twist decomposition): ``2 atan2(y, w)``.
-    Undefined only for a root lying exactly on its side (``w = y = 0``), where it is 0.
-    """
-    q = np.asarray(root_quats, np.float64)
-    return 2.0 * np.arctan2(q[..., 2], q[..., 0])
+heading_angle = floor_lib.heading  # the root's twist about Y, radians: (..., 4) -> (...)
 
 
 def canonical_windows(pos_windows, root_quats) -> np.ndarray:
@@ -410,48 +374,6 @@ def novelty(gen_windows, train_windows, clip_ids, *, frac: float = 0.3,
 # Beats
 
 
-def motion_beats(pos, fps: float, sigma_frames: float = 2.5) -> np.ndarray:
-    """Kinematic beats in seconds: local minima of the Gaussian-smoothed joint speed.
-
-    Bailando's ``calc_db``: mean joint speed (:func:`joint_speed`), smoothed with
-    ``scipy.ndimage.gaussian_filter1d(sigma)``, beats at its strict local minima
-    (``scipy.signal.argrelextrema(np.less)``). Bailando smooths with sigma 5 frames at
-    60 fps; the default 2.5 frames at 30 fps is the same time (1/12 s). Speed sample ``k``
-    lies between frames ``k`` and ``k + 1``: its time is ``(k + 0.5) / fps``.
-    ``(T, J, 3)`` -> ``(num_beats,)`` float64; empty for a still pose.
-    """
-    speed = joint_speed(pos, fps)
-    if speed.shape[0] < 3:
-        return np.zeros(0)
-    smooth = scipy.ndimage.gaussian_filter1d(speed, sigma_frames)
-    (idx,) = scipy.signal.argrelextrema(smooth, np.less)
-    return (idx + 0.5) / fps
-
-
-def beat_align_score(music_beats_s, motion_beats_s, sigma_frames: float = 3.0,
-                     fps: float = 30.0) -> float:
-    """Bailando's Beat Align Score: ``1/|B_m| Σ_{b in B_m} exp(-min_{d in B_d} (b - d)² /
-    (2 σ²))``, times in frames at ``fps``, ``σ = sigma_frames``.
-
-    The mean runs over the **music** beats ``B_m`` (each looks for its nearest dance beat
-    ``B_d``), exactly as Bailando's ``BA(music_beats, motion_beats)`` code does and as its
-    paper's numbers were computed (the AIST++/FACT paper writes the sum over kinematic
-    beats instead). In this direction a dance that moves on few of the music's beats
-    scores low; a dance that stops (no dance beats) scores 0.
-
-    Both arguments in seconds, any order. NaN when there is no music beat.
-    """
-    m = np.sort(np.asarray(music_beats_s, np.float64).reshape(-1)) * fps
-    d = np.sort(np.asarray(motion_beats_s, np.float64).reshape(-1)) * fps
-    if m.size == 0:
-        return float("nan")
-    if d.size == 0:
-        return 0.0
-    i = np.clip(np.searchsorted(d, m), 1, max(d.size - 1, 1))
-    near = np.minimum(np.abs(m - d[i - 1]), np.abs(m - d[np.minimum(i, d.size - 1)]))
-    return float(np.mean(np.exp(-near ** 2 / (2.0 * sigma_frames ** 2))))
-
-
 # ----------------------------------------------------------------------------------------
 # Genre classifier
 
@@ -497,3 +419,46 @@ def leave_one_clip_out_accuracy(feats, labels, clip_ids, num_classes: int,
     """Share of windows classified right by :func:`leave_one_out_predictions`."""
     preds = leave_one_out_predictions(feats, labels, clip_ids, num_classes, **fit_kwargs)
     return float(np.mean(preds == np.asarray(labels, np.int64)))
+
+
+# ----------------------------------------------------------------------------------------
+# Travel and feet (world positions, with the root's own path)
+
+
+def travel_speed(root, fps: float) -> float:
+    """Mean horizontal speed of the root ``(T, 3)``, units/s (0 for a single frame)."""
+    r = np.asarray(root, np.float64)
+    if len(r) < 2:
+        return 0.0
+    return float(np.linalg.norm(np.diff(r[:, [0, 2]], axis=0), axis=-1).mean() * fps)
+
+
+def max_distance(root) -> float:
+    """How far the root ``(T, 3)`` gets from where it started, horizontally (units)."""
+    r = np.asarray(root, np.float64)
+    return float(np.linalg.norm(r[:, [0, 2]] - r[:1, [0, 2]], axis=-1).max())
+
+
+def foot_figures(foot_points, fps: float, floor: float, *,
+                 height: float = floor_lib.CONTACT_HEIGHT) -> dict[str, float]:
+    """What the feet do on the floor at height ``floor``: ``foot_points (T, F, P, 3)`` (per
+    foot its points, e.g. ankle and toe; :func:`dancejax.skeleton.foot_points`).
+
+    * ``skating``: mean horizontal speed (units/s) of the foot points while they are
+      within ``height`` of the floor (a planted foot should not move); NaN if none is;
+    * ``airborne``: share of frames in which every point of every foot is higher than
+      that (both feet off the floor);
+    * ``penetration``: mean depth (units) of the lowest foot point below the floor over
+      all frames (0 where it is above).
+    """
+    pts = np.asarray(foot_points, np.float64)
+    if pts.ndim != 4 or pts.shape[-1] != 3 or len(pts) < 2:
+        raise ValueError(f"foot_points: expected (T >= 2, F, P, 3), got {pts.shape}")
+    above = pts[..., floor_lib.UP] - floor  # (T, F, P)
+    near = above < height
+    speed = np.linalg.norm(np.diff(pts[..., [0, 2]], axis=0), axis=-1) * fps  # (T-1, F, P)
+    planted = near[1:] & near[:-1]  # on the floor at both ends of the move
+    lowest = above.reshape(len(pts), -1).min(axis=1)
+    return {"skating": float(speed[planted].mean()) if planted.any() else float("nan"),
+            "airborne": float(np.mean(~near.reshape(len(pts), -1).any(axis=1))),
+            "penetration": float(np.mean(np.maximum(-lowest, 0.0)))}

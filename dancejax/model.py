@@ -72,6 +72,11 @@ class FinalState(NamedTuple):
 
     carry: Carry  # LSTM states after the last frame
     pose: Array  # (B, J, 4) the last predicted pose: the next chunk's seed_pose
+    root: Array | None = None  # (B, 3) the last root features, for a model that travels
+
+
+ROOT_OUT = 5  # per frame: root features (side, forward velocity, height; normalised) + 2
+#               contact logits (left, right), for a model with config.predict_root
 
 
 def feed_mask(key: Array | None, num_steps: int, batch_size: int,
@@ -123,15 +128,16 @@ class DanceModel(nnx.Module):
         else:
             self.genre_embed = None
         every = g if mode == "every_layer" else 0  # the genre beside every layer's input
-        a_in = config.encoder_sizes[-1] + pose_dim + (g if mode in ("input", "every_layer")
-                                                      else 0)
+        self.root_out = ROOT_OUT if config.predict_root else 0
+        a_in = (config.encoder_sizes[-1] + pose_dim + (3 if config.predict_root else 0)
+                + (g if mode in ("input", "every_layer") else 0))
         a_sizes = (a_in,) + (config.lstm_a_size,) * config.lstm_a_layers
         self.lstm_a = nnx.List([nnx.OptimizedLSTMCell(i + every * (k > 0), o, rngs=rngs)
                                 for k, (i, o) in enumerate(zip(a_sizes[:-1], a_sizes[1:]))])
         b_sizes = (config.lstm_a_size,) + (config.lstm_b_size,) * config.lstm_b_layers
         self.lstm_b = nnx.List([nnx.OptimizedLSTMCell(i + every, o, rngs=rngs)
                                 for i, o in zip(b_sizes[:-1], b_sizes[1:])])
-        self.head = nnx.Linear(config.lstm_b_size + every, pose_dim, rngs=rngs)
+        self.head = nnx.Linear(config.lstm_b_size + every, pose_dim + self.root_out, rngs=rngs)
         if mode == "film":  # per layer: genre -> (scale, shift), zero at first: identity
             def film(size):
                 return nnx.Linear(g, 2 * size, kernel_init=nnx.initializers.zeros, rngs=rngs)
@@ -169,7 +175,8 @@ class DanceModel(nnx.Module):
                      b=tuple(zeros(c.lstm_b_size) for _ in range(c.lstm_b_layers)))
 
     def step(self, carry: Carry, emb_t: Array, prev_pose: Array, genre_emb: Array | None,
-             *, dropout_key: Array | None = None) -> tuple[Carry, Array]:
+             *, dropout_key: Array | None = None, prev_root: Array | None = None
+             ) -> tuple[Carry, Array, Array | None]:
         """One frame of the recurrence.
 
         Args:
@@ -179,13 +186,18 @@ class DanceModel(nnx.Module):
           genre_emb: ``(B, G)`` or None.
           dropout_key: enables dropout on stack A's output (rate ``config.dropout``);
             None = no dropout.
+          prev_root: ``(B, 3)`` the root features fed in, for a model that travels
+            (``config.predict_root``).
 
         Returns:
-          ``(new_carry, pose)`` with ``pose (B, J, 4)`` unit quaternions.
+          ``(new_carry, pose, root)``: ``pose (B, J, 4)`` unit quaternions; ``root (B, 5)``
+          (:data:`ROOT_OUT`: root features and contact logits) or None.
         """
         b = prev_pose.shape[0]
         mode = self.conditioning
         parts = [emb_t, prev_pose.reshape(b, -1)]
+        if self.root_out:
+            parts.append(prev_root)
         if mode in ("input", "every_layer"):
             parts.append(genre_emb)
         x = jnp.concatenate(parts, axis=-1)
@@ -197,8 +209,11 @@ class DanceModel(nnx.Module):
         x, new_b = self._stack(self.lstm_b, carry.b, x, genre_emb, "film_b", first=False)
         if mode == "every_layer":
             x = jnp.concatenate([x, genre_emb], axis=-1)
-        pose = quat.normalize(self.head(x).reshape(b, self.num_joints, 4))
-        return Carry(a=tuple(new_a), b=tuple(new_b)), pose
+        out = self.head(x)
+        pose_dim = self.num_joints * 4
+        pose = quat.normalize(out[:, :pose_dim].reshape(b, self.num_joints, 4))
+        root = out[:, pose_dim:] if self.root_out else None
+        return Carry(a=tuple(new_a), b=tuple(new_b)), pose, root
 
     def _stack(self, cells, states, x: Array, genre_emb: Array | None, film: str,
                first: bool) -> tuple[Array, list]:
@@ -223,6 +238,19 @@ class DanceModel(nnx.Module):
                  teacher_forcing: float | Array | None = None,
                  condition_length: int | None = None, deterministic: bool = False,
                  carry: Carry | None = None) -> tuple[Array, FinalState]:
+        """``(poses (B, T, J, 4), FinalState)``: :meth:`unroll` without the root output."""
+        poses, _, final = self.unroll(audio, seed_pose, target_poses, key=key, genre=genre,
+                                      teacher_forcing=teacher_forcing,
+                                      condition_length=condition_length,
+                                      deterministic=deterministic, carry=carry)
+        return poses, final
+
+    def unroll(self, audio: Array, seed_pose: Array, target_poses: Array | None = None, *,
+               key: Array | None = None, genre: Array | None = None,
+               teacher_forcing: float | Array | None = None,
+               condition_length: int | None = None, deterministic: bool = False,
+               carry: Carry | None = None, seed_root: Array | None = None,
+               target_root: Array | None = None) -> tuple[Array, Array | None, FinalState]:
         """Unroll over T frames with ``jax.lax.scan``; step t predicts frame t.
 
         Args:
@@ -239,6 +267,9 @@ class DanceModel(nnx.Module):
             always the model's own previous output.
           carry: LSTM states to start from (default zeros), e.g. ``FinalState.carry`` of
             the previous chunk.
+          seed_root, target_root: for a model that travels (``config.predict_root``), the
+            root features ``(B, 3)`` fed into step 0 (default zeros: still, at the mean
+            height) and ``(B, T, 3)`` the true ones (fed where the true pose is).
 
         Teacher forcing: the thesis says the ground truth "replaces the hidden state" of
         the second LSTM, which cannot be meant literally (that state has 500 units, a pose
@@ -246,8 +277,9 @@ class DanceModel(nnx.Module):
         as the input of stack A, as acLSTM does.
 
         Returns:
-          ``(poses (B, T, J, 4), FinalState(carry, pose))``; unrolling T frames at once
-          equals unrolling them in chunks that each start from the previous FinalState.
+          ``(poses (B, T, J, 4), root (B, T, 5) or None, FinalState)``; unrolling T frames
+          at once equals unrolling them in chunks that each start from the previous
+          FinalState.
         """
         bsz, num_steps = self._check_shapes(audio, seed_pose, target_poses)
         training = (not deterministic) and target_poses is not None
@@ -258,24 +290,40 @@ class DanceModel(nnx.Module):
         genre_emb = self.embed_genre(genre, bsz)
         if carry is None:
             carry = self.init_carry(bsz)
+        travels = bool(self.root_out)
+        if travels and seed_root is None:
+            seed_root = jnp.zeros((bsz, 3), jnp.float32)
         xs: dict[str, Any] = {"t": jnp.arange(num_steps), "emb": jnp.swapaxes(emb, 0, 1)}
         if training:
             xs["gt"], xs["mask"] = self._teacher_feed(tf_key, seed_pose, target_poses,
                                                       teacher_forcing, condition_length)
+            if travels:
+                if target_root is None:
+                    raise ValueError("a model that travels needs target_root in training")
+                prev = jnp.concatenate([seed_root[:, None], target_root[:, :-1]], axis=1)
+                xs["gt_root"] = jnp.swapaxes(prev, 0, 1)  # (T, B, 3)
 
         # The body closes over `self` and only reads its parameters: no NNX state changes
         # inside the scan, so it works under nnx.jit / nnx.grad and jax.jit of nnx.merge.
         def body(state, x):
-            lstm, prev_pred = state
-            fed = prev_pred
+            lstm, prev_pred, prev_root = state
+            fed, fed_root = prev_pred, prev_root
             if training:
                 fed = jnp.where(x["mask"][:, None, None], x["gt"], prev_pred)
+                if travels:
+                    fed_root = jnp.where(x["mask"][:, None], x["gt_root"], prev_root)
             dk = jax.random.fold_in(dropout_key, x["t"]) if use_dropout else None
-            lstm, pose = self.step(lstm, x["emb"], fed, genre_emb, dropout_key=dk)
-            return (lstm, pose), pose
+            lstm, pose, root = self.step(lstm, x["emb"], fed, genre_emb, dropout_key=dk,
+                                         prev_root=fed_root)
+            if not travels:
+                return (lstm, pose, prev_root), (pose, ())
+            return (lstm, pose, root[:, :3]), (pose, root)
 
-        (carry, last), poses = jax.lax.scan(body, (carry, seed_pose.astype(jnp.float32)), xs)
-        return jnp.swapaxes(poses, 0, 1), FinalState(carry=carry, pose=last)
+        init = (carry, seed_pose.astype(jnp.float32), seed_root if travels else ())
+        (carry, last, last_root), (poses, roots) = jax.lax.scan(body, init, xs)
+        final = FinalState(carry=carry, pose=last, root=last_root if travels else None)
+        roots = jnp.swapaxes(roots, 0, 1) if travels else None
+        return jnp.swapaxes(poses, 0, 1), roots, final
 
     def _schedule(self, teacher_forcing, condition_length) -> tuple[Any, int, bool]:
         """``(tf, n, tf_is_const)``: the feeding settings, defaulting to the config's; a
@@ -348,15 +396,30 @@ def merge(graphdef: nnx.GraphDef, params: dict) -> DanceModel:
     return nnx.merge(graphdef, nnx.State(params))
 
 
-def _unroll_chunk(graphdef, params, audio, audio_stats, pose, carry, genre):
-    """One chunk ``(B, C, A)`` -> the poses and the final state. With ``audio_stats =
-    (mean, std)`` the chunk is raw STFT magnitudes, normalised here as
+class Dance(NamedTuple):
+    """A generated dance: ``poses (T, J, 4)`` and, for a model that travels, ``root
+    (T, 5)``: per frame its root features (normalised, ``dancejax.data.normalize_root``)
+    and the left and right foot's contact logits; None otherwise."""
+
+    poses: np.ndarray
+    root: np.ndarray | None = None
+
+
+def _unroll_chunk(graphdef, params, audio, audio_stats, pose, carry, genre, root=None):
+    """One chunk ``(B, C, A)`` -> the poses and the final state (and, for a model that
+    travels, its root output; ``root`` continues the previous chunk's). With
+    ``audio_stats = (mean, std)`` the chunk is raw STFT magnitudes, normalised here as
     ``dancejax.data.normalize_audio`` does (in the compiled program: one fused pass on
     every core instead of three single-threaded NumPy ones)."""
     if audio_stats is not None:
         mean, std = audio_stats
         audio = (jnp.log1p(audio.astype(jnp.float32)) - mean) / std
-    return merge(graphdef, params)(audio, pose, genre=genre, deterministic=True, carry=carry)
+    net = merge(graphdef, params)
+    if not net.root_out:
+        return net(audio, pose, genre=genre, deterministic=True, carry=carry)
+    poses, roots, final = net.unroll(audio, pose, genre=genre, deterministic=True,
+                                     carry=carry, seed_root=root)
+    return (poses, roots), final
 
 
 _unroll_chunk_jit = jax.jit(_unroll_chunk, static_argnums=0)
@@ -381,8 +444,9 @@ def generate(graphdef: nnx.GraphDef, params: dict, audio, seed_pose, *,
       audio_stats: ``(mean (A,), std (A,))`` to normalise raw features chunk by chunk.
 
     Returns:
-      per song ``(T_i, J, 4)`` float32 NumPy unit quaternions; song ``i`` alone gives the
-      same frames as song ``i`` in a batch (up to float rounding).
+      per song a :class:`Dance`: ``(T_i, J, 4)`` float32 NumPy unit quaternions and, for a
+      model that travels, its root output ``(T_i, 5)``; song ``i`` alone gives the same
+      frames as song ``i`` in a batch (up to float rounding).
     """
     feats = list(audio)
     if not feats:
@@ -394,23 +458,32 @@ def generate(graphdef: nnx.GraphDef, params: dict, audio, seed_pose, *,
         raise ValueError(f"chunk_size must be a positive int, got {chunk_size!r}")
     bsz = len(feats)
     num_joints = seed_pose.shape[-2]
-    carry = merge(graphdef, params).init_carry(bsz)
+    net = merge(graphdef, params)
+    carry, travels = net.init_carry(bsz), bool(net.root_out)
     pose = jnp.asarray(seed_pose)
+    root = jnp.zeros((bsz, 3), jnp.float32) if travels else None
     # Raw features travel as they are (float16 from data.song_features: half the bytes).
     dtype = np.float16 if all(np.asarray(f[:1]).dtype == np.float16 for f in feats) else (
         np.float32)
     buf = np.zeros((bsz, chunk, np.shape(feats[0])[1]), dtype)
     out = np.empty((bsz, total, num_joints, 4), np.float32)
+    out_root = np.empty((bsz, total, ROOT_OUT), np.float32) if travels else None
     for start in range(0, total, chunk):
         buf[:] = 0.0  # past a song's end: padding, never kept (the model is causal)
         for b, f in enumerate(feats):
             piece = np.asarray(f[start:start + chunk])
             buf[b, :len(piece)] = piece
-        poses, (carry, pose) = _unroll_chunk_jit(graphdef, params, buf, audio_stats, pose,
-                                                 carry, genre)
         kept = min(chunk, total - start)
+        if travels:
+            (poses, roots), (carry, pose, root) = _unroll_chunk_jit(
+                graphdef, params, buf, audio_stats, pose, carry, genre, root)
+            out_root[:, start:start + kept] = np.asarray(roots[:, :kept])
+        else:
+            poses, (carry, pose, _) = _unroll_chunk_jit(graphdef, params, buf, audio_stats,
+                                                        pose, carry, genre)
         out[:, start:start + kept] = np.asarray(poses[:, :kept])
-    return [out[b, :n].copy() for b, n in enumerate(lengths)]
+    return [Dance(out[b, :n].copy(), None if out_root is None else out_root[b, :n].copy())
+            for b, n in enumerate(lengths)]
 
 
 def count_params(model: DanceModel) -> int:

@@ -57,13 +57,14 @@ import numpy as np
 import scipy.signal
 from flax import nnx
 
-from dancejax import audio, bvh, checkpoint, data, model, quat, recognizer, skeleton, viz
+from dancejax import (audio, bvh, checkpoint, data, floor, model, quat, recognizer,
+                      skeleton, viz)
 from dancejax.errors import DancejaxError
 
 __all__ = ["DEFAULT_CHUNK", "DEFAULT_CUTOFF_HZ", "DEFAULT_FILTER_ORDER", "SampleError",
            "check_filter", "continuous_euler", "enable_compilation_cache", "frozen_after",
            "generate_poses", "genre_id", "lowpass", "out_paths_for", "sample", "seed_pose",
-           "to_motion", "Choice", "choose_genres", "has_unknown_genre"]
+           "to_motion", "Choice", "choose_genres", "generate_dances", "has_unknown_genre"]
 
 DEFAULT_CHUNK = 1024  # frames per compiled scan chunk (34 s at 30 fps)
 DEFAULT_CUTOFF_HZ = 6.0
@@ -183,10 +184,16 @@ def seed_pose(loaded: checkpoint.Bundle, genre: int, seed: int = 0) -> np.ndarra
     return np.asarray(quat.normalize(quat.mul(pose, jitter)), np.float32)
 
 
-def generate_poses(loaded: checkpoint.Bundle, features_list: Sequence[np.ndarray], *,
+def generate_poses(loaded: checkpoint.Bundle, features_list: Sequence[np.ndarray],
+                   **kwargs) -> list[np.ndarray]:
+    """The poses of :func:`generate_dances`: per song ``(T_i, J, 4)``."""
+    return [d.poses for d in generate_dances(loaded, features_list, **kwargs)]
+
+
+def generate_dances(loaded: checkpoint.Bundle, features_list: Sequence[np.ndarray], *,
                    genre_ids: Sequence[int] | None = None, seed: int = 0,
                    chunk_size: int = DEFAULT_CHUNK, graphdef: nnx.GraphDef | None = None,
-                   seed_genre_ids: Sequence[int] | None = None) -> list[np.ndarray]:
+                   seed_genre_ids: Sequence[int] | None = None) -> list[model.Dance]:
     """Dance for several songs at once: one batch of B = ``len(features_list)``
     (:func:`dancejax.model.generate`, features normalised inside the compiled chunk).
 
@@ -204,8 +211,9 @@ def generate_poses(loaded: checkpoint.Bundle, features_list: Sequence[np.ndarray
       graphdef: another structure to run the parameters in (default the bundle's own).
 
     Returns:
-      per song ``(T_i, J, 4)`` float32 unit quaternions; song ``i`` alone gives the same
-      frames as song ``i`` in a batch (up to float rounding).
+      per song a :class:`dancejax.model.Dance`: ``(T_i, J, 4)`` float32 unit quaternions
+      and, for a model that travels, its root output ``(T_i, 5)``; song ``i`` alone gives
+      the same frames as song ``i`` in a batch (up to float rounding).
     """
     cfg = loaded.config
     feats = list(features_list)
@@ -319,14 +327,23 @@ def _rotation_columns(skel: skeleton.Skeleton) -> list[int]:
 
 
 def to_motion(loaded: checkpoint.Bundle, quats, *, fps_out: float | None = None,
-              filter_order: int = DEFAULT_FILTER_ORDER,
-              cutoff: float = DEFAULT_CUTOFF_HZ) -> bvh.Motion:
+              filter_order: int = DEFAULT_FILTER_ORDER, cutoff: float = DEFAULT_CUTOFF_HZ,
+              root=None, in_place: bool = False, lock_feet: bool = True) -> bvh.Motion:
     """Generated ``quats (T, J, 4)`` at the model's rate -> a BVH Motion of the training
     skeleton at ``fps_out`` (default the model's rate; 120 gives ``4 T`` frames).
 
     Hemisphere continuity; optional slerp resampling; Euler angles in each joint's own
     channel order, continuous in time (:func:`continuous_euler`); then :func:`lowpass`
-    on every rotation channel. The root stays at ``stats.root_mean``.
+    on every rotation channel.
+
+    The root: with ``root (T, 5)``, a travelling model's root output
+    (:class:`dancejax.model.Dance`), the dancer travels: the root path is integrated from
+    the predicted heading-frame velocity and height (:func:`root_path`, starting at the
+    training clips' mean position and kept on the floor), low-pass filtered like the
+    rotations, and, with ``lock_feet``, each foot the model says is planted is held where
+    it was planted (:func:`dancejax.floor.lock_feet`, two-bone IK on the legs, after the
+    filter). Without ``root``, or with ``in_place``, the root stays at
+    ``stats.root_mean``: the dancer dances on the spot.
     """
     fps_in = float(loaded.config.fps)
     fps_out = fps_in if fps_out is None else float(fps_out)
@@ -340,7 +357,15 @@ def to_motion(loaded: checkpoint.Bundle, quats, *, fps_out: float | None = None,
     if not np.all(np.isfinite(q)):
         raise ValueError("quats: non-finite values")
     q = skeleton.make_continuous(q)
-    root = np.repeat(np.asarray(loaded.stats.root_mean, np.float32)[None], len(q), axis=0)
+    travels = root is not None and not in_place
+    if travels:
+        root = np.asarray(root, np.float32)
+        if root.shape != (len(q), model.ROOT_OUT):
+            raise ValueError(f"root: expected ({len(q)}, {model.ROOT_OUT}), got {root.shape}")
+        contacts = root[:, 3:] > 0.0  # logit > 0: more likely planted than not
+        root = root_path(loaded, root, q)
+    else:
+        root = np.repeat(np.asarray(loaded.stats.root_mean, np.float32)[None], len(q), axis=0)
     if fps_out != fps_in:
         frames = max(1, math.floor(len(q) * fps_out / fps_in + 1e-9))
         root, q = skeleton.resample(root, q, fps_in, fps_out)
@@ -354,7 +379,44 @@ def to_motion(loaded: checkpoint.Bundle, quats, *, fps_out: float | None = None,
     cols = _rotation_columns(loaded.skeleton)
     if cols:
         values[:, cols] = lowpass(values[:, cols], fps_out, cutoff, filter_order)
-    return dataclasses.replace(motion, values=values)
+    if travels:
+        pcols = _root_position_columns(loaded.skeleton)
+        values[:, pcols] = lowpass(values[:, pcols], fps_out, cutoff, filter_order)
+    motion = dataclasses.replace(motion, values=values)
+    if travels and lock_feet:
+        steps = np.minimum((np.arange(motion.num_frames) * fps_in / fps_out).astype(int),
+                           len(contacts) - 1)
+        motion = _lock_planted_feet(loaded.skeleton, motion, contacts[steps])
+    return motion
+
+
+def root_path(loaded: checkpoint.Bundle, root_out, quats) -> np.ndarray:
+    """World root positions ``(T, 3)`` of a travelling model's root output ``(T, 5)`` and
+    its poses ``(T, J, 4)`` (their root rotations give the heading): the predicted
+    velocity integrated from the training clips' mean root position, with the floor's pull
+    (:func:`dancejax.floor.integrate_root`), at the predicted height."""
+    feat = data.denormalize_root(np.asarray(root_out)[:, :3], loaded.stats)
+    return floor.integrate_root(feat, np.asarray(quats)[:, 0], loaded.fps,
+                                loaded.stats.root_mean).astype(np.float32)
+
+
+def _root_position_columns(skel: skeleton.Skeleton) -> list[int]:
+    sl = skel.channel_slices[0]
+    return [sl.start + i for i, c in enumerate(skel.channels[0]) if c.endswith("position")]
+
+
+def _lock_planted_feet(skel: skeleton.Skeleton, motion: bvh.Motion, contacts) -> bvh.Motion:
+    """The motion with its planted feet held (``contacts (F, 2)``: left, right), Euler
+    angles kept continuous; unchanged for a skeleton without named feet."""
+    feet = floor.find_feet(skel.names)
+    if feet is None:
+        return motion
+    root, q = skeleton.motion_to_pose(motion)
+    pos = skeleton.positions(skel, root, q)
+    chains = [floor.leg_chain(skel.parents, f) for f in feet]
+    q = floor.lock_feet(skel.parents, q, pos, chains, contacts)
+    locked = skeleton.pose_to_motion(skel, root, q, motion.frame_time)
+    return dataclasses.replace(locked, values=continuous_euler(skel, locked.values))
 
 
 def frozen_after(quats, fps: float, *, threshold: float = FREEZE_DEG_S,
@@ -434,8 +496,11 @@ def sample(checkpoint_path: str | os.PathLike, audio_paths: Sequence[str | os.Pa
            genre: str | None = None, fps: float | None = None,
            filter_order: int = DEFAULT_FILTER_ORDER, cutoff: float = DEFAULT_CUTOFF_HZ,
            plot: bool = False, video: bool = False, chunk_size: int = DEFAULT_CHUNK,
-           log: Callable[[str], None] = print) -> list[Path]:
+           in_place: bool = False, log: Callable[[str], None] = print) -> list[Path]:
     """Dance to every song in ``audio_paths``, one BVH per song at ``out_paths``.
+
+    A model that travels (``config.predict_root``) moves the dancer across the floor with
+    planted feet held (:func:`to_motion`); ``in_place`` keeps the root still instead.
 
     ``plot`` adds ``<name>.png`` (:func:`dancejax.viz.plot_dynamics`), ``video`` adds
     ``<name>.mp4`` with the music (or ``<name>.gif`` without ffmpeg) beside each BVH.
@@ -455,14 +520,18 @@ def sample(checkpoint_path: str | os.PathLike, audio_paths: Sequence[str | os.Pa
                           f"audio values per frame, dancejax.audio makes {audio.FEATURE_DIM}")
     choices = choose_genres(loaded, audio_paths, genre, log)
     feats = [data.song_features(p, loaded.fps, None) for p in audio_paths]  # float16
-    quats = generate_poses(loaded, feats, genre_ids=[c.genre for c in choices], seed=seed,
-                           chunk_size=chunk_size, seed_genre_ids=[c.seed_genre for c in choices])
+    dances = generate_dances(loaded, feats, genre_ids=[c.genre for c in choices], seed=seed,
+                             chunk_size=chunk_size,
+                             seed_genre_ids=[c.seed_genre for c in choices])
     del feats
+    if in_place and not loaded.config.predict_root:
+        log("note: this model does not travel: it always dances on the spot")
     written: list[Path] = []
-    for song, out, q, extra, c in zip(audio_paths, out_paths, quats, extras, choices):
+    for song, out, dance, extra, c in zip(audio_paths, out_paths, dances, extras, choices):
         name = loaded.genres[c.genre] if c.genre < len(loaded.genres) else "no genre"
-        written += _write_dance(loaded, song, out, q, extra, fps_out=fps_out,
-                                filter_order=filter_order, cutoff=cutoff,
+        motion = to_motion(loaded, dance.poses, fps_out=fps_out, filter_order=filter_order,
+                           cutoff=cutoff, root=dance.root, in_place=in_place)
+        written += _write_dance(loaded, song, out, motion, dance.poses, extra, fps_out=fps_out,
                                 title=f"{song.name}: {name}", overwrite=overwrite, log=log)
     return written
 
@@ -490,13 +559,12 @@ def _check_request(audio_paths: list[Path], out_paths: list[Path], seed: int,
     return extras
 
 
-def _write_dance(loaded: checkpoint.Bundle, song: Path, out: Path, q: np.ndarray,
-                 extra: tuple[Path | None, Path | None], *, fps_out: float,
-                 filter_order: int, cutoff: float, title: str, overwrite: bool,
-                 log: Callable[[str], None]) -> list[Path]:
-    """One song's BVH (and its plot and video); returns the paths written."""
+def _write_dance(loaded: checkpoint.Bundle, song: Path, out: Path, motion: bvh.Motion,
+                 q: np.ndarray, extra: tuple[Path | None, Path | None], *, fps_out: float,
+                 title: str, overwrite: bool, log: Callable[[str], None]) -> list[Path]:
+    """One song's BVH (and its plot and video) of ``motion`` (from the model's poses
+    ``q``); returns the paths written."""
     plot_path, video_path = extra
-    motion = to_motion(loaded, q, fps_out=fps_out, filter_order=filter_order, cutoff=cutoff)
     out.parent.mkdir(parents=True, exist_ok=True)
     written = [bvh.write(motion, out, overwrite=overwrite)]
     log(f"wrote {out} ({motion.num_frames} frames at {fps_out:g} fps, "

@@ -31,6 +31,8 @@ __all__ = [
     "forward_kinematics",
     "end_site_positions",
     "motion_positions",
+    "positions",
+    "foot_points",
     "resample",
     "make_continuous",
 ]
@@ -372,6 +374,47 @@ def motion_positions(motion: bvh.Motion) -> np.ndarray:
 @functools.lru_cache(maxsize=8)
 def _fk_jit(skel: Skeleton):
     return jax.jit(functools.partial(forward_kinematics, skel))
+
+
+FK_CHUNK = 2048  # frames per jitted forward-kinematics call: one compiled shape
+
+
+def positions(skel: Skeleton, root, quats) -> np.ndarray:
+    """Joint world positions ``(T, J, 3)`` float32 of ``root (T, 3)``, ``quats (T, J, 4)``.
+
+    :func:`forward_kinematics`, run in chunks of a fixed size (:func:`dancejax.shapes.
+    chunked`) so that clips of every length share one compiled program.
+    """
+    root = np.asarray(root, np.float32)
+    quats = np.asarray(quats, np.float32)
+    if quats.ndim != 3 or quats.shape[1:] != (skel.num_joints, 4):
+        raise ValueError(f"quats: expected (T, {skel.num_joints}, 4), got {quats.shape}")
+    if root.shape != (quats.shape[0], 3):
+        raise ValueError(f"root: expected ({quats.shape[0]}, 3), got {root.shape}")
+    return shapes.chunked(_fk_jit(skel), root, quats, chunk=FK_CHUNK).astype(np.float32)
+
+
+@functools.lru_cache(maxsize=8)
+def _points_jit(skel: Skeleton):
+    def points(root, quats):
+        return jnp.concatenate([forward_kinematics(skel, root, quats),
+                                end_site_positions(skel, root, quats)], axis=-2)
+    return jax.jit(points)
+
+
+def foot_points(skel: Skeleton, root, quats, feet) -> np.ndarray:
+    """World positions of each foot's points ``(T, F, P, 3)``: per foot joint in ``feet``
+    (indices) the joint itself (the ankle) and its End Sites (the toe); P is the most any
+    foot has, a foot with fewer repeats its last point."""
+    root = np.asarray(root, np.float32)
+    quats = np.asarray(quats, np.float32)
+    pts = shapes.chunked(_points_jit(skel), root, quats, chunk=FK_CHUNK)
+    j = skel.num_joints
+    per = [[f] + [j + i for i, (site, _) in enumerate(skel.end_sites) if site == f]
+           for f in feet]
+    p = max(len(x) for x in per)
+    idx = np.asarray([x + [x[-1]] * (p - len(x)) for x in per])  # (F, P)
+    return pts[:, idx].astype(np.float32)
 
 
 # ------------------------------------------------------------------------ resampling

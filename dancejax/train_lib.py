@@ -104,6 +104,21 @@ def _split_window(batch: dict) -> tuple[jax.Array, jax.Array, jax.Array, jax.Arr
     return batch["audio"][:, 1:], poses[:, 0], poses[:, 1:], batch["root"][:, 1:], batch["genre"]
 
 
+def _unroll(config: Config, net, window: dict, audio, seed, target, genre, key,
+            deterministic: bool) -> tuple[jax.Array, tuple | None]:
+    """The model on one (batch of) window(s): ``(poses, root)`` where ``root`` is what
+    :func:`losses.total_loss` takes for a model that travels, else None."""
+    if not config.predict_root:
+        pred, _ = net(audio, seed, None if deterministic else target, key=key, genre=genre,
+                      deterministic=deterministic)
+        return pred, None
+    feat = window["root_feat"]
+    pred, root_out, _ = net.unroll(audio, seed, None if deterministic else target, key=key,
+                                   genre=genre, deterministic=deterministic,
+                                   seed_root=feat[:, 0], target_root=feat[:, 1:])
+    return pred, (root_out, feat[:, 1:], window["contacts"][:, 1:])
+
+
 def make_mesh(devices: int | None = None) -> Mesh:
     """A 1-D mesh with axis ``data`` over the first ``devices`` devices (default: all,
     across every process of a multi-host run)."""
@@ -147,11 +162,12 @@ def make_steps(config: Config, graphdef: nnx.GraphDef, skel: skeleton.Skeleton |
             key, audio_key = jax.random.split(key)
             hide = jax.random.bernoulli(audio_key, config.audio_dropout)
             audio = jnp.where(hide, jnp.zeros_like(audio), audio)
-        net = model.merge(graphdef, params)
-        pred, _ = net(audio, seed, None if deterministic else target, key=key, genre=genre,
-                      deterministic=deterministic)
+        pred, travel = _unroll(config, model.merge(graphdef, params), window, audio, seed,
+                               target, genre, key, deterministic)
         total, terms = losses.total_loss(pred, target, weights, config.fps, skel=fk_skel,
-                                         root_pos=root, fk_weight=config.fk_weight)
+                                         root_pos=root, fk_weight=config.fk_weight,
+                                         root=travel, root_weight=config.root_weight,
+                                         contact_weight=config.contact_weight)
         return total, dict(terms, loss=total)
 
     def batch_loss(params, windows, weights, keys):
@@ -181,11 +197,13 @@ def make_steps(config: Config, graphdef: nnx.GraphDef, skel: skeleton.Skeleton |
     @jax.jit
     def eval_step(params: dict, batch: dict) -> dict:
         audio, seed, target, root, genre = _split_window(batch)
-        pred, _ = model.merge(graphdef, params)(audio, seed, None, genre=genre,
-                                                deterministic=True)
+        pred, travel = _unroll(config, model.merge(graphdef, params), batch, audio, seed,
+                               target, genre, None, True)
         total, terms = losses.total_loss(pred, target, batch["loss_weights"], config.fps,
                                          skel=fk_skel, root_pos=root,
-                                         fk_weight=config.fk_weight)
+                                         fk_weight=config.fk_weight, root=travel,
+                                         root_weight=config.root_weight,
+                                         contact_weight=config.contact_weight)
         return dict(terms, loss=total)
 
     return train_step, eval_step
@@ -409,7 +427,9 @@ class _Loop:
                                 augment_turn=config.augment_turn,
                                 cross_genre=config.cross_genre,
                                 genre_dropout=config.genre_dropout,
-                                num_genres=config.num_genres),
+                                num_genres=config.num_genres,
+                                songs={self.dataset.genres.index(g): v
+                                       for g, v in self.dataset.songs.items()}),
                    total=config.steps_per_epoch, desc=f"epoch {epoch}/{config.epochs}",
                    disable=not (self.progress and self.lead), leave=False)
         for batch in bar:
@@ -452,8 +472,8 @@ def export_sample(path: Path, config: Config, graphdef: nnx.GraphDef, params: di
     audio = data.normalize_audio(example.audio[:n], dataset.stats)
     seed = example.quats[:1]
     genre = jnp.asarray([example.genre_id], jnp.int32)
-    (poses,) = model.generate(graphdef, params, [audio[1:]], jnp.asarray(seed), genre=genre)
-    quats = np.concatenate([seed, poses], axis=0)
+    (dance,) = model.generate(graphdef, params, [audio[1:]], jnp.asarray(seed), genre=genre)
+    quats = np.concatenate([seed, dance.poses], axis=0)
     root = np.repeat(dataset.stats.root_mean[None], n, axis=0)
     motion = skeleton.pose_to_motion(dataset.skeleton, root, quats, 1.0 / config.fps)
     path.parent.mkdir(parents=True, exist_ok=True)

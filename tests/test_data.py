@@ -321,3 +321,50 @@ def test_genre_dropout_gives_the_unknown_genre_and_keeps_own_music(tiny_corpus, 
         assert np.all(b["music_genre"][unknown] == p["genre"][unknown])
         assert np.all(b["music_genre"][~unknown] != b["genre"][~unknown])
     assert abs(np.mean(dropped) - 0.3) < 0.1
+
+
+def test_beat_pairing_puts_the_songs_beats_on_the_windows_beats(tiny_corpus, cfg, cache_dir):
+    """With beat-aware pairing each window's music is a training song played so that its
+    beats coincide with the window's kinematic beats (within a frame)."""
+    from dancejax import beats
+
+    config = cfg.replace(beat_pairing=True, genre_embedding=4, cross_genre=0.5)
+    ds = data.load_dataset(tiny_corpus, config, cache_dir=cache_dir, progress=False)
+    assert {g: len(v) for g, v in ds.songs.items()} == {"salsa": 1, "indian": 1}
+    for ex in ds.train:
+        assert ex.beats is not None and ex.root_feat.shape == (ex.num_frames, 3)
+        assert ex.contacts.shape == (ex.num_frames, 2)  # (no named feet here: all 0)
+    songs = {ds.genres.index(g): v for g, v in ds.songs.items()}
+    seq = 60
+    got = list(data.batches(ds.train, ds.stats, batch_size=16, seq_len=seq, seed=2, epoch=1,
+                            steps=3, cross_genre=0.5, songs=songs))
+    plain = list(data.batches(ds.train, ds.stats, batch_size=16, seq_len=seq, seed=2,
+                              epoch=1, steps=3))
+    checked = 0
+    for g, p in zip(got, plain):
+        np.testing.assert_array_equal(g["poses"], p["poses"])  # the same windows of motion
+        assert set(g["music_genre"].tolist()) <= {0, 1}
+    # the pairing itself, window by window, as batches does it: the music is the song played
+    # from align's offset at its rate, and far more of the window's kinematic beats meet a
+    # music beat (within a frame) than under the clip's fixed pairing
+    rng = np.random.default_rng(0)
+    met = {"paired": [], "fixed": []}
+    for ex in ds.train:
+        song = songs[ex.genre_id][0]
+        n = len(song.features)
+        fixed_song = next(x for x in songs[ex.genre_id] if x.name == ex.song)
+        for start in range(0, ex.num_frames - seq, 20):
+            mine = ex.beats[(ex.beats >= start) & (ex.beats < start + seq)] - start
+            pick = rng.random(3)
+            music = data.beat_paired_music(songs[ex.genre_id], ex, start, seq, pick)
+            offset, rate = beats.align(mine, song.beats, seq, n, pick[1:])
+            idx = np.floor(offset + rate * np.arange(seq) + 0.5).astype(int) % n
+            np.testing.assert_array_equal(music, song.features[idx])
+            looped = np.concatenate([song.beats - n, song.beats, song.beats + n])
+            heard = (looped - offset) / rate
+            fixed = np.concatenate([fixed_song.beats + k * n for k in (-1, 0, 1)]) - (
+                ex.offset + start)
+            for key, where in (("paired", heard), ("fixed", fixed)):
+                met[key] += [np.abs(where - x).min() <= 1.0 for x in mine]
+    assert np.mean(met["paired"]) > np.mean(met["fixed"]) + 0.2, {
+        k: np.mean(v) for k, v in met.items()}

@@ -411,3 +411,20 @@ def test_total_loss_with_fk():
     np.testing.assert_allclose(terms["fk"], np.mean(losses.fk_position(p, t, CHAIN)), rtol=1e-5)
     assert float(terms["fk"]) > 0
     np.testing.assert_allclose(loss, terms["mse"] + 0.25 * terms["fk"], rtol=1e-5)
+
+
+def test_root_and_contact_terms():
+    from dancejax import losses
+
+    pred = jnp.zeros((2, 5, 3))
+    np.testing.assert_allclose(losses.root_mse(pred, pred + 2.0), 4.0)
+    logits = jnp.array([[[-50.0, 50.0], [0.0, 3.0]]])
+    labels = jnp.array([[[0.0, 1.0], [1.0, 0.0]]])
+    bce = np.asarray(losses.contact_bce(logits, labels))
+    np.testing.assert_allclose(bce[0, 0], 0.0, atol=1e-12)  # sure and right: no loss, no NaN
+    np.testing.assert_allclose(bce[0, 1], [np.log(2.0), 3.0 + np.log1p(np.exp(-3.0))],
+                               rtol=1e-6)
+    g = jax.grad(lambda x: jnp.sum(losses.contact_bce(x, labels)))(logits)
+    np.testing.assert_allclose(g, jax.nn.sigmoid(logits) - labels, atol=1e-6)
+    with pytest.raises(ValueError):
+        losses.root_mse(pred, pred[..., :2])

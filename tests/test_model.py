@@ -418,3 +418,38 @@ def test_genre_dropout_adds_the_unknown_genre_row(data):
     assert _genre_gap(m, data, ((0, 1), (2, 2))) > 1e-3
     assert model_lib.init(tiny(genre_embedding=3, num_genres=2), jax.random.key(4))[1][
         "genre_embed"]["embedding"].shape == (2, 3)
+
+
+# --- a model that travels ---------------------------------------------------------------
+
+
+def test_a_travelling_model_predicts_and_feeds_back_its_root(data):
+    cfg = tiny(predict_root=True)
+    graphdef, params = model_lib.init(cfg, jax.random.key(5))
+    m = model_lib.merge(graphdef, params)
+    audio, seed, target = data
+    poses, root, final = m.unroll(audio, seed, deterministic=True)
+    assert poses.shape == (B, T, J, 4) and root.shape == (B, T, model_lib.ROOT_OUT)
+    assert final.root.shape == (B, 3)
+    np.testing.assert_array_equal(final.root, root[:, -1, :3])  # fed back: the features
+    # chunks continue from the final state, root included
+    first, r1, mid = m.unroll(audio[:, :3], seed, deterministic=True)
+    second, r2, _ = m.unroll(audio[:, 3:], mid.pose, deterministic=True, carry=mid.carry,
+                             seed_root=mid.root)
+    np.testing.assert_allclose(jnp.concatenate([r1, r2], 1), root, atol=1e-5)
+    whole = model_lib.generate(graphdef, params, audio, seed)
+    chunked = model_lib.generate(graphdef, params, audio, seed, chunk_size=3)
+    for a, b in zip(whole, chunked):
+        np.testing.assert_allclose(a.root, b.root, atol=1e-5)
+        np.testing.assert_allclose(a.poses, b.poses, atol=1e-5)
+    # teacher forcing feeds the true root too: with it forced, the output depends on it
+    truth = jax.random.normal(jax.random.key(1), (B, T, 3))
+    key = jax.random.key(0)
+    a = m.unroll(audio, seed, target, key=key, teacher_forcing=1.0, target_root=truth)[1]
+    b = m.unroll(audio, seed, target, key=key, teacher_forcing=1.0,
+                 target_root=truth + 1.0)[1]
+    assert float(jnp.abs(a[:, 1:] - b[:, 1:]).max()) > 1e-4
+    with pytest.raises(ValueError, match="target_root"):
+        m.unroll(audio, seed, target, key=key, teacher_forcing=1.0)
+    poses_only, _ = m(audio, seed, deterministic=True)
+    np.testing.assert_array_equal(poses_only, poses)

@@ -555,3 +555,33 @@ def test_a_song_it_cannot_place_is_a_warning(heard_model, tmp_path, monkeypatch,
                  str(tmp_path / "u.bvh")]) == 0
     assert "dancing with no genre" in capsys.readouterr().out
     assert bvh.read(tmp_path / "u.bvh").num_frames == 90
+
+
+# ----------------------------------------------------------------------------------------
+# Travel
+
+
+def test_a_travelling_model_moves_the_root_and_in_place_keeps_it(tmp_path, songs, capsys):
+    skel, root_pos, pose = tiny_skeleton()
+    path = export_random_model(tmp_path / "travel", skel, pose, root_pos, predict_root=True,
+                               init_seed=3)
+    loaded = Bundle.load(path)
+    main = _sample_main()
+    song = str(songs[2.5])
+    assert main(["--checkpoint", str(path), "--audio", song, "--out",
+                 str(tmp_path / "go.bvh")]) == 0
+    assert main(["--checkpoint", str(path), "--audio", song, "--out",
+                 str(tmp_path / "still.bvh"), "--in-place"]) == 0
+    go, still = (bvh.read(tmp_path / f"{n}.bvh") for n in ("go", "still"))
+    r_go, q_go = skeleton.motion_to_pose(go)
+    r_still, q_still = skeleton.motion_to_pose(still)
+    np.testing.assert_allclose(r_still, np.repeat(loaded.stats.root_mean[None], len(r_still),
+                                                  0), atol=1e-4)
+    assert np.ptp(r_go[:, 0]) + np.ptp(r_go[:, 2]) > 1e-3  # it travels
+    # the path is the model's root output integrated (then low-pass filtered)
+    feats = data.song_features(song, 30, None)
+    (dance,) = sample_lib.generate_dances(loaded, [feats])
+    want = sample_lib.root_path(loaded, dance.root, skeleton.make_continuous(dance.poses))
+    np.testing.assert_allclose(r_go[:, [0, 2]], sample_lib.lowpass(want, 30.0)[:, [0, 2]],
+                               atol=1e-2)
+    np.testing.assert_allclose(np.abs(np.sum(q_go * q_still, -1)), 1.0, atol=1e-4)  # same poses

@@ -199,3 +199,16 @@ def test_audio_dropout_hides_the_music_of_whole_windows(rate):
     assert np.abs(np.asarray(after["genre_embed"]["embedding"])
                   - np.asarray(before["genre_embed"]["embedding"])).max() > 0.0
 
+
+
+def test_a_run_that_travels_and_pairs_by_beat(corpus, cache, tmp_path):
+    config = get_config("tiny", epochs=2, predict_root=True, beat_pairing=True,
+                        genre_embedding=4, cross_genre=0.5, genre_conditioning="film")
+    history = train_lib.train(config, tmp_path / "w", corpus, cache_dir=cache,
+                              progress=False, log=lambda s: None)
+    for h in history:
+        for key in ("train_root", "train_contact", "val_root", "val_contact"):
+            assert np.isfinite(h[key]) and h[key] >= 0.0
+    bundle = checkpoint.Bundle.load(tmp_path / "w")
+    assert bundle.config.predict_root and bundle.config.beat_pairing
+    assert bundle.params["head"]["kernel"].shape[1] == 4 * 4 + 5  # poses + root + contacts

@@ -9,13 +9,15 @@ from typing import Any, Callable, Sequence
 
 import numpy as np
 
-from dancejax import audio, checkpoint, data, recognizer, sample_lib, skeleton
+from dancejax import audio, checkpoint, data, floor, metrics, recognizer, sample_lib, skeleton
 from dancejax.evaluate.references import EvaluateError, build_references
 from dancejax.evaluate.scores import (NOVELTY_FRAC, Segment, Songs, figures, loudness,
                                       mean_pose, yardstick)
 
 DEFAULT_CHECKPOINT = Path(__file__).resolve().parents[2] / "models" / "default"
-LONG_FRAMES = 13000  # the thesis's long-sequence test: about 7 minutes at 30 fps
+# The long test: 11 minutes at 30 fps (the thesis's was 13,000 frames, 7.2 minutes): freezing,
+# and how far a travelling dancer gets from the start.
+LONG_FRAMES = 19800
 
 
 def _genre_of_song(path: Path, given: str | None, genres: Sequence[str]) -> str:
@@ -30,12 +32,23 @@ def _genre_of_song(path: Path, given: str | None, genres: Sequence[str]) -> str:
     return name
 
 
-def measured_dance(loaded, quats: np.ndarray, raw: bool) -> np.ndarray:
-    """The dance as measured: what sample.py writes (filtered BVH) unless ``raw``."""
+def measured_dance(loaded, quats: np.ndarray, raw: bool, root: np.ndarray | None = None
+                   ) -> np.ndarray:
+    """The dance's rotations as measured: what sample.py writes (filtered BVH) unless
+    ``raw``. ``root``: a travelling model's root output (its feet are locked)."""
+    return measured(loaded, quats, raw, root)[1]
+
+
+def measured(loaded, quats: np.ndarray, raw: bool, root: np.ndarray | None = None
+             ) -> tuple[np.ndarray, np.ndarray]:
+    """``(root path (T, 3), rotations (T, J, 4))`` of a dance as measured: what sample.py
+    writes (the filtered BVH, travelling and with planted feet held where the model
+    travels) unless ``raw`` (the model's own output, its root path integrated)."""
     if raw:
-        return quats
-    _, q = skeleton.motion_to_pose(sample_lib.to_motion(loaded, quats))
-    return q
+        path = (sample_lib.root_path(loaded, root, quats) if root is not None else
+                np.repeat(np.asarray(loaded.stats.root_mean, np.float32)[None], len(quats), 0))
+        return path, quats
+    return skeleton.motion_to_pose(sample_lib.to_motion(loaded, quats, root=root))
 
 
 class _Dances:
@@ -57,12 +70,14 @@ class _Dances:
             f = song_feats[path]
             feats.append(f[np.arange(long_frames) % len(f)] if is_long else f)
         seeds = seeds or {}
-        out = sample_lib.generate_poses(loaded, feats, genre_ids=[k[0] for k in keys],
-                                        seed_genre_ids=[seeds.get(k[:2], k[0]) for k in keys])
+        out = sample_lib.generate_dances(
+            loaded, feats, genre_ids=[k[0] for k in keys],
+            seed_genre_ids=[seeds.get(k[:2], k[0]) for k in keys])
         self.segments: dict[tuple[int, Path], Segment] = {}
         self.long: dict[int, Segment] = {}
-        for (gid, path, is_long), q, f in zip(keys, out, feats):
-            seg = Segment(quats=measured_dance(loaded, q, raw), raw_root=q[:, 0],
+        for (gid, path, is_long), dance, f in zip(keys, out, feats):
+            root, q = measured(loaded, dance.poses, raw, dance.root)
+            seg = Segment(quats=q, raw_root=dance.poses[:, 0], root=root,
                           music_beats=np.zeros(0) if is_long else songs_info.beats(path)[0],
                           loudness=loudness(f))
             if is_long:
@@ -236,10 +251,14 @@ class _RealClips:
                            + list(dataset.train_songs.values()) for s in v}
         self.val = {g: [ex for ex in dataset.val if ex.genre == g] for g in self.genres}
 
-    def segment(self, ex: data.Example) -> Segment:
+    def segment(self, ex: data.Example, refs) -> Segment:
         beats = self.songs_info.looped_beats(self.song_paths[ex.song], ex.offset,
                                              ex.num_frames)
-        return Segment(quats=ex.quats, raw_root=ex.quats[:, 0], music_beats=beats)
+        pts = refs.foot_points(ex.root, ex.quats)
+        own = (None if pts is None else
+               floor.floor_height(pts[..., floor.UP].reshape(len(pts), -1)))
+        return Segment(quats=ex.quats, raw_root=ex.quats[:, 0], music_beats=beats,
+                       root=ex.root, floor=own)
 
     def of_other_genres(self, g: str) -> list[data.Example]:
         i = self.genres.index(g)
@@ -279,16 +298,36 @@ def _score_genre(g: str, paths: list[Path], refs, gen: _Dances, rep: _Dances | N
                                             long_frames)
     rows["mean pose"] = figures(const, ref, refs, long=const_long)
     same = real.val.get(g) or []
-    rows["real clip"] = (dict(figures([real.segment(same[0])], ref, refs), clip=same[0].clip)
-                         if same else "no validation clip")
+    rows["real clip"] = (dict(figures([real.segment(same[0], refs)], ref, refs),
+                              clip=same[0].clip) if same else "no validation clip")
     others = real.of_other_genres(g)
-    rows["other genre"] = (dict(figures([real.segment(others[0])], ref, refs),
+    rows["other genre"] = (dict(figures([real.segment(others[0], refs)], ref, refs),
                                 clip=others[0].clip, genre=others[0].genre)
                            if others else "no validation clip of another genre")
+    _add_beat_gain(rows, gen, gi, paths, by_genre, real.songs_info, refs)
     extra = [(ex.clip, data.take_of(Path(ex.clip)), ex.quats) for ex in same]
     return {"songs": [p.name for p in paths], "rows": rows,
             "genre_effect_deg": _genre_effect(gen, gi, paths, len(real.genres)),
             "real clips": yardstick(ref, extra, refs)}
+
+
+def _add_beat_gain(rows: dict, gen: _Dances, gi: int, paths: list[Path],
+                   by_genre: dict[str, list[Path]], songs_info: Songs, refs) -> None:
+    """``beat_align_gain`` of the model row: its Beat Align score against its own songs'
+    beats less the mean of the same dances against every other song's beats (a dance that
+    follows its music scores more on its own; chance scores the same on any)."""
+    others = [p for v in by_genre.values() for p in v]
+    gains = []
+    for p in paths:
+        seg = gen.segments[(gi, p)]
+        dance_beats = metrics.motion_beats(refs.pinned(seg.quats), refs.fps)
+        own = metrics.beat_align_score(seg.music_beats, dance_beats, fps=refs.fps)
+        other = [metrics.beat_align_score(songs_info.beats(q)[0], dance_beats, fps=refs.fps)
+                 for q in others if q != p]
+        if other and np.isfinite(own):
+            gains.append(own - float(np.nanmean(other)))
+    if isinstance(rows.get("model"), dict):
+        rows["model"]["beat_align_gain"] = float(np.mean(gains)) if gains else None
 
 
 def _heard_row(gen: _Dances, paths: list[Path], heard, ref, refs, genres) -> Any:

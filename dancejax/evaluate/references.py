@@ -9,7 +9,7 @@ from typing import Callable
 
 import numpy as np
 
-from dancejax import data, metrics, skeleton
+from dancejax import data, floor, metrics, skeleton
 from dancejax.errors import DancejaxError
 
 WINDOW_S = 4.0  # classifier and kinetic-feature windows
@@ -42,6 +42,25 @@ class GenreReference:
     speed_sums: np.ndarray  # (clips, 2): sum and count of joint speeds
     jerk_sums: np.ndarray  # (clips, 2)
     piece_frames: int  # median clip length: the FID_k piece of a long dance
+    # On the floor (NaN without named feet): per clip its root speed, how fast its
+    # planted feet move, its floor, and the mean of the clips' floors (a dance is measured
+    # on it: a model predicts the genre's absolute height).
+    travel: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0))
+    skating: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0))
+    floors: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0))
+
+    @property
+    def floor(self) -> float:
+        return float(np.median(self.floors)) if len(self.floors) else float("nan")
+
+    def floor_without(self, take: str | None) -> tuple[float, float]:
+        """Mean root speed and mean planted-foot speed (NaN without named feet) of the
+        clips not of ``take``."""
+        keep = np.array([t != take for t in self.takes])
+        skate = self.skating[keep]
+        skate = skate[np.isfinite(skate)]
+        return (float(np.mean(self.travel[keep])),
+                float(np.mean(skate)) if len(skate) else float("nan"))
 
     def has_other_than(self, take: str | None) -> bool:
         return any(t != take for t in self.takes)
@@ -92,6 +111,14 @@ class References:
         """``(T, J, 3)`` -> ``(n, D)`` classifier features of its 4-s windows (2 s apart)."""
         return _window_rows(pos, self.fps, metrics.classifier_features)
 
+    def foot_points(self, root: np.ndarray, quats: np.ndarray) -> np.ndarray | None:
+        """``(T, 2, P, 3)`` world positions of the feet's points (ankle, toe) with the root
+        at ``root (T, 3)``; None for a skeleton without named feet."""
+        feet = floor.find_feet(self.skeleton.names)
+        if feet is None:
+            return None
+        return skeleton.foot_points(self.skeleton, root, quats, feet)
+
     def novelty_inputs(self, pos: np.ndarray, quats: np.ndarray, stride: int) -> np.ndarray:
         """Canonical 1-s windows, ``stride`` frames apart (see :func:`metrics.novelty`)."""
         return _novelty_windows(pos, quats, self.fps, stride)
@@ -125,6 +152,17 @@ def _genre_reference(name: str, gi: int, examples: list[data.Example],
     kin = [_window_rows(p, fps, metrics.kinetic_features) for p in pos]
     speeds = [metrics.joint_speed(p, fps) for p in pos]
     jerks = [metrics.jerk(p, fps) for p in pos]
+    feet = floor.find_feet(skel.names)
+    travel, skating, floors = [], [], []
+    for ex in examples:
+        travel.append(metrics.travel_speed(ex.root, fps))
+        if feet is None:
+            skating.append(float("nan"))
+            floors.append(float("nan"))
+            continue
+        pts = skeleton.foot_points(skel, ex.root, ex.quats, feet)
+        floors.append(floor.floor_height(pts[..., floor.UP].reshape(len(pts), -1)))
+        skating.append(metrics.foot_figures(pts, fps, floors[-1])["skating"])
     return GenreReference(
         name=name, index=gi, clips=[ex.clip for ex in examples],
         takes=[data.take_of(Path(ex.clip)) for ex in examples], pos=pos,
@@ -132,7 +170,8 @@ def _genre_reference(name: str, gi: int, examples: list[data.Example],
         kin_stats=metrics.zscore_stats(np.concatenate(kin)),
         speed_sums=np.array([[v.sum(), len(v)] for v in speeds]),
         jerk_sums=np.array([[v.sum(), len(v)] for v in jerks]),
-        piece_frames=int(np.median([len(p) for p in pos])))
+        piece_frames=int(np.median([len(p) for p in pos])),
+        travel=np.asarray(travel), skating=np.asarray(skating), floors=np.asarray(floors))
 
 
 def build_references(dataset: data.Dataset, fps: float,

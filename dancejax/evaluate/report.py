@@ -11,7 +11,7 @@ import numpy as np
 # The table
 
 COLUMNS = ("genre", "dance", "acc", "FID_k", "Div_k", "speed", "jerk", "flips", "frozen",
-           "novelty", "BA")
+           "novelty", "BA", "BA gain", "travel", "skate", "air", "reach")
 
 
 def _num(x: Any, fmt: str = ".2f") -> str:
@@ -58,13 +58,17 @@ def table_rows(results: dict[str, Any]) -> list[list[str]]:
             out.append([g, label, _num(row["genre_accuracy"]), _num(row["fid_k"], ".1f"),
                         _num(row["div_k"]), _num(row["speed_ratio"]), _num(row["jerk_ratio"]),
                         flips, _frozen_cell(row),
-                        _num(row["novelty"]), _num(row["beat_align"])])
+                        _num(row["novelty"]), _num(row["beat_align"]),
+                        _num(row.get("beat_align_gain"), "+.2f"),
+                        _num(row.get("travel_ratio")), _num(row.get("skating_ratio")),
+                        _num(row.get("airborne"), ".1%"), _num(row.get("max_distance"), ".0f")])
         y = res["real clips"]
         out.append([g, f"real clips ({y['clips']}): median (range)",
                     _num(y["genre_accuracy_loto"]) + " loto", _spread(y["fid_k"], ".1f"),
                     _num(y["div_k"]), _spread(y["speed_ratio"], ".2f"),
                     _spread(y["jerk_ratio"], ".2f"), str(y["hip_flips"]), str(y["frozen"]),
-                    "", ""])
+                    "", "", "", _spread(y["travel_ratio"], ".2f") if "travel_ratio" in y else "",
+                    _spread(y["skating_ratio"], ".2f") if "skating_ratio" in y else "", "", ""])
     return out
 
 

@@ -27,13 +27,18 @@ class Segment:
 
     quats (T, J, 4): the dance as measured; raw_root (T, 4): the root rotation before any
     filtering (for hip flips); music_beats: (K,) seconds from the segment's first frame;
-    loudness: (T,) of its music per frame (:func:`loudness`), or None when not known.
+    loudness: (T,) of its music per frame (:func:`loudness`), or None when not known;
+    root: (T, 3) where the root goes (a dance on the spot stands at one place), for the
+    floor figures; floor: the height of its floor (real clips: their own, as subjects
+    stand on floors of different heights), None for the genre's.
     """
 
     quats: np.ndarray
     raw_root: np.ndarray
     music_beats: np.ndarray
     loudness: np.ndarray | None = None
+    root: np.ndarray | None = None  # (T, 3) the root's world path; None: not measured
+    floor: float | None = None  # its own floor (a real clip); None: the genre's
 
 
 def loudness(features: np.ndarray) -> np.ndarray:
@@ -118,6 +123,8 @@ def figures(segments: Sequence[Segment], genre, refs, *,
     else:
         out["novelty"] = None
 
+    out.update(floor_figures(segments, genre, refs, long=long, take=take))
+
     beats_m = sum(len(s.music_beats) for s in segments)
     if beats_m:
         # The pooled mean over every music beat of every segment (the formula's mean).
@@ -129,6 +136,47 @@ def figures(segments: Sequence[Segment], genre, refs, *,
         out["beat_align"] = None
     out["music_beats"] = int(beats_m)
     return out
+
+
+def floor_figures(segments: Sequence[Segment], genre, refs, *, long: Segment | None = None,
+                  take: str | None = None) -> dict[str, Any]:
+    """Travel and feet of a dance on the genre's floor: ``travel_ratio`` (root speed / the
+    real clips'), ``skating_ratio`` (planted-foot speed / the real clips'), ``airborne``
+    (share of frames with both feet off the floor), ``penetration`` (mean depth of the
+    lowest foot point under the floor, units) and ``max_distance`` (farthest from the start,
+    units, over the long generation if there is one); None where the segments carry no
+    root path or the skeleton has no named feet."""
+    out = dict.fromkeys(("travel_ratio", "skating_ratio", "airborne", "penetration",
+                         "max_distance"))
+    if any(s.root is None for s in segments):
+        return out
+    ref_travel, ref_skate = genre.floor_without(take)
+    frames = sum(len(s.root) - 1 for s in segments)
+    travel = sum(metrics.travel_speed(s.root, refs.fps) * (len(s.root) - 1) for s in segments)
+    if ref_travel > 0:
+        out["travel_ratio"] = float(travel / max(frames, 1) / ref_travel)
+    far = long if long is not None and long.root is not None else None
+    out["max_distance"] = max(metrics.max_distance(s.root)
+                              for s in ([far] if far is not None else segments))
+    if not np.isfinite(genre.floor):  # no named feet
+        return out
+    feet = [metrics.foot_figures(refs.foot_points(s.root, s.quats), refs.fps,
+                                 genre.floor if s.floor is None else s.floor)
+            for s in segments]
+    skate = [f["skating"] for f in feet if np.isfinite(f["skating"])]
+    out.update(skating_ratio=float(np.mean(skate) / ref_skate) if skate else None,
+               airborne=float(np.mean([f["airborne"] for f in feet])),
+               penetration=float(np.mean([f["penetration"] for f in feet])))
+    return out
+
+
+def spread_of(values) -> dict[str, float]:
+    """``{"median", "min", "max"}`` of the finite values (NaN each when there are none)."""
+    v = np.asarray(values, np.float64)
+    v = v[np.isfinite(v)]
+    if not len(v):
+        return {"median": float("nan"), "min": float("nan"), "max": float("nan")}
+    return {"median": float(np.median(v)), "min": float(v.min()), "max": float(v.max())}
 
 
 def yardstick(genre, extra: Sequence[tuple[str, str, np.ndarray]], refs) -> dict[str, Any]:
@@ -153,13 +201,19 @@ def yardstick(genre, extra: Sequence[tuple[str, str, np.ndarray]], refs) -> dict
         }
 
     def spread(key):
-        v = np.array([r[key] for r in per_clip.values()], np.float64)
-        if not len(v):
-            return {"median": float("nan"), "min": float("nan"), "max": float("nan")}
-        return {"median": float(np.median(v)), "min": float(v.min()), "max": float(v.max())}
+        return spread_of([r[key] for r in per_clip.values()])
 
+    for i, (clip, take) in enumerate(zip(genre.clips, genre.takes)):
+        if clip in per_clip and len(genre.travel):  # training clips: their floor figures
+            travel, skate = genre.floor_without(take)
+            per_clip[clip]["travel_ratio"] = float(genre.travel[i] / travel)
+            if np.isfinite(skate):
+                per_clip[clip]["skating_ratio"] = float(genre.skating[i] / skate)
     div = metrics.diversity(metrics.zscore(np.concatenate(genre.kin), genre.kin_stats))
+    floor_keys = [k for k in ("travel_ratio", "skating_ratio")
+                  if any(k in r for r in per_clip.values())]
     return {
+        **{k: spread_of([r[k] for r in per_clip.values() if k in r]) for k in floor_keys},
         "clips": len(per_clip),
         "genre_accuracy_loto": refs.loto.get(genre.name),
         "fid_k": spread("fid_k"), "speed_ratio": spread("speed_ratio"),
