@@ -176,68 +176,36 @@ def load_motion(path: str | os.PathLike, fps: float) -> tuple[skeleton.Skeleton,
     return skel, np.asarray(root, np.float32), np.asarray(quats, np.float32)
 
 
-def _file_digest(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
+def _cache_entry(cache_dir: Path | None, kind: str, path: Path, *params) -> Path | None:
+    """``<cache>/<kind>-<key>.npz``: the key hashes the file's bytes and ``params``, so a
+    renamed file hits the cache and an edited one does not."""
+    if cache_dir is None:
+        return None
+    spec = ":".join(str(p) for p in (io.file_digest(path), *params, FEATURE_VERSION))
+    return Path(cache_dir) / f"{kind}-{hashlib.sha256(spec.encode()).hexdigest()[:24]}.npz"
 
 
 def song_features(path: str | os.PathLike, fps: float, cache_dir: Path | None) -> np.ndarray:
-    """Raw STFT magnitude features (T, 6150) float16 of one song, through the cache.
-
-    The cache key is the sha256 of the file's bytes plus the feature parameters, so a renamed
-    file hits the cache and an edited one does not. A cache entry that cannot be read is
-    recomputed. First run and cached run return identical arrays (both float16).
-    """
+    """Raw STFT magnitude features (T, 6150) float16 of one song, through the cache
+    (:func:`dancejax.io.cached_array`; first run and cached run give identical arrays)."""
     path = Path(path)
-    if cache_dir is None:
-        return audio.features(path, fps=fps).astype(np.float16)
-    key = hashlib.sha256(f"{_file_digest(path)}:{fps}:{audio.SAMPLE_RATE}:{audio.N_FFT}:"
-                         f"{audio.STFT_PER_FRAME}:{FEATURE_VERSION}".encode()).hexdigest()[:24]
-    entry = Path(cache_dir) / f"features-{key}.npz"
-    if entry.exists():
-        try:
-            with np.load(entry, allow_pickle=False) as z:
-                return z["features"]
-        except Exception:  # a damaged cache entry is recomputed, never trusted
-            pass
-    feats = audio.features(path, fps=fps).astype(np.float16)
-    try:  # written whole, then renamed: the cache never holds a partial entry
-        entry.parent.mkdir(parents=True, exist_ok=True)
-        with io.atomic_path(entry, overwrite=True) as tmp:
-            np.savez(tmp, features=feats)
+    entry = _cache_entry(cache_dir, "features", path, fps, audio.SAMPLE_RATE, audio.N_FFT,
+                         audio.STFT_PER_FRAME)
+    try:
+        return io.cached_array(entry, lambda: audio.features(path, fps=fps).astype(
+            np.float16), name="features", strict=True)
     except OSError as e:
         raise DataError(f"{entry}: cannot write the feature cache ({e.strerror or e}); "
                         f"free some space or choose another folder with --cache") from None
-    return feats
 
 
 def song_beats(path: str | os.PathLike, fps: float, cache_dir: Path | None) -> np.ndarray:
     """A song's beats in frames at ``fps`` (float64, :func:`dancejax.audio.beat_times`),
     through the cache like :func:`song_features`."""
     path = Path(path)
-    entry = None
-    if cache_dir is not None:
-        key = hashlib.sha256(f"{_file_digest(path)}:{audio.SAMPLE_RATE}:beats:"
-                             f"{FEATURE_VERSION}".encode()).hexdigest()[:24]
-        entry = Path(cache_dir) / f"beats-{key}.npz"
-        if entry.exists():
-            try:
-                with np.load(entry, allow_pickle=False) as z:
-                    return z["beats"] * fps
-            except Exception:  # a damaged cache entry is recomputed, never trusted
-                pass
-    seconds = audio.beat_times(audio.load(path))
-    if entry is not None:
-        try:
-            entry.parent.mkdir(parents=True, exist_ok=True)
-            with io.atomic_path(entry, overwrite=True) as tmp:
-                np.savez(tmp, beats=seconds)
-        except OSError:  # a cache that cannot be written is only slower
-            pass
-    return seconds * fps
+    entry = _cache_entry(cache_dir, "beats", path, audio.SAMPLE_RATE)
+    return io.cached_array(entry, lambda: audio.beat_times(audio.load(path)),
+                           name="beats") * fps
 
 
 def data_digest(root: str | os.PathLike) -> str:
@@ -536,21 +504,9 @@ def batches(examples: Sequence[Example], stats: Stats, *, batch_size: int, seq_l
             if augment_turn:
                 quats, root = turn_about_vertical(quats, root,
                                                   float(turn_rng.uniform(0.0, 2.0 * math.pi)))
-            genre, music, music_genre = ex.genre_id, ex.audio[idx], ex.genre_id
-            drop, cross, pick = genre_rng.random(), genre_rng.random(), genre_rng.random(3)
-            if songs:
-                music_genre = ex.genre_id
-                if drop >= genre_dropout and cross < cross_genre:
-                    others = sorted(set(songs) - {ex.genre_id})
-                    music_genre = others[min(int(pick[0] * len(others)), len(others) - 1)]
-                music = beat_paired_music(songs[music_genre], ex, start, seq_len,
-                                          genre_rng.random(3))
-                genre = unknown if drop < genre_dropout else genre
-            elif drop < genre_dropout:
-                genre = unknown
-            elif cross < cross_genre:
-                music, music_genre = other_music(examples, gids, weights, ex.genre_id,
-                                                 seq_len, pick, music)
+            genre, music, music_genre = _window_music(
+                examples, gids, weights, ex, idx, start, seq_len, genre_rng, unknown,
+                genre_dropout=genre_dropout, cross_genre=cross_genre, songs=songs)
             rows["audio"].append(music)
             rows["poses"].append(quats)
             rows["root"].append(root)
@@ -600,6 +556,29 @@ def denormalize_root(z: np.ndarray, stats: Stats) -> np.ndarray:
     """Inverse of :func:`normalize_root`."""
     centre = np.asarray([0.0, 0.0, stats.root_mean[1]], np.float32)
     return np.asarray(z, np.float32) * root_scale(stats) + centre
+
+
+def _window_music(examples: Sequence[Example], gids: np.ndarray, weights: np.ndarray,
+                  ex: Example, idx: np.ndarray, start: int, seq_len: int,
+                  genre_rng: np.random.Generator, unknown: int, *, genre_dropout: float,
+                  cross_genre: float, songs: dict[int, Sequence[Song]] | None
+                  ) -> tuple[int, np.ndarray, int]:
+    """``(genre input, music (seq_len, A), the music's genre)`` of one training window (see
+    :func:`batches`); every draw comes from ``genre_rng``, the same number per window."""
+    genre, music, music_genre = ex.genre_id, ex.audio[idx], ex.genre_id
+    drop, cross, pick = genre_rng.random(), genre_rng.random(), genre_rng.random(3)
+    if songs:
+        if drop >= genre_dropout and cross < cross_genre:
+            others = sorted(set(songs) - {ex.genre_id})
+            music_genre = others[min(int(pick[0] * len(others)), len(others) - 1)]
+        music = beat_paired_music(songs[music_genre], ex, start, seq_len, genre_rng.random(3))
+        return (unknown if drop < genre_dropout else genre), music, music_genre
+    if drop < genre_dropout:
+        return unknown, music, music_genre
+    if cross < cross_genre:
+        music, music_genre = other_music(examples, gids, weights, ex.genre_id, seq_len, pick,
+                                         music)
+    return genre, music, music_genre
 
 
 def beat_paired_music(songs: Sequence[Song], ex: Example, start: int, seq_len: int,

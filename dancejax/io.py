@@ -7,19 +7,26 @@ result is moved into place. Without ``overwrite`` an existing path is never repl
 even one that appeared while the writer was busy (files are moved with a hard link, which
 fails on an existing name).
 
+:func:`cached_array` is the one content-addressed cache of computed arrays (song
+features, beats, the recognizer's window features): an ``.npz`` entry written the same
+way, read with ``allow_pickle=False``.
+
 NumPy and the standard library only; nothing here knows about dancejax's formats.
 """
 
 from __future__ import annotations
 
 import contextlib
+import hashlib
 import os
 import secrets
 import shutil
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
-__all__ = ["atomic_path", "write_bytes", "write_text"]
+import numpy as np
+
+__all__ = ["atomic_path", "cached_array", "file_digest", "write_bytes", "write_text"]
 
 
 def _exists_error(path: Path) -> FileExistsError:
@@ -111,3 +118,42 @@ def write_bytes(path: str | os.PathLike, data: bytes, *, overwrite: bool = False
 def write_text(path: str | os.PathLike, text: str, *, overwrite: bool = False) -> Path:
     """:func:`write_bytes` of UTF-8 ``text``."""
     return write_bytes(path, text.encode("utf-8"), overwrite=overwrite)
+
+
+def file_digest(path: str | os.PathLike) -> str:
+    """sha256 hex of a file's bytes (read in 1 MiB blocks)."""
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def cached_array(entry: str | os.PathLike | None, compute: Callable[[], np.ndarray], *,
+                 name: str = "array", strict: bool = False) -> np.ndarray:
+    """``compute()``, kept as array ``name`` in the ``.npz`` file ``entry`` (None: no
+    cache).
+
+    An entry that is there and reads is returned as it is; a damaged one is recomputed,
+    never trusted. A new result is written whole (:func:`atomic_path`), so the cache never
+    holds a partial entry. An entry that cannot be written is only slower, unless
+    ``strict``: then the OSError is raised (after computing).
+    """
+    if entry is None:
+        return compute()
+    entry = Path(entry)
+    if entry.exists():
+        try:
+            with np.load(entry, allow_pickle=False) as z:
+                return z[name]
+        except Exception:  # noqa: BLE001 - any damage means: compute it again
+            pass
+    value = compute()
+    try:
+        entry.parent.mkdir(parents=True, exist_ok=True)
+        with atomic_path(entry, overwrite=True) as tmp:
+            np.savez(tmp, **{name: value})
+    except OSError:
+        if strict:
+            raise
+    return value

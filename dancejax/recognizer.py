@@ -107,47 +107,30 @@ def _augmented(y: np.ndarray, sr: int, rng: np.random.Generator) -> np.ndarray:
     return np.clip(out + noise, -1.0, 1.0).astype(np.float32)
 
 
-def _digest(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
-
-
 def song_windows(path: str | os.PathLike, copies: int = 0, *,
                  cache_dir: str | os.PathLike | None = None) -> list[np.ndarray]:
     """The window features of a song as heard ``1 + copies`` times: the song itself, then
     ``copies`` augmented versions (each ``(n_k, FEATURE_DIM)``). Cached by content."""
     path = Path(path)
-    digest = _digest(path)
+    digest = io.file_digest(path)
+    heard = {}
+
+    def compute(k: int):
+        def windows():
+            if "y" not in heard:
+                heard["y"] = audio.load(path)
+            y = heard["y"] if k == 0 else _augmented(
+                heard["y"], audio.SAMPLE_RATE, np.random.default_rng([int(digest[:12], 16), k]))
+            return window_features(y)
+        return windows
+
     out = []
-    y = None
     for k in range(copies + 1):
         entry = None
         if cache_dir is not None:
             key = hashlib.sha256(f"{digest}:{k}:{FEATURE_VERSION}:{audio.SAMPLE_RATE}".encode())
             entry = Path(cache_dir) / f"genre-{key.hexdigest()[:24]}.npz"
-            if entry.exists():
-                try:
-                    with np.load(entry, allow_pickle=False) as z:
-                        out.append(z["windows"])
-                    continue
-                except Exception:  # a damaged cache entry is recomputed, never trusted
-                    pass
-        if y is None:
-            y = audio.load(path)
-        heard = y if k == 0 else _augmented(
-            y, audio.SAMPLE_RATE, np.random.default_rng([int(digest[:12], 16), k]))
-        rows = window_features(heard)
-        if entry is not None:
-            try:
-                entry.parent.mkdir(parents=True, exist_ok=True)
-                with io.atomic_path(entry, overwrite=True) as tmp:
-                    np.savez(tmp, windows=rows)
-            except OSError:  # a cache that cannot be written is only slower
-                pass
-        out.append(rows)
+        out.append(io.cached_array(entry, compute(k), name="windows"))
     return out
 
 
