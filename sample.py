@@ -18,7 +18,8 @@ def main(argv=None) -> int:
     p.add_argument("--audio", nargs="+", required=True, metavar="PATH",
                    help="songs: wav, flac, ogg or mp3")
     out = p.add_mutually_exclusive_group()
-    out.add_argument("--out", metavar="FILE", help="the BVH file (one song; .bvh or .bvh.gz)")
+    out.add_argument("--out", metavar="FILE",
+                     help="the dance file (one song): .bvh, .bvh.gz or .glb (glTF)")
     out.add_argument("--out-dir", metavar="DIR",
                      help="folder for DIR/<song name>.bvh (default: the current folder)")
     p.add_argument("--checkpoint", default=str(DEFAULT_CHECKPOINT),
@@ -38,7 +39,9 @@ def main(argv=None) -> int:
     p.add_argument("--plot", action="store_true",
                    help="also NAME.png: angular velocity, acceleration, jerk")
     p.add_argument("--video", action="store_true",
-                   help="also NAME.mp4 with the music (NAME.gif without ffmpeg)")
+                   help="also NAME.mp4: the figure in 3D with the music (NAME.gif without ffmpeg)")
+    p.add_argument("--view", action="store_true",
+                   help="also NAME.html: the dance in 3D with the song, in any browser")
     p.add_argument("--debug", action="store_true", help="show tracebacks")
     args = p.parse_args(argv)
     return cli.run(cli.sample_command, args)

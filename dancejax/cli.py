@@ -96,5 +96,5 @@ def sample_command(args: argparse.Namespace) -> int:
     sample_lib.sample(args.checkpoint, args.audio, outs, overwrite=args.overwrite,
                       seed=args.seed, genre=args.genre, fps=args.fps,
                       filter_order=args.filter_order, cutoff=args.cutoff, plot=args.plot,
-                      video=args.video, in_place=args.in_place)
+                      video=args.video, view=args.view, in_place=args.in_place)
     return 0

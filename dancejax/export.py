@@ -26,7 +26,8 @@ def export_model(source: str | Path, out: str | Path, *, epoch: int | None = Non
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m dancejax.export", description=__doc__.split("\n")[0])
+    p = argparse.ArgumentParser(prog="python -m dancejax.export",
+                                description=__doc__.split("\n")[0])
     p.add_argument("--checkpoint", required=True, help="workdir, checkpoints folder or step folder")
     p.add_argument("--epoch", type=int, help="which epoch of a workdir (default: the latest)")
     p.add_argument("--out", required=True, help="folder to write")

@@ -57,8 +57,8 @@ import numpy as np
 import scipy.signal
 from flax import nnx
 
-from dancejax import (audio, bvh, checkpoint, data, floor, model, quat, recognizer,
-                      skeleton, viz)
+from dancejax import (audio, bvh, checkpoint, data, floor, gltf, model, page, quat,
+                      recognizer, skeleton, video, viz)
 from dancejax.errors import DancejaxError
 
 __all__ = ["DEFAULT_CHUNK", "DEFAULT_CUTOFF_HZ", "DEFAULT_FILTER_ORDER", "SampleError",
@@ -441,7 +441,7 @@ def frozen_after(quats, fps: float, *, threshold: float = FREEZE_DEG_S,
 
 def _base(path: Path) -> str:
     name = path.name
-    for suffix in (".bvh.gz", ".bvh"):
+    for suffix in (".bvh.gz", ".bvh", ".glb"):
         if name.lower().endswith(suffix) and len(name) > len(suffix):
             return name[:-len(suffix)]
     return path.stem or name
@@ -460,10 +460,21 @@ def out_paths_for(audio_paths: Sequence[str | os.PathLike], out_dir: str | os.Pa
     return outs
 
 
-def _extras(out: Path, plot: bool, video: bool) -> tuple[Path | None, Path | None]:
+class Extras(NamedTuple):
+    """The files beside one dance: its plot, its video (mp4 with the music, or a gif
+    where there is no ffmpeg) and its page; None where not asked for."""
+
+    plot: Path | None = None
+    video: Path | None = None
+    page: Path | None = None
+
+
+def _extras(out: Path, plot: bool, video_: bool, view: bool) -> Extras:
     base = _base(out)
-    return (out.with_name(base + ".png") if plot else None,
-            out.with_name(base + viz.video_suffix()) if video else None)
+    suffix = ".mp4" if video.available() else ".gif"
+    return Extras(out.with_name(base + ".png") if plot else None,
+                  out.with_name(base + suffix) if video_ else None,
+                  out.with_name(base + ".html") if view else None)
 
 
 def _check_writable(paths: Sequence[Path], overwrite: bool) -> None:
@@ -495,23 +506,29 @@ def sample(checkpoint_path: str | os.PathLike, audio_paths: Sequence[str | os.Pa
            out_paths: Sequence[str | os.PathLike], *, overwrite: bool = False, seed: int = 0,
            genre: str | None = None, fps: float | None = None,
            filter_order: int = DEFAULT_FILTER_ORDER, cutoff: float = DEFAULT_CUTOFF_HZ,
-           plot: bool = False, video: bool = False, chunk_size: int = DEFAULT_CHUNK,
-           in_place: bool = False, log: Callable[[str], None] = print) -> list[Path]:
-    """Dance to every song in ``audio_paths``, one BVH per song at ``out_paths``.
+           plot: bool = False, video: bool = False, view: bool = False,
+           chunk_size: int = DEFAULT_CHUNK, in_place: bool = False,
+           log: Callable[[str], None] = print) -> list[Path]:
+    """Dance to every song in ``audio_paths``, one file per song at ``out_paths``: BVH
+    (``.bvh``, ``.bvh.gz``) or binary glTF (``.glb``, :func:`dancejax.gltf.write_glb`),
+    as each name says.
 
     A model that travels (``config.predict_root``) moves the dancer across the floor with
     planted feet held (:func:`to_motion`); ``in_place`` keeps the root still instead.
 
     ``plot`` adds ``<name>.png`` (:func:`dancejax.viz.plot_dynamics`), ``video`` adds
-    ``<name>.mp4`` with the music (or ``<name>.gif`` without ffmpeg) beside each BVH.
+    ``<name>.mp4``, the figure in 3D with the music (:func:`dancejax.video.render_video`;
+    ``<name>.gif``, a stick figure without sound, where there is no ffmpeg), ``view`` adds
+    ``<name>.html``, the dance in 3D in any browser with the song
+    (:func:`dancejax.page.write_page`), beside each dance.
     Everything that can be checked is checked before any computation (outputs, settings,
     checkpoint, genre, that each song opens); nothing is written if that fails. Returns
     every path written, in order.
     """
     audio_paths = [Path(p) for p in audio_paths]
     out_paths = [Path(p) for p in out_paths]
-    extras = _check_request(audio_paths, out_paths, seed, fps, filter_order, cutoff, plot,
-                            video, overwrite)
+    extras = _check_request(audio_paths, out_paths, seed, fps, filter_order, cutoff,
+                            Extras(plot, video, view), overwrite)
     loaded = checkpoint.Bundle.load(checkpoint_path)
     fps_out = float(fps or loaded.fps)
     check_filter(fps_out, filter_order, cutoff)
@@ -537,19 +554,21 @@ def sample(checkpoint_path: str | os.PathLike, audio_paths: Sequence[str | os.Pa
 
 
 def _check_request(audio_paths: list[Path], out_paths: list[Path], seed: int,
-                   fps: float | None, filter_order: int, cutoff: float, plot: bool,
-                   video: bool, overwrite: bool) -> list[tuple[Path | None, Path | None]]:
+                   fps: float | None, filter_order: int, cutoff: float, asked: Extras,
+                   overwrite: bool) -> list[Extras]:
     """Everything about a request that can be checked before loading the model; returns
-    the plot and video paths beside each output."""
+    the files beside each output (``asked``: which kinds, as booleans)."""
     if not audio_paths:
         raise SampleError("no song given")
     if len(audio_paths) != len(out_paths):
         raise SampleError(f"{len(audio_paths)} song(s) but {len(out_paths)} output path(s)")
+    for o in out_paths:  # an output of a type not written is an error before any work
+        gltf.check_suffix(o, gltf.WRITABLE, "output")
     if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed < 2**31:
         raise SampleError(f"seed must be an integer in [0, 2**31), got {seed!r}")
-    extras = [_extras(o, plot, video) for o in out_paths]
-    _check_writable(out_paths + [e for pair in extras for e in pair if e is not None],
-                    overwrite)
+    extras = [_extras(o, bool(asked.plot), bool(asked.video), bool(asked.page))
+              for o in out_paths]
+    _check_writable(out_paths + [e for ex in extras for e in ex if e is not None], overwrite)
     if fps is not None and not (math.isfinite(fps) and fps > 0):
         raise SampleError(f"fps must be positive, got {fps!r}")
     if fps is not None:
@@ -560,25 +579,31 @@ def _check_request(audio_paths: list[Path], out_paths: list[Path], seed: int,
 
 
 def _write_dance(loaded: checkpoint.Bundle, song: Path, out: Path, motion: bvh.Motion,
-                 q: np.ndarray, extra: tuple[Path | None, Path | None], *, fps_out: float,
-                 title: str, overwrite: bool, log: Callable[[str], None]) -> list[Path]:
-    """One song's BVH (and its plot and video) of ``motion`` (from the model's poses
-    ``q``); returns the paths written."""
-    plot_path, video_path = extra
+                 q: np.ndarray, extra: Extras, *, fps_out: float, title: str,
+                 overwrite: bool, log: Callable[[str], None]) -> list[Path]:
+    """One song's dance file (and its plot, video and page) of ``motion`` (from the
+    model's poses ``q``); returns the paths written."""
     out.parent.mkdir(parents=True, exist_ok=True)
-    written = [bvh.write(motion, out, overwrite=overwrite)]
+    written = [gltf.write_dance(motion, out, overwrite=overwrite)]
     log(f"wrote {out} ({motion.num_frames} frames at {fps_out:g} fps, "
         f"{len(q) / loaded.fps:.2f} s)")
     still = frozen_after(q, loaded.fps)
     if still is not None:
         log(f"warning: {out}: the dance stands still from {still:.1f} s on (the model "
             f"settled into a fixed pose)")
-    if plot_path is not None:
-        written.append(viz.plot_dynamics(motion, plot_path, overwrite=overwrite, title=title))
-        log(f"wrote {plot_path}")
-    if video_path is not None:
-        positions = skeleton.motion_positions(motion)
-        written.append(viz.render_video(loaded.skeleton, positions, video_path, fps_out,
-                                        audio_path=song, overwrite=overwrite))
-        log(f"wrote {video_path}")
+    if extra.plot is not None:
+        written.append(viz.plot_dynamics(motion, extra.plot, overwrite=overwrite, title=title))
+        log(f"wrote {extra.plot}")
+    if extra.video is not None:
+        if extra.video.suffix == ".mp4":
+            written.append(video.render_video(motion, extra.video, audio_path=song,
+                                              overwrite=overwrite))
+        else:  # no ffmpeg: the stick figure as a gif, without sound
+            written.append(viz.render_video(loaded.skeleton, skeleton.motion_positions(motion),
+                                            extra.video, fps_out, overwrite=overwrite))
+        log(f"wrote {extra.video}")
+    if extra.page is not None:
+        written.append(page.write_page(motion, extra.page, audio_path=song,
+                                       overwrite=overwrite))
+        log(f"wrote {extra.page} (open it in a browser)")
     return written

@@ -32,6 +32,7 @@ __all__ = [
     "end_site_positions",
     "motion_positions",
     "positions",
+    "points",
     "foot_points",
     "resample",
     "make_continuous",
@@ -396,19 +397,31 @@ def positions(skel: Skeleton, root, quats) -> np.ndarray:
 
 @functools.lru_cache(maxsize=8)
 def _points_jit(skel: Skeleton):
-    def points(root, quats):
-        return jnp.concatenate([forward_kinematics(skel, root, quats),
-                                end_site_positions(skel, root, quats)], axis=-2)
-    return jax.jit(points)
+    def fn(root, quats):
+        joints = forward_kinematics(skel, root, quats)
+        sites = end_site_positions(skel, root, quats)
+        return jnp.concatenate([joints, sites.astype(joints.dtype)], axis=-2)
+    return jax.jit(fn)
+
+
+def points(skel: Skeleton, root, quats) -> np.ndarray:
+    """World positions of every joint, then every End Site (``skel.end_sites`` order),
+    ``(T, J + S, 3)`` float32, for ``root (T, 3)`` and ``quats (T, J, 4)``; in chunks of
+    one compiled shape, like :func:`positions`."""
+    root = np.asarray(root, np.float32)
+    quats = np.asarray(quats, np.float32)
+    if quats.ndim != 3 or quats.shape[1:] != (skel.num_joints, 4) or not len(quats):
+        raise ValueError(f"quats: expected (T >= 1, {skel.num_joints}, 4), got {quats.shape}")
+    if root.shape != (quats.shape[0], 3):
+        raise ValueError(f"root: expected ({quats.shape[0]}, 3), got {root.shape}")
+    return shapes.chunked(_points_jit(skel), root, quats, chunk=FK_CHUNK).astype(np.float32)
 
 
 def foot_points(skel: Skeleton, root, quats, feet) -> np.ndarray:
     """World positions of each foot's points ``(T, F, P, 3)``: per foot joint in ``feet``
     (indices) the joint itself (the ankle) and its End Sites (the toe); P is the most any
     foot has, a foot with fewer repeats its last point."""
-    root = np.asarray(root, np.float32)
-    quats = np.asarray(quats, np.float32)
-    pts = shapes.chunked(_points_jit(skel), root, quats, chunk=FK_CHUNK)
+    pts = points(skel, root, quats)
     j = skel.num_joints
     per = [[f] + [j + i for i, (site, _) in enumerate(skel.end_sites) if site == f]
            for f in feet]

@@ -4,10 +4,9 @@
   acceleration (deg/s²) and jerk (deg/s³) of its local rotation, by finite differences.
 * :func:`plot_dynamics`: those three as rows of one PNG, for chosen joints (default the
   hip and the left forearm, as in the thesis's figures). matplotlib, Agg backend.
-* :func:`render_video`: a stick figure, front view turned 30° about the vertical axis.
-  ``.mp4`` through ffmpeg (frames drawn with Pillow and piped to it; the music muxed in
-  when an audio file is given), or ``.gif`` with Pillow alone (no music, no ffmpeg).
-  :func:`video_suffix` says which one this machine can make.
+* :func:`render_video`: a stick figure, front view turned 30° about the vertical axis, as a
+  ``.gif`` with Pillow alone: the video where there is no ffmpeg (with ffmpeg,
+  :mod:`dancejax.video` renders the mp4 with the music in 3D).
 
 Every file is written whole or not at all (:func:`dancejax.io.atomic_path`).
 """
@@ -15,8 +14,6 @@ Every file is written whole or not at all (:func:`dancejax.io.atomic_path`).
 from __future__ import annotations
 
 import os
-import shutil
-import subprocess
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -26,7 +23,7 @@ import numpy as np
 from dancejax import bvh, io, quat, shapes, skeleton
 
 __all__ = ["DEFAULT_JOINTS", "GIF_FPS", "GIF_MAX_SECONDS", "angular_dynamics", "find_joints",
-           "plot_dynamics", "render_video", "video_suffix"]
+           "plot_dynamics", "render_video"]
 
 DEFAULT_JOINTS = ("hip", "lForeArm")  # the thesis's figures (CMU names)
 # Other skeletons' names for the default joints (matched case-insensitively).
@@ -144,11 +141,6 @@ def plot_dynamics(motion: bvh.Motion, path: str | os.PathLike, *,
 # Video
 
 
-def video_suffix() -> str:
-    """``".mp4"`` where ffmpeg is installed, else ``".gif"``."""
-    return ".mp4" if shutil.which("ffmpeg") else ".gif"
-
-
 def _projector(positions: np.ndarray, size: int, up_axis: int):
     """Orthographic view turned 30° about the vertical axis, fitted to every frame."""
     horiz = [a for a in range(3) if a != up_axis]
@@ -199,40 +191,29 @@ def _frames(skel: skeleton.Skeleton, positions: np.ndarray, size: int, stride: i
 
 
 def render_video(skel: skeleton.Skeleton, positions, path: str | os.PathLike, fps: float, *,
-                 audio_path: str | os.PathLike | None = None, size: int = 320,
-                 stride: int | None = None, max_frames: int | None = None,
+                 size: int = 320, stride: int | None = None, max_frames: int | None = None,
                  overwrite: bool = False) -> Path:
-    """Stick-figure animation of ``positions (F, J, 3)`` (world units, Y up) at ``fps``.
-
-    The format follows ``path``'s suffix: ``.mp4`` needs ffmpeg (H.264; ``audio_path``
-    muxed in as AAC, cut to the video's length); ``.gif`` uses Pillow only, at about
-    :data:`GIF_FPS` frames per second and at most :data:`GIF_MAX_SECONDS` seconds (a GIF
-    keeps every frame in memory); an ``.mp4`` at no more than about 30 frames per second.
-    ``stride`` (every n-th frame; overrides those rates) and ``max_frames`` (of the input)
-    make it faster, e.g. for tests. ``size``: width and height in pixels.
-    Returns the path written.
+    """Stick-figure animation of ``positions (F, J, 3)`` (world units, Y up) at ``fps`` as a
+    ``.gif``: Pillow only (no ffmpeg, no sound: the mp4 with the music in 3D is
+    :func:`dancejax.video.render_video`), at about :data:`GIF_FPS` frames per second and at
+    most :data:`GIF_MAX_SECONDS` seconds (a GIF keeps every frame in memory). ``stride``
+    (every n-th frame; overrides that rate) and ``max_frames`` (of the input) make it
+    faster, e.g. for tests. ``size``: width and height in pixels. Returns the path.
     """
     path = Path(path)
     positions = np.asarray(positions, np.float32)
     if positions.ndim != 3 or positions.shape[1:] != (skel.num_joints, 3) or not len(positions):
         raise ValueError(f"positions: expected (F >= 1, {skel.num_joints}, 3), "
                          f"got {positions.shape}")
-    suffix = path.suffix.lower()
-    if suffix not in (".mp4", ".gif"):
-        raise ValueError(f"{path}: a video must end in .mp4 or .gif")
+    if path.suffix.lower() != ".gif":
+        raise ValueError(f"{path}: a stick-figure video must end in .gif")
     if stride is None:
-        stride = max(1, round(fps / (GIF_FPS if suffix == ".gif" else 30.0)))
-    if max_frames is None and suffix == ".gif":
+        stride = max(1, round(fps / GIF_FPS))
+    if max_frames is None:
         max_frames = int(GIF_MAX_SECONDS * fps)
-    if max_frames is not None:
-        positions = positions[:max_frames]
-    size += size % 2  # H.264 with yuv420p wants even sizes
-    out_fps = fps / stride
+    positions = positions[:max_frames]
     with io.atomic_path(path, overwrite=overwrite) as tmp:
-        if suffix == ".gif":
-            _write_gif(_frames(skel, positions, size, stride), tmp, out_fps)
-        else:
-            _write_mp4(_frames(skel, positions, size, stride), tmp, out_fps, size, audio_path)
+        _write_gif(_frames(skel, positions, size, stride), tmp, fps / stride)
     return path
 
 
@@ -243,29 +224,3 @@ def _write_gif(frames, path: Path, fps: float) -> None:
     images = [im.convert("P", palette=Image.Palette.ADAPTIVE, colors=16) for im in frames]
     images[0].save(path, format="GIF", save_all=True, append_images=images[1:],
                    duration=round(1000 / fps), loop=0)
-
-
-def _write_mp4(frames, path: Path, fps: float, size: int,
-               audio_path: str | os.PathLike | None) -> None:
-    ffmpeg = shutil.which("ffmpeg")
-    if ffmpeg is None:
-        raise RuntimeError("ffmpeg is not installed: write a .gif instead")
-    cmd = [ffmpeg, "-loglevel", "error", "-y", "-f", "rawvideo", "-pix_fmt", "rgb24",
-           "-s", f"{size}x{size}", "-r", f"{fps:.6f}", "-i", "-"]
-    if audio_path is not None:
-        cmd += ["-i", os.fspath(audio_path), "-map", "0:v:0", "-map", "1:a:0",
-                "-c:a", "aac", "-b:a", "128k", "-shortest"]
-    cmd += ["-c:v", "libx264", "-preset", "veryfast", "-pix_fmt", "yuv420p",
-            "-movflags", "+faststart", "-f", "mp4", os.fspath(path)]
-    proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stderr=subprocess.PIPE)
-    try:
-        for im in frames:
-            proc.stdin.write(im.tobytes())
-        proc.stdin.close()
-    except BrokenPipeError:
-        pass
-    finally:
-        err = proc.stderr.read().decode(errors="replace")
-        proc.wait()
-    if proc.returncode != 0:
-        raise OSError(f"{path}: ffmpeg failed ({' '.join(err.split())[:300] or proc.returncode})")

@@ -348,19 +348,49 @@ def test_sample_frame_counts_batched(models, songs, tmp_path):
     np.testing.assert_allclose(bvh.read(alone[0]).values, bvh.read(outs[1]).values, atol=1e-3)
 
 
-def test_sample_120_fps_plot_and_video(models, songs, tmp_path):
+def test_sample_120_fps_plot_video_and_page(models, songs, tmp_path):
+    from dancejax import video
+
     out = tmp_path / "dance.bvh.gz"
     written = sample_lib.sample(models["plain"], [songs[1.0]], [out], fps=120, plot=True,
-                                video=True, log=lambda s: None)
-    from dancejax import viz
-
-    assert [p.name for p in written] == ["dance.bvh.gz", "dance.png",
-                                         "dance" + viz.video_suffix()]
+                                video=True, view=True, log=lambda s: None)
+    suffix = ".mp4" if video.available() else ".gif"
+    assert [p.name for p in written] == ["dance.bvh.gz", "dance.png", "dance" + suffix,
+                                         "dance.html"]
     motion = bvh.read(out)
     assert motion.num_frames == 4 * 30 and motion.frame_time == pytest.approx(1 / 120)
     assert written[1].read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert written[2].stat().st_size > 1000
+    import base64
+
+    html = written[3].read_text()  # the song inside, as it is: the page plays offline
+    assert 'id="dance-audio" data-mime="audio/wav">' + base64.b64encode(
+        songs[1.0].read_bytes()).decode("ascii") in html and "https://" not in html
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]  # no temp files
+
+
+def test_glb_out_and_an_unknown_type_is_refused_before_any_work(models, songs, tmp_path,
+                                                                capsys):
+    from dancejax import gltf
+
+    main = _sample_main()
+    out = tmp_path / "dance.glb"
+    assert main(["--checkpoint", str(models["plain"]), "--audio", str(songs[1.0]), "--out",
+                 str(out)]) == 0
+    bvh_twin = tmp_path / "dance.bvh"
+    assert main(["--checkpoint", str(models["plain"]), "--audio", str(songs[1.0]), "--out",
+                 str(bvh_twin)]) == 0
+    pos = gltf.read_positions(out)  # metres: the glb's top node scales by 0.01
+    want = skeleton.motion_positions(bvh.read(bvh_twin)) * gltf.UNIT_SCALE
+    assert pos.shape == want.shape == (30, 4, 3)
+    np.testing.assert_allclose(pos, want, atol=1e-3 * np.ptp(want[..., 1]) + 1e-5)
+    capsys.readouterr()
+    for name in ("dance.mp4", "dance.txt"):
+        assert main(["--checkpoint", str(models["plain"]), "--audio", str(songs[1.0]),
+                     "--out", str(tmp_path / name)]) == 2
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and name in err and "unknown output type" in err
+        assert not (tmp_path / name).exists()
 
 
 def test_existing_output_needs_overwrite(models, songs, tmp_path):

@@ -1,17 +1,13 @@
-"""Dynamics plots and stick-figure videos (gif always; mp4 with music where ffmpeg is)."""
+"""Dynamics plots and the stick-figure gif (the mp4 in 3D with music: test_video.py)."""
 
 from __future__ import annotations
 
-import json
-import shutil
-import subprocess
-from pathlib import Path
 
 import numpy as np
 import pytest
 from PIL import Image
 
-from conftest import make_bvh_text, make_song
+from conftest import make_bvh_text
 from dancejax import bvh, quat, skeleton, viz
 
 
@@ -66,32 +62,9 @@ def test_render_gif(motion, tmp_path):
             im.seek(k)
             frames.append(np.asarray(im.convert("L"), np.int16))
     assert np.abs(frames[0] - frames[-1]).max() > 0  # it moves
-    with pytest.raises(ValueError, match=".mp4 or .gif"):
-        viz.render_video(skel, positions, tmp_path / "d.avi", 30.0)
+    with pytest.raises(ValueError, match="must end in .gif"):
+        viz.render_video(skel, positions, tmp_path / "d.mp4", 30.0)
     with pytest.raises(FileExistsError):
         viz.render_video(skel, positions, out, 30.0)
-    assert viz.video_suffix() == (".mp4" if shutil.which("ffmpeg") else ".gif")
 
 
-@pytest.mark.skipif(shutil.which("ffmpeg") is None or shutil.which("ffprobe") is None,
-                    reason="ffmpeg is not installed (apt-get install ffmpeg): mp4 video not "
-                           "tested")
-def test_render_mp4_with_music(motion, tmp_path):
-    skel = skeleton.Skeleton.from_motion(motion)
-    positions = skeleton.motion_positions(motion)  # 61 frames: 2.03 s
-    song = tmp_path / "song.wav"
-    make_song(song, 3.0, seed=1)
-    out = viz.render_video(skel, positions, tmp_path / "d.mp4", 30.0, size=96,
-                           audio_path=song)
-    probe = subprocess.run(["ffprobe", "-v", "error", "-show_entries",
-                            "stream=codec_type,nb_frames:format=duration", "-of", "json",
-                            str(out)], capture_output=True, text=True, check=True)
-    info = json.loads(probe.stdout)
-    kinds = sorted(s["codec_type"] for s in info["streams"])
-    assert kinds == ["audio", "video"]
-    video = next(s for s in info["streams"] if s["codec_type"] == "video")
-    assert int(video["nb_frames"]) == 61
-    assert float(info["format"]["duration"]) == pytest.approx(61 / 30, abs=0.1)
-    silent = viz.render_video(skel, positions, tmp_path / "s.mp4", 30.0, size=96, stride=2)
-    assert silent.stat().st_size > 1000
-    assert not [p for p in Path(tmp_path).iterdir() if p.name.startswith(".")]
