@@ -194,12 +194,32 @@ def _glb_bytes(motion: bvh.Motion, name: str, unit_scale: float) -> bytes:
     import pygltflib as g
 
     skel = skeleton.Skeleton.from_motion(motion)
-    root_pos, quats = skeleton.motion_to_pose(motion)
-    num, frames = skel.num_joints, motion.num_frames
-    offsets = np.asarray(skel.offsets, np.float64).reshape(-1, 3)
     packer = _Packer(g)
+    nodes = _nodes(g, skel, name, unit_scale)
+    top, body = skel.num_joints, skel.num_joints + 1
+    skin = _skin(g, packer, skel, name, top)
+    materials, primitives = _body_primitives(g, packer, skel)
+    nodes.append(g.Node(name=f"{name}_body", mesh=0, skin=0))
+    samplers, channels = _animation(g, packer, motion, skel)
+    blob = packer.blob()
+    doc = g.GLTF2(
+        asset=g.Asset(generator="dancejax", version="2.0"),
+        scene=0, scenes=[g.Scene(name=name, nodes=[top, body])], nodes=nodes,
+        meshes=[g.Mesh(name=f"{name}_body", primitives=primitives)], materials=materials,
+        skins=[skin],
+        animations=[g.Animation(name=name, samplers=samplers, channels=channels,
+                                extras={"bvh_frame_time": float(motion.frame_time)})],
+        accessors=packer.accessors, bufferViews=packer.views,
+        buffers=[g.Buffer(byteLength=len(blob))])
+    doc.set_binary_blob(blob)
+    return b"".join(doc.save_to_bytes())
 
-    # Nodes: joints 0..J-1, then the scaled top node, then the mesh node.
+
+def _nodes(g, skel: skeleton.Skeleton, name: str, unit_scale: float) -> list:
+    """Joints 0..J-1 (their rest translations, children, BVH channels and End Sites in
+    ``extras``), then the scaled top node above the roots."""
+    num = skel.num_joints
+    offsets = np.asarray(skel.offsets, np.float64).reshape(-1, 3)
     sites: dict[int, list] = {}
     for j, off in skel.end_sites:
         sites.setdefault(j, []).append([float(x) for x in off])
@@ -211,24 +231,29 @@ def _glb_bytes(motion: bvh.Motion, name: str, unit_scale: float) -> bytes:
         nodes.append(g.Node(name=skel.names[j], translation=[float(x) for x in offsets[j]],
                             children=[c for c, p in enumerate(skel.parents) if p == j],
                             extras=extras))
-    top, body = num, num + 1
     nodes.append(g.Node(name=name, scale=[unit_scale] * 3,
                         children=[j for j, p in enumerate(skel.parents) if p < 0]))
+    return nodes
 
-    # Skin: inverse bind matrices from the top node's space (file units) to each joint's
-    # rest frame, translate(-rest position). The mesh's vertices are in that space too;
-    # skinning (joint world matrix @ inverse bind matrix) then applies the top node's
-    # scale to them. (Inverse bind matrices that undo the scale too, with vertices in
-    # metres, are also valid glTF, but Blender 3.4 imports that body 100 times too big.)
+
+def _skin(g, packer, skel: skeleton.Skeleton, name: str, top: int):
+    """Inverse bind matrices from the top node's space (file units) to each joint's rest
+    frame, translate(-rest position). The mesh's vertices are in that space too; skinning
+    (joint world matrix @ inverse bind matrix) then applies the top node's scale to them.
+    (Inverse bind matrices that undo the scale too, with vertices in metres, are also valid
+    glTF, but Blender 3.4 imports that body 100 times too big.)"""
+    num = skel.num_joints
     rest = figure.rest_points(skel)[:num]
     inverse_bind = np.tile(np.eye(4), (num, 1, 1))
     inverse_bind[:, :3, 3] = -rest
     ibm = packer.add(inverse_bind.transpose(0, 2, 1).reshape(num, 16).astype(np.float32))
-    skin = g.Skin(name=name, inverseBindMatrices=ibm, joints=list(range(num)), skeleton=top)
+    return g.Skin(name=name, inverseBindMatrices=ibm, joints=list(range(num)), skeleton=top)
 
-    # Body mesh, one primitive and material per side.
+
+def _body_primitives(g, packer, skel: skeleton.Skeleton) -> tuple[list, list]:
+    """The body mesh: one primitive and material per side, rigidly skinned."""
     materials, primitives = [], []
-    joint_type = np.uint8 if num <= 256 else np.uint16
+    joint_type = np.uint8 if skel.num_joints <= 256 else np.uint16
     for side, (pos, nor, owners, tri) in _body(skel).items():
         joints4 = np.zeros((len(pos), 4), joint_type)
         joints4[:, 0] = owners
@@ -246,15 +271,21 @@ def _glb_bytes(motion: bvh.Motion, name: str, unit_scale: float) -> bytes:
             roughnessFactor=0.7)))
         primitives.append(g.Primitive(attributes=attributes, indices=indices,
                                       material=len(materials) - 1))
-    nodes.append(g.Node(name=f"{name}_body", mesh=0, skin=0))
+    return materials, primitives
 
-    # Animation: every joint's rotation (xyzw), the first root's translation.
-    times = packer.add((np.arange(frames) * motion.frame_time).astype(np.float32), bounds=True)
+
+def _animation(g, packer, motion: bvh.Motion, skel: skeleton.Skeleton) -> tuple[list, list]:
+    """Every joint's rotation (xyzw) and the first root's translation, LINEAR, keyed at
+    ``frame * frame_time``."""
+    root_pos, quats = skeleton.motion_to_pose(motion)
+    offsets = np.asarray(skel.offsets, np.float64).reshape(-1, 3)
+    times = packer.add((np.arange(motion.num_frames) * motion.frame_time).astype(np.float32),
+                       bounds=True)
     q = np.asarray(quats, np.float64)
     q /= np.linalg.norm(q, axis=-1, keepdims=True)  # unit to float32 precision; never 0
     xyzw = q[..., [1, 2, 3, 0]].astype(np.float32)
     samplers, channels = [], []
-    for j in range(num):
+    for j in range(skel.num_joints):
         samplers.append(g.AnimationSampler(input=times, output=packer.add(xyzw[:, j]),
                                            interpolation="LINEAR"))
         channels.append(g.AnimationChannel(
@@ -264,19 +295,7 @@ def _glb_bytes(motion: bvh.Motion, name: str, unit_scale: float) -> bytes:
                                        interpolation="LINEAR"))
     channels.append(g.AnimationChannel(
         sampler=len(samplers) - 1, target=g.AnimationChannelTarget(node=0, path="translation")))
-
-    blob = packer.blob()
-    doc = g.GLTF2(
-        asset=g.Asset(generator="dancejax", version="2.0"),
-        scene=0, scenes=[g.Scene(name=name, nodes=[top, body])], nodes=nodes,
-        meshes=[g.Mesh(name=f"{name}_body", primitives=primitives)], materials=materials,
-        skins=[skin],
-        animations=[g.Animation(name=name, samplers=samplers, channels=channels,
-                                extras={"bvh_frame_time": float(motion.frame_time)})],
-        accessors=packer.accessors, bufferViews=packer.views,
-        buffers=[g.Buffer(byteLength=len(blob))])
-    doc.set_binary_blob(blob)
-    return b"".join(doc.save_to_bytes())
+    return samplers, channels
 
 
 def _stem(path: Path) -> str:
@@ -592,6 +611,20 @@ def read_motion(path: str | os.PathLike) -> bvh.Motion:
         r = r / np.maximum(np.linalg.norm(r, axis=-1, keepdims=True), 1e-30)
         quats[:, k] = r[:, [3, 0, 1, 2]]  # xyzw -> wxyz
 
+    channels, end_sites = _bvh_channels(nodes, order, root_pos)
+    try:
+        skel = skeleton.Skeleton(names=names, parents=tuple(parents),
+                                 offsets=tuple(tuple(float(x) for x in o) for o in offsets),
+                                 channels=tuple(channels), end_sites=tuple(end_sites))
+        quats = skeleton.make_continuous(quats.astype(np.float32))
+        return skeleton.pose_to_motion(skel, root_pos, quats, frame_time)
+    except ValueError as e:
+        raise doc.error(f"not a BVH skeleton: {e}") from None
+
+
+def _bvh_channels(nodes, order: list[int], root_pos: np.ndarray) -> tuple[list, list]:
+    """Per joint its BVH channels and End Sites: from ``extras`` where :func:`write_glb`
+    put them, else a CMU-like layout (a moving root gets position channels)."""
     channels, end_sites = [], []
     for k, n in enumerate(order):
         ex = nodes[n].extras or {}
@@ -603,14 +636,7 @@ def read_motion(path: str | os.PathLike) -> bvh.Motion:
         channels.append(tuple(chans))
         for off in ex.get("bvh_end_sites") or []:
             end_sites.append((k, tuple(float(x) for x in off)))
-    try:
-        skel = skeleton.Skeleton(names=names, parents=tuple(parents),
-                                 offsets=tuple(tuple(float(x) for x in o) for o in offsets),
-                                 channels=tuple(channels), end_sites=tuple(end_sites))
-        quats = skeleton.make_continuous(quats.astype(np.float32))
-        return skeleton.pose_to_motion(skel, root_pos, quats, frame_time)
-    except ValueError as e:
-        raise doc.error(f"not a BVH skeleton: {e}") from None
+    return channels, end_sites
 
 
 # ----------------------------------------------------------------------------- by name
