@@ -35,7 +35,7 @@ __all__ = ["CONTACT_HEIGHT", "CONTACT_SPEED", "find_feet", "floor_height", "foot
 UP = 1  # the vertical axis
 CONTACT_HEIGHT = 4.0  # a foot within this of the floor may be planted (units)
 CONTACT_SPEED = 40.0  # ... if it moves slower than this horizontally (units/s)
-FLOOR_PERCENTILE = 2.0  # the floor: this low percentile of a dance's lowest foot points
+FLOOR_PERCENTILE = 10.0  # the floor: this low percentile of a dance's lowest foot points
 PULL_RADIUS = 150.0  # integrate_root: free travel within this distance of the start
 PULL_RATE = 1.0  # ... and a pull back of this rate (1/s) on the distance beyond it
 

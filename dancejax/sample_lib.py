@@ -562,13 +562,13 @@ def _check_request(audio_paths: list[Path], out_paths: list[Path], seed: int,
         raise SampleError("no song given")
     if len(audio_paths) != len(out_paths):
         raise SampleError(f"{len(audio_paths)} song(s) but {len(out_paths)} output path(s)")
-    for o in out_paths:  # an output of a type not written is an error before any work
-        gltf.check_suffix(o, gltf.WRITABLE, "output")
     if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed < 2**31:
         raise SampleError(f"seed must be an integer in [0, 2**31), got {seed!r}")
     extras = [_extras(o, bool(asked.plot), bool(asked.video), bool(asked.page))
               for o in out_paths]
     _check_writable(out_paths + [e for ex in extras for e in ex if e is not None], overwrite)
+    for o in out_paths:  # an output of a type not written is an error before any work
+        gltf.check_suffix(o, gltf.WRITABLE, "output")
     if fps is not None and not (math.isfinite(fps) and fps > 0):
         raise SampleError(f"fps must be positive, got {fps!r}")
     if fps is not None:

@@ -38,7 +38,7 @@ def still(frames: int, joints: int = 5) -> np.ndarray:
 
 def test_positions_match_forward_kinematics_any_length(skel):
     rng = np.random.default_rng(0)
-    for n in (1, 5, metrics._FK_CHUNK + 3):
+    for n in (1, 5, sk.FK_CHUNK + 3):
         q = Rotation.random(n * skel.num_joints, random_state=1).as_quat(scalar_first=True)
         q = q.reshape(n, skel.num_joints, 4).astype(np.float32)
         root = rng.normal(size=(n, 3)).astype(np.float32)

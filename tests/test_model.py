@@ -13,7 +13,8 @@ from dancejax.model import Carry, DanceModel, FinalState, count_params, feed_mas
 
 def generate(m, audio, seed, **kwargs) -> np.ndarray:
     """:func:`dancejax.model.generate` of a model object, as one (B, T, J, 4) array."""
-    return np.stack(model_lib.generate(*model_lib.split(m), audio, seed, **kwargs))
+    return np.stack([d.poses for d in model_lib.generate(*model_lib.split(m), audio, seed,
+                                                         **kwargs)])
 
 J, A, B, T = 5, 24, 2, 8
 
@@ -57,7 +58,7 @@ def manual_unroll(m, audio, seed, target=None, mask=None, genre_emb=None):
         fed = prev
         if mask is not None and t > 0:
             fed = jnp.where(mask[t][:, None, None], target[:, t - 1], prev)
-        carry, prev = m.step(carry, emb[:, t], fed, genre_emb)
+        carry, prev, _ = m.step(carry, emb[:, t], fed, genre_emb)
         out.append(prev)
     return jnp.stack(out, axis=1)
 
@@ -81,7 +82,8 @@ def test_step_shapes_and_unit(model, data):
     assert isinstance(carry, Carry)
     assert [c.shape for pair in carry.a + carry.b for c in pair] == [(B, 16)] * 4
     assert all(not jnp.any(c) for c in jax.tree.leaves(carry))
-    new, pose = model.step(carry, model.encode(audio[:, 0]), seed, None)
+    new, pose, root = model.step(carry, model.encode(audio[:, 0]), seed, None)
+    assert root is None  # a model that does not travel
     assert pose.shape == (B, J, 4)
     assert_unit(pose)
     assert jax.tree.structure(new) == jax.tree.structure(carry)
@@ -293,9 +295,10 @@ def test_generate_songs_of_different_lengths(genre_model):
     whole = generate(genre_model, audio, seed, genre=genre)
     short = model_lib.generate(*model_lib.split(genre_model), [audio[0], audio[1, :4]], seed,
                                genre=genre, chunk_size=3)
-    assert [x.shape for x in short] == [(9, J, 4), (4, J, 4)]
-    np.testing.assert_allclose(short[0], whole[0], atol=1e-5)
-    np.testing.assert_allclose(short[1], whole[1, :4], atol=1e-5)
+    assert [x.poses.shape for x in short] == [(9, J, 4), (4, J, 4)]
+    assert all(x.root is None for x in short)  # a model that does not travel
+    np.testing.assert_allclose(short[0].poses, whole[0], atol=1e-5)
+    np.testing.assert_allclose(short[1].poses, whole[1, :4], atol=1e-5)
     with pytest.raises(ValueError, match="chunk_size"):
         model_lib.generate(*model_lib.split(genre_model), audio, seed, genre=genre,
                            chunk_size=0)

@@ -182,7 +182,7 @@ def test_chunked_generation_equals_one_scan(which, loaded, loaded_genre):
     reference = generate(model.graphdef, model.params,
                          [data.normalize_audio(feats, model.stats)],
                          jnp.asarray(model.stats.seed_poses[genre][None]),
-                         genre=jnp.asarray([genre], jnp.int32))[0]
+                         genre=jnp.asarray([genre], jnp.int32))[0].poses
     for chunk in ((1, 7, 1024) if which == "plain" else (7,)):
         got = sample_lib.generate_poses(model, [feats], genre_ids=[genre], chunk_size=chunk)[0]
         np.testing.assert_allclose(got, np.asarray(reference), atol=2e-5, err_msg=str(chunk))

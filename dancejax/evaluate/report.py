@@ -11,7 +11,7 @@ import numpy as np
 # The table
 
 COLUMNS = ("genre", "dance", "acc", "FID_k", "Div_k", "speed", "jerk", "flips", "frozen",
-           "novelty", "BA", "BA gain", "travel", "skate", "air", "reach")
+           "novelty", "BA", "BA-gain", "travel", "skate", "air", "reach")
 
 
 def _num(x: Any, fmt: str = ".2f") -> str:
