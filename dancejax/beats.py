@@ -110,10 +110,12 @@ def align(motion_beats_frames, music_beats_frames, length: int, music_frames: in
         near = looped[looped >= start][:1]
     r = np.linspace(1.0 - max_stretch, 1.0 + max_stretch, rates)  # (R,)
     offsets = near[None, :, None] - m[None, None, :] * r[:, None, None]  # (R, J, I)
-    # Where each of the window's beats falls in the music, for every candidate: (R, J, I, I)
+    # Where each of the window's beats falls in the music, for every candidate: (R, J, I, I),
+    # and how far (in window frames) the nearest music beat is.
     at = offsets[..., None] + r[:, None, None, None] * m[None, None, None, :]
-    gap = np.abs(at[..., None] - looped[None, None, None, None, :]).min(axis=-1) / r[
-        :, None, None, None]
+    i = np.clip(np.searchsorted(looped, at), 1, len(looped) - 1)
+    nearest = np.minimum(np.abs(at - looped[i - 1]), np.abs(looped[i] - at))
+    gap = nearest / r[:, None, None, None]
     hits = (gap <= tolerance).sum(axis=-1)  # (R, J, I) window beats met
     score = hits - 1e-3 * np.abs(np.log(r))[:, None, None]  # ties: the rate nearest 1
     k = np.unravel_index(int(np.argmax(score)), score.shape)
