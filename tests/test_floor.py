@@ -145,3 +145,47 @@ def test_find_feet():
     assert floor.find_feet(("mixamorig:Hips", "mixamorig:RightFoot",
                             "mixamorig:LeftFoot")) == (2, 1)
     assert floor.find_feet(("Hips", "Spine", "Head", "LeftLeg")) is None
+
+
+def test_sampling_holds_the_planted_feet_of_a_travelling_dance():
+    """sample_lib.to_motion end to end on a legged skeleton: the root travels by the
+    predicted velocity, and the foot the model says is planted stays put (after the
+    low-pass filter, which comes first)."""
+    import jax
+
+    from dancejax import data, model, sample_lib
+    from dancejax.checkpoint import Bundle
+    from dancejax.config import get_config
+
+    skel = leg_skeleton()
+    t = 90
+    config = get_config("tiny", num_joints=7, num_genres=1, audio_dim=8, predict_root=True)
+    stats = data.Stats(audio_mean=np.zeros(8, np.float32), audio_std=np.ones(8, np.float32),
+                       root_mean=np.array([0.0, 78.0, 0.0], np.float32),
+                       root_std=np.array([40.0, 4.0, 30.0], np.float32),
+                       seed_poses=np.tile([1.0, 0, 0, 0], (1, 7, 1)).astype(np.float32))
+    bundle = Bundle(config, skel, stats, ("salsa",),
+                    params=model.init(config, jax.random.key(0))[1])
+    q = np.tile([1.0, 0, 0, 0], (t, 7, 1))
+    bend = 0.5 + 0.2 * np.sin(np.arange(t) / 6.0)
+    for knee, hip in ((2, 1), (5, 4)):
+        q[:, knee] = quat.from_axis_angle(np.tile([1.0, 0, 0], (t, 1)), bend)
+        q[:, hip] = quat.from_axis_angle(np.tile([1.0, 0, 0], (t, 1)), -bend / 2)
+    root = np.zeros((t, model.ROOT_OUT), np.float32)
+    root[:, 1] = 20.0 / float(data.root_scale(stats)[1])  # 20 units/s forward
+    root[:, 2] = (74.0 - 78.0) / 4.0  # 74 units high
+    root[:, 3:] = -5.0  # no foot planted ...
+    root[20:45, 3] = 5.0  # ... but the left one from 20 to 44 (a step: 17 units of travel)
+    motion = sample_lib.to_motion(bundle, q, root=root)
+    r, q_out = skeleton.motion_to_pose(motion)
+    assert r[-1, 2] - r[0, 2] == pytest.approx(20.0 * (t - 1) / 30.0, rel=0.05)
+    pos = skeleton.positions(skel, r, q_out)
+    ankle = pos[22:43, 3]
+    assert np.linalg.norm(ankle - ankle[0], axis=1).max() < 1.0
+    assert np.ptp(pos[22:43, 6, 2]) > 10.0  # the free right foot is carried along
+    for a, b in ((1, 2), (2, 3)):
+        np.testing.assert_allclose(np.linalg.norm(pos[:, a] - pos[:, b], axis=1), 40.0,
+                                   atol=1e-2)
+    still = sample_lib.to_motion(bundle, q, root=root, in_place=True)
+    np.testing.assert_allclose(skeleton.motion_to_pose(still)[0], np.tile(stats.root_mean,
+                                                                          (t, 1)), atol=1e-4)
