@@ -4,25 +4,71 @@ config, skeleton and statistics; no optimizer state):
     python -m dancejax.export --checkpoint runs/mine [--epoch N] --out models/mine
 
 ``sample.py --checkpoint models/mine`` and ``python -m dancejax.evaluate`` then use it.
+A model saved before the music-genre recognizer existed (so ``sample.py`` without
+``--genre`` dances genre 0) gets one fitted on its own training songs with
+``--recognizer-data DATA`` (the corpus it was trained on; ``--recognizer-augment N``
+augmented copies of each song, default the model's ``recognizer_augment``).
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
+import os
 import sys
 from pathlib import Path
 
-from dancejax import checkpoint, errors
+from dancejax import checkpoint, data, errors, recognizer
+
+
+class ExportError(errors.DancejaxError, ValueError):
+    """An export that cannot be made (a corpus that is not the model's, ...)."""
+
+
+def with_recognizer(bundle: checkpoint.Bundle, data_root: str | os.PathLike, *,
+                    augment: int | None = None,
+                    cache_dir: Path | None = None) -> checkpoint.Bundle:
+    """``bundle`` with a music-genre recognizer fitted on its training songs, exactly as
+    training fits one (:func:`dancejax.train_lib.fit_recognizer`): the songs the model's
+    seeded split of ``data_root`` trained on, each heard ``augment`` more times augmented
+    (default ``bundle.config.recognizer_augment``; the config records the value used).
+    ``data_root`` must be the corpus the model was trained on (its data digest)."""
+    data_root = Path(data_root)
+    want = bundle.info.get("data_digest")
+    if want is not None and data.data_digest(data_root) != want:
+        raise ExportError(f"{data_root}: not the corpus this model was trained on (its data "
+                          f"digest differs from the model's {str(want)[:12]}...)")
+    config = bundle.config if augment is None else bundle.config.replace(
+        recognizer_augment=augment)
+    corpus = data.discover(data_root)
+    if tuple(corpus.genres) != tuple(bundle.genres):
+        raise ExportError(f"{data_root}: its genres {list(corpus.genres)} are not the "
+                          f"model's {list(bundle.genres)}")
+    parts = data.split(corpus, config)
+    recog = recognizer.fit({g: parts[g]["train_songs"] for g in bundle.genres},
+                           bundle.genres, augment=config.recognizer_augment,
+                           cache_dir=cache_dir,
+                           info={"fitted_on": "the run's training songs"})
+    return dataclasses.replace(bundle, config=config, recognizer=recog)
 
 
 def export_model(source: str | Path, out: str | Path, *, epoch: int | None = None,
-                 overwrite: bool = False) -> Path:
+                 overwrite: bool = False, recognizer_data: str | Path | None = None,
+                 recognizer_augment: int | None = None,
+                 cache_dir: Path | None = None) -> Path:
     """Parameters and meta of ``source`` (a workdir, checkpoints folder or step folder; with
-    ``epoch``, that epoch of a workdir) written to ``out`` (:meth:`checkpoint.Bundle.export`)."""
+    ``epoch``, that epoch of a workdir) written to ``out`` (:meth:`checkpoint.Bundle.export`);
+    with ``recognizer_data``, a newly fitted music-genre recognizer (:func:`with_recognizer`)."""
     source = Path(source)
     if epoch is not None:
         source = checkpoint.Checkpointer(source).step_dir(epoch)
-    return checkpoint.Bundle.load(source).export(out, overwrite=overwrite)
+    bundle = checkpoint.Bundle.load(source)
+    if recognizer_data is not None:
+        bundle = with_recognizer(bundle, recognizer_data, augment=recognizer_augment,
+                                 cache_dir=cache_dir)
+    elif recognizer_augment is not None:
+        raise ExportError("--recognizer-augment needs --recognizer-data (the corpus to fit on)")
+    return bundle.export(out, overwrite=overwrite)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -32,11 +78,19 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--epoch", type=int, help="which epoch of a workdir (default: the latest)")
     p.add_argument("--out", required=True, help="folder to write")
     p.add_argument("--overwrite", action="store_true")
+    p.add_argument("--recognizer-data", metavar="DATA",
+                   help="fit a new music-genre recognizer on the model's training songs in "
+                        "DATA (the corpus it was trained on)")
+    p.add_argument("--recognizer-augment", type=int, metavar="N",
+                   help="augmented copies of each song for --recognizer-data")
     p.add_argument("--debug", action="store_true")
     args = p.parse_args(argv)
 
     def command(a):
-        path = export_model(a.checkpoint, a.out, epoch=a.epoch, overwrite=a.overwrite)
+        path = export_model(a.checkpoint, a.out, epoch=a.epoch, overwrite=a.overwrite,
+                            recognizer_data=a.recognizer_data,
+                            recognizer_augment=a.recognizer_augment,
+                            cache_dir=data.default_cache_dir())
         print(f"exported {path}")
 
     return errors.run(command, args)

@@ -68,3 +68,18 @@ def test_bundled_model_genre_input_changes_the_dance(loaded, feats):
     late = slice(FRAMES // 2, None)
     angle = np.asarray(quat.geodesic_angle(a[late], b[late]))
     assert float(np.degrees(angle).mean()) > 2.0
+
+
+@pytest.mark.parametrize("song, genre", [
+    ("salsa/music/kmacleod_Samba_Isobel.ogg", "salsa"),
+    ("indian/music/0ad_Land_between_the_two_Seas.ogg", "indian")])
+def test_bundled_model_hears_the_validation_songs(loaded, song, genre):
+    """The bundled model carries its music-genre recognizer (so `sample.py` without
+    `--genre` dances the song's genre), and it places both validation songs, which it was
+    not fitted on, in their genres above the unsure threshold."""
+    assert loaded.recognizer is not None
+    path = REPO / "data" / song
+    if not path.is_file():
+        pytest.fail(f"{path}: the bundled corpus is missing")
+    heard = loaded.recognizer.hear(path)
+    assert heard.genre == genre and heard.confident

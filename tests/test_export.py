@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
+from conftest import build_corpus
 
 from dancejax import checkpoint, export
 
@@ -20,7 +23,7 @@ def test_export_matches_the_checkpoint_and_is_smaller(run, tmp_path):
     assert checkpoint.params_digest(a.params) == checkpoint.params_digest(b.params)
     assert a.config == b.config and a.genres == b.genres
     np.testing.assert_array_equal(a.stats.audio_mean, b.stats.audio_mean)
-    size = lambda p: sum(f.stat().st_size for f in p.rglob("*") if f.is_file())  # noqa: E731
+    size = lambda p: sum(f.stat().st_size for f in p.rglob("*") if f.is_file())
     assert size(out) < size(run / "checkpoints" / "2")  # no optimizer state
 
 
@@ -38,3 +41,30 @@ def test_export_of_a_missing_epoch_is_one_line(run, tmp_path, capsys):
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "7" in err
     assert not (tmp_path / "m").exists()
+
+
+def test_export_fits_a_recognizer_for_a_model_without_one(tiny_run, tmp_path, capsys):
+    """A model saved before the recognizer existed gets the one its training would have
+    fitted (same songs, same augmentation: the same classifier), and the config records the
+    augmentation used; a corpus that is not the model's is a one-line error."""
+    trained = checkpoint.Bundle.load(tiny_run.workdir)
+    old = dataclasses.replace(trained, recognizer=None,
+                              config=trained.config.replace(recognizer_augment=0))
+    old.export(tmp_path / "old")
+    out = tmp_path / "new"
+    assert export.main(["--checkpoint", str(tmp_path / "old"), "--out", str(out),
+                        "--recognizer-data", str(tiny_run.corpus),
+                        "--recognizer-augment", str(trained.config.recognizer_augment)]) == 0
+    new = checkpoint.Bundle.load(out)
+    assert new.recognizer is not None
+    assert new.recognizer.to_dict() == trained.recognizer.to_dict()
+    assert new.config == trained.config
+    assert checkpoint.params_digest(new.params) == checkpoint.params_digest(trained.params)
+
+    other = build_corpus(tmp_path / "other")
+    capsys.readouterr()
+    assert export.main(["--checkpoint", str(tmp_path / "old"), "--out", str(tmp_path / "x"),
+                        "--recognizer-data", str(other)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "other" in err and "not the corpus" in err
+    assert not (tmp_path / "x").exists()
