@@ -18,7 +18,7 @@ import os
 import sys
 from pathlib import Path
 
-from dancejax import checkpoint, data, errors, recognizer
+from dancejax import checkpoint, data, errors, train_lib
 
 
 class ExportError(errors.DancejaxError, ValueError):
@@ -28,8 +28,8 @@ class ExportError(errors.DancejaxError, ValueError):
 def with_recognizer(bundle: checkpoint.Bundle, data_root: str | os.PathLike, *,
                     augment: int | None = None,
                     cache_dir: Path | None = None) -> checkpoint.Bundle:
-    """``bundle`` with a music-genre recognizer fitted on its training songs, exactly as
-    training fits one (:func:`dancejax.train_lib.fit_recognizer`): the songs the model's
+    """``bundle`` with a music-genre recognizer fitted on its training songs by
+    :func:`dancejax.train_lib.fit_recognizer`, as training fits one: the songs the model's
     seeded split of ``data_root`` trained on, each heard ``augment`` more times augmented
     (default ``bundle.config.recognizer_augment``; the config records the value used).
     ``data_root`` must be the corpus the model was trained on (its data digest)."""
@@ -45,10 +45,8 @@ def with_recognizer(bundle: checkpoint.Bundle, data_root: str | os.PathLike, *,
         raise ExportError(f"{data_root}: its genres {list(corpus.genres)} are not the "
                           f"model's {list(bundle.genres)}")
     parts = data.split(corpus, config)
-    recog = recognizer.fit({g: parts[g]["train_songs"] for g in bundle.genres},
-                           bundle.genres, augment=config.recognizer_augment,
-                           cache_dir=cache_dir,
-                           info={"fitted_on": "the run's training songs"})
+    recog = train_lib.fit_recognizer(config, {g: parts[g]["train_songs"] for g in bundle.genres},
+                                     bundle.genres, cache_dir, log=lambda _: None)
     return dataclasses.replace(bundle, config=config, recognizer=recog)
 
 

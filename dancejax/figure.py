@@ -90,8 +90,9 @@ def side(name: str) -> str:
     """``"left"``, ``"right"`` or ``"centre"`` from a joint name.
 
     Left: ``lForeArm``, ``LeftArm``, ``mixamorig:LeftHand``, ``l_knee``, ``thigh_l``,
-    ``Arm.L`` (the rule of :func:`dancejax.viz._is_left`, plus Unreal/Blender suffixes);
-    right the same with ``r``/``Right``.
+    ``Arm.L`` (prefixes as in CMU and Mixamo files, suffixes as in Unreal and Blender);
+    right the same with ``r``/``Right``. The figure's colours everywhere (glTF, page,
+    video, the gif stick figure) come from it.
     """
     base = name.split(":")[-1]
     low = base.lower()

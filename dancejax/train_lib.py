@@ -18,7 +18,7 @@ import math
 import os
 import time
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, Mapping, Sequence
 
 import jax
 import jax.numpy as jnp
@@ -300,7 +300,8 @@ def train(config: Config, workdir: str | os.PathLike, data_root: str | os.PathLi
     bundle = checkpoint.Bundle(config=config, skeleton=dataset.skeleton, stats=dataset.stats,
                                genres=tuple(dataset.genres),
                                info={"data_digest": data.data_digest(data_root)},
-                               recognizer=fit_recognizer(config, dataset, cache, log))
+                               recognizer=fit_recognizer(config, dataset.train_songs,
+                                                          dataset.genres, cache, log))
     ckpt = checkpoint.Checkpointer(workdir)
     loop = None
     try:
@@ -325,16 +326,18 @@ def train(config: Config, workdir: str | os.PathLike, data_root: str | os.PathLi
     return history
 
 
-def fit_recognizer(config: Config, dataset: data.Dataset, cache_dir: Path | None,
+def fit_recognizer(config: Config, train_songs: Mapping[str, Sequence[Path]],
+                   genres: Sequence[str], cache_dir: Path | None,
                    log: Callable[[str], None] = print) -> recognizer.Recognizer:
     """The music-genre recognizer saved with the run: fitted on its training songs only
-    (the validation songs stay unheard, as for the dance model), each heard
-    ``config.recognizer_augment`` more times augmented. Deterministic, so a resumed run
-    fits the same one (and its window features come from the cache)."""
+    (``train_songs``: per genre, the split's training songs; the validation songs stay
+    unheard, as for the dance model), each heard ``config.recognizer_augment`` more times
+    augmented. Deterministic, so a resumed run fits the same one (and its window features
+    come from the cache); ``python -m dancejax.export --recognizer-data`` fits it for a
+    model saved without one."""
     t0 = time.time()
-    recog = recognizer.fit(dataset.train_songs, dataset.genres,
-                           augment=config.recognizer_augment, cache_dir=cache_dir,
-                           info={"fitted_on": "the run's training songs"})
+    recog = recognizer.fit(train_songs, genres, augment=config.recognizer_augment,
+                           cache_dir=cache_dir, info={"fitted_on": "the run's training songs"})
     log(f"music-genre recognizer: {recog.info['songs']} songs, {recog.info['windows']} "
         f"10-s windows, {config.recognizer_augment} augmented copies each "
         f"({time.time() - t0:.0f} s)")

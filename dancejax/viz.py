@@ -20,7 +20,7 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from dancejax import bvh, io, quat, shapes, skeleton
+from dancejax import bvh, figure, io, quat, shapes, skeleton
 
 __all__ = ["DEFAULT_JOINTS", "GIF_FPS", "GIF_MAX_SECONDS", "angular_dynamics", "find_joints",
            "plot_dynamics", "render_video"]
@@ -161,13 +161,6 @@ def _projector(positions: np.ndarray, size: int, up_axis: int):
     return project
 
 
-def _is_left(name: str) -> bool:
-    """``lForeArm``, ``LeftArm``, ``mixamorig:LeftHand``, ``l_knee`` are left."""
-    name = name.split(":")[-1]
-    return name.lower().startswith("left") or (len(name) > 1 and name[0] == "l"
-                                               and (name[1].isupper() or name[1] == "_"))
-
-
 def _frames(skel: skeleton.Skeleton, positions: np.ndarray, size: int, stride: int):
     from PIL import Image, ImageDraw
 
@@ -182,7 +175,7 @@ def _frames(skel: skeleton.Skeleton, positions: np.ndarray, size: int, stride: i
         draw.line([(0, floor_y), (size, floor_y)], fill=(200, 200, 200), width=1)
         xy = project(positions[f])
         for j, p in bones:
-            colour = (200, 60, 50) if _is_left(skel.names[j]) else (40, 80, 160)
+            colour = (200, 60, 50) if figure.side(skel.names[j]) == "left" else (40, 80, 160)
             draw.line([tuple(xy[p]), tuple(xy[j])], fill=colour, width=width)
         r = width + 1
         x0, y0 = xy[0]
