@@ -8,7 +8,7 @@ import sys
 from pathlib import Path
 
 from dancejax import cli
-from dancejax.sample_lib import DEFAULT_CUTOFF_HZ, DEFAULT_FILTER_ORDER, enable_compilation_cache
+from dancejax.sample_lib import DEFAULT_CUTOFF_HZ, DEFAULT_FILTER_ORDER
 
 DEFAULT_CHECKPOINT = Path(__file__).resolve().parent / "models" / "default"
 
@@ -42,13 +42,14 @@ def main(argv=None) -> int:
                    help="also NAME.mp4: the figure in 3D with the music (NAME.gif without ffmpeg)")
     p.add_argument("--view", action="store_true",
                    help="also NAME.html: the dance in 3D with the song, in any browser")
-    p.add_argument("--debug", action="store_true", help="show tracebacks")
+    p.add_argument("--precision", choices=("auto", "f32", "bf16"), default="auto",
+                   help="matrix products in f32, or bf16 with f32 sums; auto (default): "
+                        "bf16 where the hardware multiplies bf16 natively")
+    p.add_argument("--debug", action="store_true",
+                   help="show tracebacks, and the precision chosen")
     args = p.parse_args(argv)
     return cli.run(cli.sample_command, args)
 
 
 if __name__ == "__main__":
-    # As a program only (not for callers of main(), such as the tests): compiled programs
-    # persist on disk, so a second run loads the chunk scan instead of compiling it.
-    enable_compilation_cache()
-    sys.exit(main())
+    sys.exit(cli.program(main))

@@ -107,32 +107,11 @@ def _skeleton():
     return skeleton.Skeleton.from_motion(motion), motion
 
 
-def _bf16_inputs(arrays, dtype=None):
-    """nnx.Linear ``promote_dtype`` for the bf16 what-if: inputs and kernel to bfloat16
-    (the products then accumulate in float32: ``preferred_element_type``), bias float32."""
-    import jax.numpy as jnp
-
-    inputs, kernel, bias = arrays
-    return inputs.astype(jnp.bfloat16), kernel.astype(jnp.bfloat16), bias
-
-
 def bf16_graphdef(graphdef, params):
-    """The same model with every Dense (audio MLP, both LSTM stacks' gates, head) fed
-    bfloat16 inputs and accumulating in float32. The parameters stay float32 (cast inside
-    the program; loop-invariant, so once per call). A what-if, not a dancejax option."""
-    import jax.numpy as jnp
-    from flax import nnx
+    """The model with bf16 products (:func:`dancejax.precision.graphdef_for`)."""
+    from dancejax import precision
 
-    from dancejax import model as model_lib
-
-    model = model_lib.merge(graphdef, params)
-    for _, node in nnx.iter_graph(model):
-        if isinstance(node, nnx.Linear):
-            node.dtype = jnp.bfloat16
-            node.preferred_element_type = jnp.float32
-            node.promote_dtype = _bf16_inputs
-    new, _ = nnx.split(model, nnx.Param)
-    return new
+    return precision.graphdef_for(graphdef, params, "bf16")
 
 
 def _random_model(preset: str):
@@ -179,14 +158,20 @@ def _time_runs(fn: Callable[[], object], repeats: int) -> tuple[float, list[floa
     return first, times
 
 
-def job_gen(preset: str, batch: int, bf16: bool = False) -> Callable[[Options], Iterator[dict]]:
+def job_gen(preset: str, batch: int, bf16: bool = False, f32: bool = False
+            ) -> Callable[[Options], Iterator[dict]]:
+    """``gen_fps_<preset>_b<B>`` in the precision sample.py uses by default here (``auto``,
+    :mod:`dancejax.precision`); ``f32``: the same in f32 (``..._f32``); ``bf16``: bf16
+    products whatever the hardware (``bf16_...``)."""
     prefix = "bf16_" if bf16 else ""
+    suffix = "_f32" if f32 else ""
 
     def run(opt: Options) -> Iterator[dict]:
-        from dancejax import sample_lib
+        from dancejax import precision, sample_lib
 
         loaded = _random_model(preset)
-        graphdef = bf16_graphdef(loaded.graphdef, loaded.params) if bf16 else None
+        chosen, why = precision.resolve("bf16" if bf16 else "f32" if f32 else "auto")
+        graphdef = precision.graphdef_for(loaded.graphdef, loaded.params, chosen)
         feats = _raw_features(opt.frames)
         songs = [feats] * batch  # the same song B times: the work does not depend on it
         first, times = _time_runs(
@@ -195,12 +180,12 @@ def job_gen(preset: str, batch: int, bf16: bool = False) -> Callable[[Options], 
         med = statistics.median(times)
         fps = batch * opt.frames / med
         note = (f"sample_lib.generate_poses, {batch} x {opt.frames} frames, chunks of "
-                f"{CHUNK}, random {preset} parameters, median of {opt.repeats}")
-        if bf16:
-            note = "WHAT-IF bf16 matmul inputs, f32 accumulation (not dancejax's default); " + note
-        yield figure(f"{prefix}gen_fps_{preset}_b{batch}", fps, "frames/s", note=note,
-                     times_s=[round(t, 4) for t in times], threads=opt.threads)
-        if not bf16:
+                f"{CHUNK}, random {preset} parameters, median of {opt.repeats}; precision "
+                f"{chosen} ({why})")
+        yield figure(f"{prefix}gen_fps_{preset}_b{batch}{suffix}", fps, "frames/s", note=note,
+                     times_s=[round(t, 4) for t in times], threads=opt.threads,
+                     precision=chosen)
+        if not (bf16 or f32):
             yield figure(f"compile_gen_{preset}_b{batch}_s", max(first - med, 0.0), "s",
                          note="first call less a steady one (trace, lower, XLA compile)")
     return run
@@ -217,12 +202,13 @@ def _random_batch(cfg, batch: int, seq_len: int):
             "genre": np.zeros(batch, np.int32)}
 
 
-def job_train(preset: str, name: str, batched: bool = False, bf16: bool = False
-              ) -> Callable[[Options], Iterator[dict]]:
+def job_train(preset: str, name: str, batched: bool = False, bf16: bool = False,
+              backward: str = "autodiff") -> Callable[[Options], Iterator[dict]]:
     """``batched``: a diagnostic; the same model and loss called once on the whole batch
     with one key, instead of make_steps's vmap over per-example losses (whose keys come
     from each example's index). It shows what that vmap costs; it is not how dancejax
-    trains. ``bf16``: the what-if of :func:`bf16_graphdef`."""
+    trains. ``bf16``: the what-if of :func:`bf16_graphdef`. ``backward``: the config's
+    ``backward`` ("custom": :mod:`dancejax.recurrence`'s VJP)."""
     def run(opt: Options) -> Iterator[dict]:
         import jax
         import optax
@@ -234,8 +220,9 @@ def job_train(preset: str, name: str, batched: bool = False, bf16: bool = False
 
         cfg = get_config(preset, num_joints=NUM_JOINTS, num_genres=len(GENRES),
                          audio_dim=AUDIO_DIM)
-        if name.endswith("_b32"):
+        if "_b32" in name:
             cfg = cfg.replace(batch_size=32, seq_len=120)
+        cfg = cfg.replace(backward=backward)
         keys = train_lib.root_keys(cfg.seed)
         mesh = train_lib.make_mesh(1)
         graphdef, state = train_lib.create_state(cfg, keys["init"])
@@ -289,11 +276,12 @@ def job_train(preset: str, name: str, batched: bool = False, bf16: bool = False
         if bf16:
             what = "WHAT-IF bf16 matmul inputs, f32 accumulation and parameters; " + what
         note = (f"{what}, {preset} preset, batch {cfg.batch_size} x {cfg.seq_len} frames, "
-                f"loss {cfg.loss}, median of {opt.train_steps} steps")
+                f"loss {cfg.loss}, backward {cfg.backward}, median of {opt.train_steps} "
+                f"steps")
         yield figure(name, frames / med, "frames/s", note=note,
                      step_s=[round(t, 4) for t in times], second_step_s=round(second, 4),
                      threads=opt.threads)
-        if not (batched or bf16):
+        if not (batched or bf16 or backward != "autodiff"):
             yield figure(f"compile_{name.replace('_fps', '')}_s", max(first - med, 0.0), "s",
                          note="first step less a steady one")
     return run
@@ -310,7 +298,7 @@ def job_bf16_quality(opt: Options) -> Iterator[dict]:
         yield figure("bf16_angle_diff_deg", None, "deg", note="needs models/default")
         return
     loaded = checkpoint.Bundle.load(BUNDLED_MODEL)
-    feats = data.song_features(SONG, loaded.fps, None)
+    feats = data.song_features(SONG, loaded.fps, None)[:180 * 30]  # 3 minutes, as the test
     ref = sample_lib.generate_poses(loaded, [feats])[0]
     got = sample_lib.generate_poses(loaded, [feats],
                                     graphdef=bf16_graphdef(loaded.graphdef, loaded.params))[0]
@@ -322,7 +310,7 @@ def job_bf16_quality(opt: Options) -> Iterator[dict]:
     yield figure("bf16_angle_diff_deg", float(angle.mean()), "deg",
                  note=f"models/default on {SONG.name} ({len(angle)} frames): mean over "
                       f"frames and joints of the angle between the f32 and the bf16 "
-                      f"what-if's rotations", p99=round(float(np.percentile(angle, 99)), 4),
+                      f"rotations (--precision bf16; guard: mean < 0.1, max < 1.5)", p99=round(float(np.percentile(angle, 99)), 4),
                  max=round(float(angle.max()), 4), per_minute_mean=per_minute)
 
 
@@ -566,14 +554,19 @@ def job_cold_sample(opt: Options) -> Iterator[dict]:
                  note=note + "; compilation cache filled by the first run", peak_mb=round(peak))
 
 
-def job_sample_peak(opt: Options) -> Iterator[dict]:
+def job_sample_peak(opt: Options, seconds: float = 600.0, name: str = "sample_peak_mb"
+                    ) -> Iterator[dict]:
     model, which = _model_for_sample(opt.tmp)
-    song = _song(600.0, opt.tmp)
+    song = _song(seconds, opt.tmp)
     env = dict(os.environ, DANCEJAX_CACHE=str(opt.tmp / "sample-cache"))
     wall, peak = _run_sample(model, song, opt.tmp / "peak.bvh", env)
-    yield figure("sample_peak_mb", peak, "MB", goal="<= 2048", met=peak <= 2048,
-                 note=f"peak RSS (ru_maxrss) of python sample.py on a 600 s song (wav, "
+    yield figure(name, peak, "MB", goal="<= 1024", met=peak <= 1024,
+                 note=f"peak RSS (ru_maxrss) of python sample.py on a {seconds:g} s song (wav, "
                       f"the source's rate and channels), {which}", wall_s=round(wall, 2))
+
+
+def job_sample_peak_hour(opt: Options) -> Iterator[dict]:
+    yield from job_sample_peak(opt, 3600.0, "sample_peak_hour_mb")
 
 
 def job_prep(opt: Options) -> Iterator[dict]:
@@ -590,7 +583,7 @@ def job_prep(opt: Options) -> Iterator[dict]:
                                f"{r.stderr[-500:]}")
     note = "python -m dancejax.data --data data --prepare --cache <empty folder>"
     yield figure("prep_first_s", times[0], "s", goal="<= 60", met=times[0] <= 60, note=note)
-    yield figure("prep_cached_s", times[1], "s", goal="<= 5", met=times[1] <= 5,
+    yield figure("prep_cached_s", times[1], "s", goal="<= 3", met=times[1] <= 3,
                  note=note + ", run again")
 
 
@@ -621,19 +614,22 @@ JOBS: tuple[Job, ...] = (
     _gen("thesis", 1),
     Job(("peer_gen_fps_thesis_b1",), job_peer("peer_gen_fps_thesis_b1")),
     Job(("ratio_gen_thesis_b1",), job_ratio("ratio_gen_thesis_b1", "gen_fps_thesis_b1",
-                                            "peer_gen_fps_thesis_b1", 3.0),
+                                            "peer_gen_fps_thesis_b1", 1.5),
         needs=("gen_fps_thesis_b1", "peer_gen_fps_thesis_b1")),
     _gen("thesis", 16),
     Job(("peer_gen_fps_thesis_b16",), job_peer("peer_gen_fps_thesis_b16")),
     Job(("ratio_gen_thesis_b16",), job_ratio("ratio_gen_thesis_b16", "gen_fps_thesis_b16",
-                                             "peer_gen_fps_thesis_b16", 2.0),
+                                             "peer_gen_fps_thesis_b16", 1.5),
         needs=("gen_fps_thesis_b16", "peer_gen_fps_thesis_b16")),
+    Job(("gen_fps_thesis_b16_f32",), job_gen("thesis", 16, f32=True)),
     Job(("train_fps_thesis_b32", "compile_train_thesis_b32_s"),
         job_train("thesis", "train_fps_thesis_b32")),
     Job(("peer_train_fps_thesis_b32",), job_peer("peer_train_fps_thesis_b32")),
     Job(("ratio_train_thesis_b32",), job_ratio("ratio_train_thesis_b32", "train_fps_thesis_b32",
-                                               "peer_train_fps_thesis_b32", 2.0),
+                                               "peer_train_fps_thesis_b32", 1.4),
         needs=("train_fps_thesis_b32", "peer_train_fps_thesis_b32")),
+    Job(("train_fps_thesis_b32_custom_vjp",),
+        job_train("thesis", "train_fps_thesis_b32_custom_vjp", backward="custom")),
     _gen("default", 1),
     _gen("default", 16),
     Job(("train_fps_default", "compile_train_default_s"),
@@ -661,6 +657,7 @@ JOBS: tuple[Job, ...] = (
     Job(("bf16_angle_diff_deg",), job_bf16_quality),
     Job(("cold_sample_first_s", "cold_sample_s"), job_cold_sample),
     Job(("sample_peak_mb",), job_sample_peak),
+    Job(("sample_peak_hour_mb",), job_sample_peak_hour),
     Job(("prep_first_s", "prep_cached_s"), job_prep),
 )
 NAMES = tuple(n for job in JOBS for n in job.makes)

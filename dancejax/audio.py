@@ -196,15 +196,18 @@ def _downmix(y: np.ndarray) -> np.ndarray:
     return out
 
 
-def _decode(path: str) -> tuple[np.ndarray, int]:
-    """File -> ``((N,) float32 mono, native sample rate)``; AudioError on any failure."""
-    _check_path(path)
-    try:
-        y, native_sr = sf.read(path, dtype="float32", always_2d=True)
-    except Exception as exc:  # noqa: BLE001 - soundfile raises several types; all mean "no"
-        first = _one_line(exc)
-    else:
-        return _downmix(y), int(native_sr)
+def _decode(path: str, first: str | None = None) -> tuple[np.ndarray, int]:
+    """File -> ``((N,) float32 mono, native sample rate)``; AudioError on any failure.
+
+    ``first``: why soundfile could not open it, when :func:`load` has already tried."""
+    if first is None:
+        _check_path(path)
+        try:
+            y, native_sr = sf.read(path, dtype="float32", always_2d=True)
+        except Exception as exc:  # noqa: BLE001 - soundfile raises several types
+            first = _one_line(exc)
+        else:
+            return _downmix(y), int(native_sr)
     if _needs_ffmpeg(path):
         raise _ffmpeg_error(path)
     # libsndfile could not read it; librosa's fallback (audioread: ffmpeg, gstreamer, or
@@ -287,14 +290,82 @@ def load(path, sr: int = SAMPLE_RATE) -> np.ndarray:
     native_sr)`` samples. m4a/aac need ffmpeg and fail with a message saying so.
     Raises AudioError (missing file, directory, empty file, undecodable, no samples,
     NaN samples).
+
+    soundfile decodes in blocks that are downmixed and resampled as they come (soxr's
+    stream gives the same samples as its one-shot call), so the memory held is the result
+    and one block: a 67-minute song at 44.1 kHz stereo is 257 MB at 16 kHz, not the
+    1.4 GB of its decoded samples.
     """
     path = os.fspath(path)
-    y, native_sr = _decode(path)
+    _check_path(path)
+    try:
+        y = _stream_decode(path, int(sr))
+    except _NotSoundfile as exc:
+        first = exc.reason
+    else:
+        if y.size == 0:
+            raise AudioError(f"{path}: audio is empty (0 samples)")
+        return y
+    y, native_sr = _decode(path, first)
     if y.size == 0:
         raise AudioError(f"{path}: audio is empty (0 samples)")
     if not np.isfinite(y).all():
         raise AudioError(f"{path}: audio contains NaN or infinite samples")
     return _resample(y, native_sr, int(sr))
+
+
+class _NotSoundfile(Exception):
+    """libsndfile cannot open the file (``reason``): try the fallback decoder."""
+
+    def __init__(self, reason: str):
+        super().__init__(reason)
+        self.reason = reason
+
+
+_DECODE_BLOCK = 1 << 18  # native samples per decoded block (~6 s at 44.1 kHz)
+
+
+def _stream_decode(path: str, sr: int) -> np.ndarray:
+    """soundfile's blocks -> downmix -> soxr stream: ``(N,)`` float32 at ``sr``."""
+    try:
+        f = sf.SoundFile(path)
+    except Exception as exc:  # noqa: BLE001 - soundfile raises several types; all mean "no"
+        raise _NotSoundfile(_one_line(exc)) from None
+    with f:
+        native_sr, channels = int(f.samplerate), int(f.channels)
+        stream = None if native_sr == sr else soxr.ResampleStream(
+            native_sr, sr, 1, dtype="float32", quality="HQ")
+        est = -(-max(int(f.frames), 0) * sr // native_sr) + 1024  # grown if it is short
+        out = np.empty(est, np.float32)
+        filled = n_native = 0
+
+        def put(piece: np.ndarray) -> None:
+            nonlocal out, filled
+            if filled + len(piece) > len(out):
+                out = np.resize(out, max(2 * len(out), filled + len(piece)))
+            out[filled:filled + len(piece)] = piece
+            filled += len(piece)
+
+        while True:
+            try:
+                block = f.read(_DECODE_BLOCK, dtype="float32", always_2d=True)
+            except Exception as exc:  # noqa: BLE001 - a decoder error mid-file: fall back
+                raise _NotSoundfile(_one_line(exc)) from None
+            if len(block) == 0:
+                break
+            if not np.isfinite(block).all():
+                raise AudioError(f"{path}: audio contains NaN or infinite samples")
+            mono = _downmix(block) if channels > 1 else np.ascontiguousarray(block[:, 0])
+            n_native += len(mono)
+            put(mono if stream is None else stream.resample_chunk(mono, last=False))
+        if stream is not None:
+            put(stream.resample_chunk(np.zeros(0, np.float32), last=True))
+    if n_native == 0:
+        return np.zeros(0, np.float32)
+    n_out = -(-n_native * sr // native_sr)  # as _resample: pad or cut to ceil(N * sr / sr0)
+    if filled < n_out:
+        put(np.zeros(n_out - filled, np.float32))
+    return out[:n_out].copy() if len(out) > n_out + (1 << 16) else out[:n_out]
 
 
 def duration(path) -> float:
@@ -346,33 +417,80 @@ def features(path, fps: float = 30.0) -> np.ndarray:
     with :class:`SilentAudioWarning` when the whole song is silent (the features are then
     zeros: usable, but there is nothing to follow).
     """
+    return np.asarray(feature_stream(path, fps))
+
+
+def feature_stream(path, fps: float = 30.0, dtype=np.float32) -> "SongFeatures":
+    """:func:`features` of ``path`` as a :class:`SongFeatures`: the song is decoded now,
+    its features computed a block at a time when sliced (``dtype``: float32, or float16
+    as the feature cache keeps them), so a long song never holds its ``T * 6150`` values.
+    Same errors and warning as :func:`features`."""
     path = os.fspath(path)
     fps = _check_fps(fps)
     y = load(path)
     if not np.abs(y).max() >= SILENCE_PEAK:
         warnings.warn(f"{path}: audio is silent (peak below -80 dBFS); there is no music "
                       f"to dance to", SilentAudioWarning, stacklevel=2)
-    return _stft_features(y, fps, path)
+    return SongFeatures(y, fps, path, dtype)
+
+
+class SongFeatures:
+    """The ``(T, 6150)`` STFT features of a 16 kHz signal, computed when sliced.
+
+    ``x[t0:t1]`` is ``(t1 - t0, 6150)`` of ``dtype``, identical to the same rows of the
+    whole array (each motion frame's six STFT frames depend only on the signal around
+    them); ``np.asarray(x)`` is the whole array. It holds the signal (``4 * N`` bytes) and
+    nothing per frame, so :func:`dancejax.model.generate` can consume it chunk by chunk.
+    """
+
+    def __init__(self, y: np.ndarray, fps: float, name: str = "<samples>",
+                 dtype=np.float32):
+        self._y = np.ascontiguousarray(y, dtype=np.float32)
+        n_frames = _frames_or_raise(self._y, _check_fps(fps), name)
+        self._centres = _stft_centres(frame_bounds(n_frames, fps))  # (T, 6)
+        self.dtype = np.dtype(dtype)
+        self.shape = (n_frames, FEATURE_DIM)
+        self.ndim = 2
+
+    def __len__(self) -> int:
+        return self.shape[0]
+
+    def __getitem__(self, index) -> np.ndarray:
+        if not isinstance(index, slice):
+            raise TypeError("SongFeatures takes a slice of frames, e.g. x[t0:t1]")
+        t0, t1, step = index.indices(self.shape[0])
+        if step != 1:
+            raise ValueError("SongFeatures slices must be contiguous (step 1)")
+        t1 = max(t1, t0)
+        out = np.empty((t1 - t0, FEATURE_DIM), dtype=self.dtype)
+        for b0 in range(t0, t1, _BLOCK_FRAMES):
+            b1 = min(b0 + _BLOCK_FRAMES, t1)
+            out[b0 - t0:b1 - t0] = self._block(b0, b1)
+        return out
+
+    def __array__(self, dtype=None, copy=None) -> np.ndarray:
+        whole = self[:]
+        return whole if dtype is None else whole.astype(dtype, copy=False)
+
+    def _block(self, t0: int, t1: int) -> np.ndarray:
+        """Frames ``[t0, t1)`` as float32 ``(t1 - t0, 6150)``."""
+        half = N_FFT // 2
+        centres = self._centres[t0:t1].reshape(-1)
+        # The frame with centre c covers y[c - 1024 : c + 1024]; zeros outside the signal.
+        lo, hi = int(centres[0]) - half, int(centres[-1]) + half
+        seg = np.zeros(hi - lo, dtype=np.float32)
+        a, b = max(lo, 0), min(hi, len(self._y))
+        seg[a - lo:b - lo] = self._y[a:b]
+        windows = np.lib.stride_tricks.sliding_window_view(seg, N_FFT)  # a view, no copy
+        frames = windows[centres - half - lo]  # (B * 6, 2048) copy
+        frames *= _WINDOW
+        spectrum = scipy.fft.rfft(frames, axis=-1, overwrite_x=True)  # (B * 6, 1025) c64
+        return np.abs(spectrum).reshape(t1 - t0, FEATURE_DIM)
 
 
 def _stft_features(y: np.ndarray, fps: float, name: str) -> np.ndarray:
     """``(N,)`` float32 at 16 kHz -> ``(T, 6150)`` float32."""
-    n_frames = _frames_or_raise(y, fps, name)
-    centres = _stft_centres(frame_bounds(n_frames, fps))  # (T, 6)
-    half = N_FFT // 2
-    # Frame with centre c covers y[c - 1024 : c + 1024]: in the padded signal it starts at
-    # c. Centres lie in [0, N), so 1024 zeros either side suffice.
-    padded = np.zeros(len(y) + N_FFT, dtype=np.float32)
-    padded[half : half + len(y)] = y
-    windows = np.lib.stride_tricks.sliding_window_view(padded, N_FFT)  # a view, no copy
-    out = np.empty((n_frames, FEATURE_DIM), dtype=np.float32)
-    for t0 in range(0, n_frames, _BLOCK_FRAMES):
-        t1 = min(t0 + _BLOCK_FRAMES, n_frames)
-        frames = windows[centres[t0:t1].reshape(-1)]  # (B * 6, 2048) copy
-        frames *= _WINDOW
-        spectrum = scipy.fft.rfft(frames, axis=-1, overwrite_x=True)  # (B * 6, 1025) c64
-        out[t0:t1] = np.abs(spectrum).reshape(t1 - t0, FEATURE_DIM)
-    return out
+    return SongFeatures(y, fps, name)[:]
 
 
 # --------------------------------------------------------------------------------------

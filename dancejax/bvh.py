@@ -29,7 +29,7 @@ import gzip
 import os
 import re
 import zlib
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import NamedTuple
 
@@ -642,6 +642,11 @@ def format(motion: Motion, *, precision: int | None = None) -> str:  # noqa: A00
     ``precision=None`` writes the shortest text that reads back to the identical float64;
     an int writes ``%.{precision}g`` (``precision=9`` is within 1e-9 relative).
     """
+    return "".join(_text_blocks(motion, precision))
+
+
+def _text_blocks(motion: Motion, precision: int | None) -> Iterator[str]:
+    """:func:`format`'s text: the hierarchy, then the frames a block at a time."""
     if not isinstance(motion, Motion):
         raise TypeError(f"expected a Motion, got {type(motion).__name__}")
     if precision is not None and not (isinstance(precision, int) and 1 <= precision <= 17):
@@ -675,16 +680,23 @@ def format(motion: Motion, *, precision: int | None = None) -> str:  # noqa: A00
         out.append("\t" * len(stack) + "}")
     out += ["MOTION", f"Frames: {motion.num_frames}",
             f"Frame Time: {_fmt(motion.frame_time, None)}"]
-    header = "\n".join(out) + "\n"
+    yield "\n".join(out) + "\n"
+    yield from _frame_lines(motion.values, precision)
 
-    rows = motion.values.tolist()
-    if precision is None:
-        body = "\n".join(" ".join(map(repr, r)) for r in rows)
-    else:
-        f = f"{{:.{precision}g}}".format
-        body = "\n".join(" ".join(map(f, r)) for r in rows)
-    body = _TRAILING_ZERO_RE.sub("", body)  # '20.0' -> '20': same float, shorter file
-    return header + body + "\n"
+
+_ROWS_PER_BLOCK = 2048  # frames formatted at a time by _frame_lines
+
+
+def _frame_lines(values: np.ndarray, precision: int | None) -> Iterator[str]:
+    """The MOTION lines of ``values (F, C)``, ``_ROWS_PER_BLOCK`` frames per string (each
+    line ends in LF), so a long dance is never one string."""
+    f = repr if precision is None else f"{{:.{precision}g}}".format
+    if len(values) == 0:
+        yield "\n"  # an empty MOTION body is one empty line, as it always was
+    for start in range(0, len(values), _ROWS_PER_BLOCK):
+        rows = values[start:start + _ROWS_PER_BLOCK].tolist()
+        block = "".join(" ".join(map(f, r)) + "\n" for r in rows)
+        yield _TRAILING_ZERO_RE.sub("", block)  # '20.0' -> '20': same float, shorter file
 
 
 # --------------------------------------------------------------------------------------
@@ -716,8 +728,11 @@ def write(motion: Motion, path: str | os.PathLike[str], *, overwrite: bool = Fal
     file. Raises FileExistsError if ``path`` exists and ``overwrite`` is False; no
     temporary file is left on any failure.
     """
-    data = format(motion, precision=precision).encode("utf-8")
+    if precision is not None and not (isinstance(precision, int) and 1 <= precision <= 17):
+        raise ValueError(f"precision must be None or an int in [1, 17], got {precision!r}")
+    if not isinstance(motion, Motion):
+        raise TypeError(f"expected a Motion, got {type(motion).__name__}")
     path = Path(os.fspath(path))
-    if path.suffix.lower() == ".gz":
-        data = gzip.compress(data, compresslevel=6, mtime=0)
-    return io.write_bytes(path, data, overwrite=overwrite)
+    chunks = (block.encode("utf-8") for block in _text_blocks(motion, precision))
+    level = 6 if path.suffix.lower() == ".gz" else None
+    return io.write_chunks(path, chunks, overwrite=overwrite, gzip_level=level)

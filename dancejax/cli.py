@@ -9,12 +9,16 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
+from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 from dancejax import config as config_lib
 from dancejax.errors import DancejaxError, run
 
-__all__ = ["UsageError", "parse_set", "run", "sample_command", "train_command", "train_config"]
+__all__ = ["UsageError", "enable_compilation_cache", "parse_set", "program", "run",
+           "sample_command", "train_command", "train_config"]
 
 # Flag name -> config key, for flags that map one to one.
 _TRAIN_FLAGS = {
@@ -27,6 +31,41 @@ _TRAIN_FLAGS = {
 
 class UsageError(DancejaxError, ValueError):
     """A flag combination or value that cannot be used."""
+
+
+def enable_compilation_cache(cache_dir: str | os.PathLike | None = None) -> Path | None:
+    """Keep compiled XLA programs on disk, so that the next process skips compiling them.
+
+    Every entry point calls this at start-up through :func:`program` (never at import: a
+    library must not change a program's JAX settings). The folder is ``cache_dir``, else ``<feature cache>/jax``
+    (``$DANCEJAX_CACHE``, else ``~/.cache/dancejax``: :func:`dancejax.data.default_cache_dir`).
+    Every compilation is kept, however short (the chunk scan takes seconds; the many
+    small ones add up too). A cache the user set up (``JAX_COMPILATION_CACHE_DIR``) is
+    kept as it is. Returns the folder, or None when it cannot be created (then nothing
+    is cached and nothing fails).
+    """
+    import jax
+
+    from dancejax import data
+
+    if jax.config.jax_compilation_cache_dir:
+        return Path(jax.config.jax_compilation_cache_dir)
+    path = Path(cache_dir) if cache_dir is not None else data.default_cache_dir() / "jax"
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError:  # a read-only home, say: run without the cache
+        return None
+    jax.config.update("jax_compilation_cache_dir", str(path))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+    return path
+
+
+def program(main: Callable[[], int]) -> int:
+    """How every entry point runs as a program: ``sys.exit(cli.program(main))``. Compiled
+    programs persist on disk (:func:`enable_compilation_cache`), so the next run loads
+    them instead of compiling; ``main()`` itself (what the tests call) changes nothing."""
+    enable_compilation_cache()
+    return main()
 
 
 def parse_set(items: list[str]) -> dict[str, Any]:
@@ -85,7 +124,7 @@ def sample_command(args: argparse.Namespace) -> int:
     """``sample.py``: songs -> BVH files (+ plots, videos); see :func:`sample_lib.sample`."""
     from pathlib import Path
 
-    from dancejax import sample_lib
+    from dancejax import precision, sample_lib
 
     if args.out is not None:
         if len(args.audio) != 1:
@@ -93,7 +132,14 @@ def sample_command(args: argparse.Namespace) -> int:
         outs = [Path(args.out)]
     else:
         outs = sample_lib.out_paths_for(args.audio, args.out_dir or ".")
+    try:
+        chosen, why = precision.resolve(getattr(args, "precision", "auto"))
+    except ValueError as e:
+        raise UsageError(str(e)) from None
+    if getattr(args, "debug", False):
+        print(f"precision: {chosen} ({why})")
     sample_lib.sample(args.checkpoint, args.audio, outs, overwrite=args.overwrite,
+                      precision=chosen,
                       seed=args.seed, genre=args.genre, fps=args.fps,
                       filter_order=args.filter_order, cutoff=args.cutoff, plot=args.plot,
                       video=args.video, view=args.view, in_place=args.in_place)

@@ -24,6 +24,7 @@ from dancejax.errors import DancejaxError
 LOSSES = ("mse", "laban", "mse+laban", "mse+laban-every-4")
 GENRE_CONDITIONING = ("input", "every_layer", "film")
 LR_SCHEDULES = ("constant", "cosine")
+BACKWARDS = ("autodiff", "custom")
 
 
 class ConfigError(DancejaxError, ValueError):
@@ -97,6 +98,10 @@ class Config:
     lr_schedule: str = "cosine"  # one of LR_SCHEDULES
     warmup_steps: int = 100
     grad_clip: float = 1.0
+    # How the recurrence is differentiated: "autodiff" (JAX's reverse of the scan) or
+    # "custom" (dancejax.recurrence: weight gradients as one product each after the
+    # backward scan). The same gradients to float rounding; only the speed differs.
+    backward: str = "autodiff"
     batch_size: int = 16
     seq_len: int = 120  # frames per training window (4 s at 30 fps)
     steps_per_epoch: int = 50
@@ -188,7 +193,8 @@ ADDED_KEYS: dict[str, Any] = {"genre_balance": False, "augment_turn": False,
                               "cross_genre": 0.0, "genre_dropout": 0.0,
                               "recognizer_augment": 0, "predict_root": False,
                               "beat_pairing": False,
-                              "root_weight": 1.0, "contact_weight": 0.5}
+                              "root_weight": 1.0, "contact_weight": 0.5,
+                              "backward": "autodiff"}
 
 
 def from_dict(data: dict[str, Any]) -> Config:
@@ -214,6 +220,9 @@ def from_dict(data: dict[str, Any]) -> Config:
 def _check_values(c: Config) -> None:
     if c.loss not in LOSSES:
         raise ConfigError(f"config key 'loss': {c.loss!r} is not one of {', '.join(LOSSES)}")
+    if c.backward not in BACKWARDS:
+        raise ConfigError(f"config key 'backward': {c.backward!r} is not one of "
+                          f"{', '.join(BACKWARDS)}")
     if c.lr_schedule not in LR_SCHEDULES:
         raise ConfigError(f"config key 'lr_schedule': {c.lr_schedule!r} is not one of "
                           f"{', '.join(LR_SCHEDULES)}")

@@ -51,6 +51,7 @@ MOTION_SUFFIXES = (".bvh", ".bvh.gz")
 MUSIC_SUFFIXES = (".wav", ".flac", ".ogg", ".mp3", ".m4a", ".aac")
 # Bump when the feature computation changes, so that old cache entries are not reused.
 FEATURE_VERSION = 1
+MOTION_VERSION = 1  # the same for the motion conversion (BVH -> root, quaternions at fps)
 
 
 class DataError(DancejaxError, ValueError):
@@ -160,13 +161,36 @@ def has_reference_frame(motion: bvh.Motion) -> bool:
     return bool(np.all(motion.values[0, cols] == 0.0) and np.any(motion.values[1, cols] != 0.0))
 
 
-def load_motion(path: str | os.PathLike, fps: float) -> tuple[skeleton.Skeleton, np.ndarray,
-                                                                np.ndarray]:
+def load_motion(path: str | os.PathLike, fps: float, cache_dir: Path | None = None
+                ) -> tuple[skeleton.Skeleton, np.ndarray, np.ndarray]:
     """Read one clip, drop a reference first frame, resample to ``fps``.
 
     Returns (skeleton, root (F, 3) float32, quats (F, J, 4) float32), quats
-    hemisphere-continuous in time. Raises BvhError for a bad file.
+    hemisphere-continuous in time. Raises BvhError for a bad file. With ``cache_dir``,
+    through the cache like :func:`song_features` (content-hashed ``motion-*.npz``: the
+    skeleton as JSON, root and quats; the cached result is the computed one, bit for bit).
     """
+    path = Path(path)
+    entry = _cache_entry(cache_dir, "motion", path, fps, MOTION_VERSION)
+
+    def compute() -> dict[str, np.ndarray]:
+        skel, root, quats = _convert_motion(path, fps)
+        return {"skeleton": np.array(json.dumps(skel.to_dict())), "root": root,
+                "quats": quats}
+
+    got = io.cached_arrays(entry, compute)
+    try:
+        skel = skeleton.Skeleton.from_dict(json.loads(str(got["skeleton"])))
+        return skel, got["root"], got["quats"]
+    except (KeyError, ValueError, TypeError):  # an entry of another layout: compute it
+        got = compute()
+        return (skeleton.Skeleton.from_dict(json.loads(str(got["skeleton"]))), got["root"],
+                got["quats"])
+
+
+def _convert_motion(path: Path, fps: float) -> tuple[skeleton.Skeleton, np.ndarray,
+                                                     np.ndarray]:
+    """:func:`load_motion` without the cache."""
     motion = bvh.read(path)
     skel = skeleton.Skeleton.from_motion(motion)
     root, quats = skeleton.motion_to_pose(motion)
@@ -333,7 +357,7 @@ def load_dataset(root: str | os.PathLike, config: Config, *,
     skel0: skeleton.Skeleton | None = None
     motions: dict[Path, tuple[np.ndarray, np.ndarray]] = {}
     for c in all_clips:
-        skel, r, q = load_motion(c, config.fps)
+        skel, r, q = load_motion(c, config.fps, cache_dir)
         if skel0 is None:
             skel0 = skel
         elif skel.names != skel0.names or skel.parents != skel0.parents:
@@ -353,13 +377,12 @@ def load_dataset(root: str | os.PathLike, config: Config, *,
             r, q = motions[c]
             song = songs[int(rng.integers(len(songs)))]
             offset = int(rng.integers(feats[song].shape[0]))
-            root_feat, contacts = floor_labels(skel0, r, q, config.fps)
-            pinned = skeleton.positions(skel0, np.zeros_like(r), q)
+            lab = clip_labels(c, skel0, r, q, config.fps, cache_dir)
             out.append(Example(clip=_stem(c), genre=genre, genre_id=gid, song=song.name,
                                offset=offset, root=r, quats=q,
                                audio=_pair(q.shape[0], feats[song], offset),
-                               root_feat=root_feat, contacts=contacts,
-                               beats=beats.motion_beats(pinned, config.fps) * config.fps))
+                               root_feat=lab["root_feat"], contacts=lab["contacts"],
+                               beats=lab["beats"]))
         return out
 
     train, val = [], []
@@ -379,6 +402,26 @@ def load_dataset(root: str | os.PathLike, config: Config, *,
                    val_songs={g: parts[g]["val_songs"] for g in corpus.genres},
                    train_songs={g: parts[g]["train_songs"] for g in corpus.genres},
                    songs=songs)
+
+
+def clip_labels(path: Path, skel: skeleton.Skeleton, root: np.ndarray, quats: np.ndarray,
+                fps: float, cache_dir: Path | None = None) -> dict[str, np.ndarray]:
+    """What training reads of a clip besides its pose, through the cache like
+    :func:`load_motion` (``labels-*.npz``): ``root_feat (F, 3)`` and ``contacts (F, 2)``
+    (:func:`floor_labels`) and ``beats`` (its kinematic beats in frames,
+    :func:`dancejax.beats.motion_beats` of the figure pinned at the origin)."""
+    entry = _cache_entry(cache_dir, "labels", Path(path), fps, MOTION_VERSION)
+
+    def compute() -> dict[str, np.ndarray]:
+        root_feat, contacts = floor_labels(skel, root, quats, fps)
+        pinned = skeleton.positions(skel, np.zeros_like(root), quats)
+        return {"root_feat": root_feat, "contacts": contacts,
+                "beats": beats.motion_beats(pinned, fps) * fps}
+
+    got = io.cached_arrays(entry, compute)
+    if set(got) != {"root_feat", "contacts", "beats"} or len(got["contacts"]) != len(root):
+        got = compute()  # an entry of another layout, or of another skeleton's clip
+    return got
 
 
 def floor_labels(skel: skeleton.Skeleton, root: np.ndarray, quats: np.ndarray,
@@ -717,4 +760,6 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    from dancejax import cli
+
+    sys.exit(cli.program(main))

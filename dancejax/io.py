@@ -17,16 +17,18 @@ NumPy and the standard library only; nothing here knows about dancejax's formats
 from __future__ import annotations
 
 import contextlib
+import gzip
 import hashlib
 import os
 import secrets
 import shutil
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
 
 import numpy as np
 
-__all__ = ["atomic_path", "cached_array", "file_digest", "write_bytes", "write_text"]
+__all__ = ["atomic_path", "cached_array", "cached_arrays", "file_digest", "write_bytes",
+           "write_chunks", "write_text"]
 
 
 def _exists_error(path: Path) -> FileExistsError:
@@ -104,12 +106,27 @@ def atomic_path(path: str | os.PathLike, *, overwrite: bool = False) -> Iterator
 def write_bytes(path: str | os.PathLike, data: bytes, *, overwrite: bool = False) -> Path:
     """Write ``data`` to ``path`` whole or not at all (flushed to disk before the move);
     returns the path. See :func:`atomic_path`."""
+    return write_chunks(path, (data,), overwrite=overwrite)
+
+
+def write_chunks(path: str | os.PathLike, chunks: Iterable[bytes], *,
+                 overwrite: bool = False, gzip_level: int | None = None) -> Path:
+    """:func:`write_bytes` of ``b"".join(chunks)``, written as the chunks come (a long
+    file is never whole in memory); ``gzip_level``: gzip them on the way (mtime 0, so the
+    same data gives the same file). Whole or not at all, like :func:`write_bytes`."""
     path = Path(os.fspath(path))
     with atomic_path(path, overwrite=overwrite) as tmp:
         # os.open with mode 0o666 lets the umask decide permissions, as open() would.
         fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)
         with os.fdopen(fd, "wb") as f:
-            f.write(data)
+            if gzip_level is None:
+                for chunk in chunks:
+                    f.write(chunk)
+            else:
+                with gzip.GzipFile(fileobj=f, mode="wb", compresslevel=gzip_level,
+                                   mtime=0, filename="") as z:
+                    for chunk in chunks:
+                        z.write(chunk)
             f.flush()
             os.fsync(f.fileno())
     return path
@@ -132,6 +149,14 @@ def file_digest(path: str | os.PathLike) -> str:
 def cached_array(entry: str | os.PathLike | None, compute: Callable[[], np.ndarray], *,
                  name: str = "array", strict: bool = False) -> np.ndarray:
     """``compute()``, kept as array ``name`` in the ``.npz`` file ``entry`` (None: no
+    cache); see :func:`cached_arrays`."""
+    return cached_arrays(entry, lambda: {name: compute()}, strict=strict)[name]
+
+
+def cached_arrays(entry: str | os.PathLike | None,
+                  compute: Callable[[], dict[str, np.ndarray]], *,
+                  strict: bool = False) -> dict[str, np.ndarray]:
+    """``compute()`` (a dict of arrays), kept in the ``.npz`` file ``entry`` (None: no
     cache).
 
     An entry that is there and reads is returned as it is; a damaged one is recomputed,
@@ -145,14 +170,14 @@ def cached_array(entry: str | os.PathLike | None, compute: Callable[[], np.ndarr
     if entry.exists():
         try:
             with np.load(entry, allow_pickle=False) as z:
-                return z[name]
+                return {k: z[k] for k in z.files}
         except Exception:  # noqa: BLE001 - any damage means: compute it again
             pass
     value = compute()
     try:
         entry.parent.mkdir(parents=True, exist_ok=True)
         with atomic_path(entry, overwrite=True) as tmp:
-            np.savez(tmp, **{name: value})
+            np.savez(tmp, **value)
     except OSError:
         if strict:
             raise

@@ -250,7 +250,8 @@ class DanceModel(nnx.Module):
                teacher_forcing: float | Array | None = None,
                condition_length: int | None = None, deterministic: bool = False,
                carry: Carry | None = None, seed_root: Array | None = None,
-               target_root: Array | None = None) -> tuple[Array, Array | None, FinalState]:
+               target_root: Array | None = None, backward: str = "autodiff"
+               ) -> tuple[Array, Array | None, FinalState]:
         """Unroll over T frames with ``jax.lax.scan``; step t predicts frame t.
 
         Args:
@@ -270,6 +271,11 @@ class DanceModel(nnx.Module):
           seed_root, target_root: for a model that travels (``config.predict_root``), the
             root features ``(B, 3)`` fed into step 0 (default zeros: still, at the mean
             height) and ``(B, T, 3)`` the true ones (fed where the true pose is).
+          backward: how training differentiates the recurrence: "autodiff" (default: JAX's
+            own reverse of the scan) or "custom" (:mod:`dancejax.recurrence`: the weight
+            gradients as one product each after the backward scan). Same values and,
+            within float rounding, the same gradients; on the 2-core CPU the custom one
+            measured slower (BENCHMARKS.md), so it is not the default.
 
         Teacher forcing: the thesis says the ground truth "replaces the hidden state" of
         the second LSTM, which cannot be meant literally (that state has 500 units, a pose
@@ -292,7 +298,7 @@ class DanceModel(nnx.Module):
             carry = self.init_carry(bsz)
         travels = bool(self.root_out)
         if travels and seed_root is None:
-            seed_root = jnp.zeros((bsz, 3), jnp.float32)
+            seed_root = jnp.zeros((bsz, 3), self.head.kernel.dtype)
         xs: dict[str, Any] = {"t": jnp.arange(num_steps), "emb": jnp.swapaxes(emb, 0, 1)}
         if training:
             xs["gt"], xs["mask"] = self._teacher_feed(tf_key, seed_pose, target_poses,
@@ -302,6 +308,12 @@ class DanceModel(nnx.Module):
                     raise ValueError("a model that travels needs target_root in training")
                 prev = jnp.concatenate([seed_root[:, None], target_root[:, :-1]], axis=1)
                 xs["gt_root"] = jnp.swapaxes(prev, 0, 1)  # (T, B, 3)
+
+        if training and backward == "custom":
+            return self._unroll_custom(xs, carry, seed_pose, seed_root, genre_emb,
+                                       dropout_key if use_dropout else None, bsz)
+        if backward not in ("custom", "autodiff"):
+            raise ValueError(f"backward must be 'custom' or 'autodiff', got {backward!r}")
 
         # The body closes over `self` and only reads its parameters: no NNX state changes
         # inside the scan, so it works under nnx.jit / nnx.grad and jax.jit of nnx.merge.
@@ -319,8 +331,33 @@ class DanceModel(nnx.Module):
                 return (lstm, pose, prev_root), (pose, ())
             return (lstm, pose, root[:, :3]), (pose, root)
 
-        init = (carry, seed_pose.astype(jnp.float32), seed_root if travels else ())
+        dtype = self.head.kernel.dtype  # float32, or float64 in a gradient check
+        init = (carry, seed_pose.astype(dtype), seed_root if travels else ())
         (carry, last, last_root), (poses, roots) = jax.lax.scan(body, init, xs)
+        final = FinalState(carry=carry, pose=last, root=last_root if travels else None)
+        roots = jnp.swapaxes(roots, 0, 1) if travels else None
+        return jnp.swapaxes(poses, 0, 1), roots, final
+
+    def _unroll_custom(self, xs, carry, seed_pose, seed_root, genre_emb, dropout_key, bsz):
+        """:meth:`unroll` in training through :func:`dancejax.recurrence.unroll`."""
+        from dancejax import recurrence
+
+        travels = bool(self.root_out)
+        static = recurrence.Static(conditioning=self.conditioning, num_joints=self.num_joints,
+                                   travels=travels, dropout=float(self.config.dropout),
+                                   training=True)
+        params = nnx.to_pure_dict(nnx.state(self, nnx.Param))
+        w = {k: params[k] for k in ("lstm_a", "lstm_b", "head", "film_a", "film_b")
+             if k in params}
+        steps = {k: v for k, v in xs.items() if k != "t"}
+        if dropout_key is not None:  # the masks DanceModel.step draws, step by step
+            shape = (bsz, self.config.lstm_a_size)
+            rate = self.config.dropout
+            steps["keep"] = jax.vmap(lambda t: jax.random.bernoulli(
+                jax.random.fold_in(dropout_key, t), 1.0 - rate, shape))(xs["t"])
+        init = (carry, seed_pose.astype(self.head.kernel.dtype), seed_root if travels else ())
+        (carry, last, last_root), (poses, roots) = recurrence.unroll(
+            static, w, genre_emb, init, steps)
         final = FinalState(carry=carry, pose=last, root=last_root if travels else None)
         roots = jnp.swapaxes(roots, 0, 1) if travels else None
         return jnp.swapaxes(poses, 0, 1), roots, final
@@ -482,6 +519,8 @@ def generate(graphdef: nnx.GraphDef, params: dict, audio, seed_pose, *,
             poses, (carry, pose, _) = _unroll_chunk_jit(graphdef, params, buf, audio_stats,
                                                         pose, carry, genre)
         out[:, start:start + kept] = np.asarray(poses[:, :kept])
+    if bsz == 1:  # the one song is the whole buffer: no copy (a 1-hour dance is 74 MB)
+        return [Dance(out[0], None if out_root is None else out_root[0])]
     return [Dance(out[b, :n].copy(), None if out_root is None else out_root[b, :n].copy())
             for b, n in enumerate(lengths)]
 

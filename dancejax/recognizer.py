@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
+import math
 import os
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -48,6 +49,9 @@ FEATURE_DIM = 20 * 2 + 7 * 2 + 1 + 2 + 8
 FEATURE_VERSION = 2  # bump when the features change: old cache entries are not reused
 L2 = 0.1
 CONFIDENT = 0.6  # below this probability a song is not placed (sample.py warns)
+WHOLE_S = 420.0  # a song up to this long (every corpus song) is analysed whole
+SEGMENT_S = 60.0  # a longer one this many seconds of windows at a time (~150 MB a piece)
+MARGIN_S = 20.0  # of music either side of a piece (more than the tempogram's 8-s reach)
 
 
 # ----------------------------------------------------------------------------------------
@@ -55,14 +59,22 @@ CONFIDENT = 0.6  # below this probability a song is not placed (sample.py warns)
 
 
 def _frame_features(y: np.ndarray, sr: int) -> dict[str, np.ndarray]:
-    """The analysis-frame series of a whole song: each ``(rows, F)``."""
+    """The analysis-frame series of a whole song: each ``(rows, F)``.
+
+    One STFT (librosa's defaults: 2048-sample Hann frames, centred, zero-padded) feeds
+    every feature, exactly as each would compute it from ``y`` itself."""
     import librosa
 
     y = np.asarray(y, np.float32)
-    mfcc = librosa.feature.mfcc(y=y, sr=sr, n_mfcc=20, hop_length=HOP)
-    chroma = librosa.feature.chroma_stft(y=y, sr=sr, hop_length=HOP)
-    contrast = librosa.feature.spectral_contrast(y=y, sr=sr, hop_length=HOP)
-    onset = librosa.onset.onset_strength(y=y, sr=sr, hop_length=HOP)[None]
+    mag = np.abs(librosa.stft(y, n_fft=2048, hop_length=HOP))
+    power = mag ** 2
+    log_mel = librosa.power_to_db(librosa.feature.melspectrogram(S=power, sr=sr))
+    mfcc = librosa.feature.mfcc(S=log_mel, sr=sr, n_mfcc=20)
+    chroma = librosa.feature.chroma_stft(S=power, sr=sr, hop_length=HOP)
+    del power
+    contrast = librosa.feature.spectral_contrast(S=mag, sr=sr, hop_length=HOP)
+    del mag
+    onset = librosa.onset.onset_strength(S=log_mel, sr=sr, hop_length=HOP)[None]
     tgram = librosa.feature.tempogram(onset_envelope=onset[0], sr=sr, hop_length=HOP,
                                       win_length=256)
     bpm = librosa.tempo_frequencies(tgram.shape[0], hop_length=HOP, sr=sr)
@@ -73,17 +85,47 @@ def _frame_features(y: np.ndarray, sr: int) -> dict[str, np.ndarray]:
             "onset": onset[:, :n], "tempo": bands[:, :n]}
 
 
-def window_features(y: np.ndarray, sr: int = audio.SAMPLE_RATE) -> np.ndarray:
+def window_features(y: np.ndarray, sr: int = audio.SAMPLE_RATE, *,
+                    whole_s: float = WHOLE_S, segment_s: float = SEGMENT_S) -> np.ndarray:
     """Mono audio ``(N,)`` at ``sr`` -> ``(n, FEATURE_DIM)`` float64, one row per 10-s
-    window, 5 s apart (the whole song is one window when it is shorter than 10 s)."""
-    f = _frame_features(y, sr)
-    frames = f["mfcc"].shape[1]
+    window, 5 s apart (the whole song is one window when it is shorter than 10 s).
+
+    A song longer than ``whole_s`` is heard ``segment_s`` of windows at a time, each
+    piece analysed with ``MARGIN_S`` of music either side, so the memory held is that of
+    a minute and a half whatever the length (librosa's chroma needs ~1 MB per second it
+    analyses). The windows are the whole song's (same count, same starts) and the frame
+    analysis is local (the STFT, the tempogram's 8-s reach, inside the margins); what
+    librosa scales over its whole input (the 80-dB floor of the decibel scales, the
+    chroma's tuning estimate) is scaled over the piece, as it was over each 2-7 minute
+    song the recognizer was fitted on.
+    """
     size = max(int(round(WINDOW_S * sr / HOP)), 1)
     hop = max(int(round(HOP_S * sr / HOP)), 1)
-    starts = range(0, max(frames - size, 0) + 1, hop)
+    if len(y) <= max(whole_s, segment_s + 2 * MARGIN_S) * sr:
+        f = _frame_features(y, sr)
+        frames = f["mfcc"].shape[1]
+        return _window_rows(f, range(0, max(frames - size, 0) + 1, hop), 0, size)
+    frames = 1 + len(y) // HOP  # librosa's centred frames, as the whole song would have
+    starts = list(range(0, max(frames - size, 0) + 1, hop))
+    per = max(int(segment_s * sr / HOP) // hop, 1) * hop  # frames of window starts a piece
+    margin = int(math.ceil(MARGIN_S * sr / HOP))
+    rows = []
+    for k in range(0, frames, per):
+        group = [s for s in starts if k <= s < k + per]
+        if not group:
+            continue
+        lo = max(group[0] - margin, 0)
+        hi = min(group[-1] + size + margin, frames)
+        f = _frame_features(y[lo * HOP:min(hi * HOP, len(y))], sr)
+        rows.append(_window_rows(f, [s - lo for s in group], 0, size))
+    return np.concatenate(rows, axis=0)
+
+
+def _window_rows(f: dict[str, np.ndarray], starts, offset: int, size: int) -> np.ndarray:
+    """The rows of the windows that start at frames ``starts`` (+ ``offset``) of ``f``."""
     rows = []
     for s in starts:
-        w = {k: v[:, s:s + size] for k, v in f.items()}
+        w = {k: v[:, offset + s:offset + s + size] for k, v in f.items()}
         chroma = w["chroma"].mean(axis=1)
         peak = chroma.max() / max(chroma.mean(), 1e-8)
         rows.append(np.concatenate([

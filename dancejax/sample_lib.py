@@ -59,10 +59,11 @@ from flax import nnx
 
 from dancejax import (audio, bvh, checkpoint, data, floor, gltf, model, page, quat,
                       recognizer, skeleton, video, viz)
+from dancejax import precision as precision_lib
 from dancejax.errors import DancejaxError
 
 __all__ = ["DEFAULT_CHUNK", "DEFAULT_CUTOFF_HZ", "DEFAULT_FILTER_ORDER", "SampleError",
-           "check_filter", "continuous_euler", "enable_compilation_cache", "frozen_after",
+           "check_filter", "continuous_euler", "frozen_after",
            "generate_poses", "genre_id", "lowpass", "out_paths_for", "sample", "seed_pose",
            "to_motion", "Choice", "choose_genres", "generate_dances", "has_unknown_genre"]
 
@@ -76,29 +77,6 @@ FREEZE_SECONDS = 5.0  # ... for at least this long at the end of the song
 
 class SampleError(DancejaxError, ValueError):
     """Sampling cannot start or go on: a bad output path, setting, genre or song."""
-
-
-def enable_compilation_cache(cache_dir: str | os.PathLike | None = None) -> Path | None:
-    """Keep compiled XLA programs on disk, so that the next process skips compiling them.
-
-    ``sample.py`` calls this at start-up (never at import: a library must not change a
-    program's JAX settings). The folder is ``cache_dir``, else ``<feature cache>/jax``
-    (``$DANCEJAX_CACHE``, else ``~/.cache/dancejax``: :func:`dancejax.data.default_cache_dir`).
-    Every compilation is kept, however short (the chunk scan takes seconds; the many
-    small ones add up too). A cache the user set up (``JAX_COMPILATION_CACHE_DIR``) is
-    kept as it is. Returns the folder, or None when it cannot be created (then nothing
-    is cached and nothing fails).
-    """
-    if jax.config.jax_compilation_cache_dir:
-        return Path(jax.config.jax_compilation_cache_dir)
-    path = Path(cache_dir) if cache_dir is not None else data.default_cache_dir() / "jax"
-    try:
-        path.mkdir(parents=True, exist_ok=True)
-    except OSError:  # a read-only home, say: run without the cache
-        return None
-    jax.config.update("jax_compilation_cache_dir", str(path))
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
-    return path
 
 
 # ----------------------------------------------------------------------------------------
@@ -276,6 +254,17 @@ def lowpass(x, fps: float, cutoff: float = DEFAULT_CUTOFF_HZ,
     return scipy.signal.sosfiltfilt(sos, x, axis=0, padlen=padlen)
 
 
+def _lowpass_columns(values: np.ndarray, cols: Sequence[int], fps: float, cutoff: float,
+                     order: int, block: int = 16) -> None:
+    """:func:`lowpass` of ``values[:, cols]`` in place, ``block`` columns at a time (each
+    column is filtered on its own, so this is the same as one call, with a sixth of the
+    temporaries for a long dance)."""
+    cols = list(cols)
+    for i in range(0, len(cols), block):
+        part = cols[i:i + block]
+        values[:, part] = lowpass(values[:, part], fps, cutoff, order)
+
+
 def _wrap(d: np.ndarray) -> np.ndarray:
     return np.remainder(d + 180.0, 360.0) - 180.0
 
@@ -376,12 +365,10 @@ def to_motion(loaded: checkpoint.Bundle, quats, *, fps_out: float | None = None,
         root, q = root[:frames], q[:frames]
     motion = skeleton.pose_to_motion(loaded.skeleton, root, q, 1.0 / fps_out)
     values = continuous_euler(loaded.skeleton, motion.values)
-    cols = _rotation_columns(loaded.skeleton)
-    if cols:
-        values[:, cols] = lowpass(values[:, cols], fps_out, cutoff, filter_order)
+    _lowpass_columns(values, _rotation_columns(loaded.skeleton), fps_out, cutoff, filter_order)
     if travels:
-        pcols = _root_position_columns(loaded.skeleton)
-        values[:, pcols] = lowpass(values[:, pcols], fps_out, cutoff, filter_order)
+        _lowpass_columns(values, _root_position_columns(loaded.skeleton), fps_out, cutoff,
+                         filter_order)
     motion = dataclasses.replace(motion, values=values)
     if travels and lock_feet:
         steps = np.minimum((np.arange(motion.num_frames) * fps_in / fps_out).astype(int),
@@ -427,7 +414,9 @@ def frozen_after(quats, fps: float, *, threshold: float = FREEZE_DEG_S,
     q = np.asarray(quats)
     if len(q) < 3 or len(q) / fps < min_seconds:
         return None
-    speed = viz.angular_dynamics(q, fps)[0].mean(axis=1)  # (T-1,)
+    block = 1 << 14  # frames at a time, each block led by the last frame of the previous
+    speed = np.concatenate([viz.angular_dynamics(q[s:s + block + 1], fps)[0].mean(axis=1)
+                            for s in range(0, len(q) - 1, block)])  # (T-1,)
     width = max(1, int(round(fps)))
     smooth = np.convolve(speed, np.ones(width) / width, mode="same")
     moving = np.flatnonzero(smooth >= threshold)
@@ -508,7 +497,7 @@ def sample(checkpoint_path: str | os.PathLike, audio_paths: Sequence[str | os.Pa
            filter_order: int = DEFAULT_FILTER_ORDER, cutoff: float = DEFAULT_CUTOFF_HZ,
            plot: bool = False, video: bool = False, view: bool = False,
            chunk_size: int = DEFAULT_CHUNK, in_place: bool = False,
-           log: Callable[[str], None] = print) -> list[Path]:
+           precision: str = "auto", log: Callable[[str], None] = print) -> list[Path]:
     """Dance to every song in ``audio_paths``, one file per song at ``out_paths``: BVH
     (``.bvh``, ``.bvh.gz``) or binary glTF (``.glb``, :func:`dancejax.gltf.write_glb`),
     as each name says.
@@ -520,7 +509,8 @@ def sample(checkpoint_path: str | os.PathLike, audio_paths: Sequence[str | os.Pa
     ``<name>.mp4``, the figure in 3D with the music (:func:`dancejax.video.render_video`;
     ``<name>.gif``, a stick figure without sound, where there is no ffmpeg), ``view`` adds
     ``<name>.html``, the dance in 3D in any browser with the song
-    (:func:`dancejax.page.write_page`), beside each dance.
+    (:func:`dancejax.page.write_page`), beside each dance. ``precision``: of the matrix
+    products, "auto", "f32" or "bf16" (:mod:`dancejax.precision`).
     Everything that can be checked is checked before any computation (outputs, settings,
     checkpoint, genre, that each song opens); nothing is written if that fails. Returns
     every path written, in order.
@@ -529,6 +519,10 @@ def sample(checkpoint_path: str | os.PathLike, audio_paths: Sequence[str | os.Pa
     out_paths = [Path(p) for p in out_paths]
     extras = _check_request(audio_paths, out_paths, seed, fps, filter_order, cutoff,
                             Extras(plot, video, view), overwrite)
+    try:
+        chosen, _ = precision_lib.resolve(precision)
+    except ValueError as e:
+        raise SampleError(str(e)) from None
     loaded = checkpoint.Bundle.load(checkpoint_path)
     fps_out = float(fps or loaded.fps)
     check_filter(fps_out, filter_order, cutoff)
@@ -536,10 +530,14 @@ def sample(checkpoint_path: str | os.PathLike, audio_paths: Sequence[str | os.Pa
         raise SampleError(f"{checkpoint_path}: the model takes {loaded.config.audio_dim} "
                           f"audio values per frame, dancejax.audio makes {audio.FEATURE_DIM}")
     choices = choose_genres(loaded, audio_paths, genre, log)
-    feats = [data.song_features(p, loaded.fps, None) for p in audio_paths]  # float16
+    # Decoded now, their STFT computed chunk by chunk as the model consumes them (float16,
+    # as the feature cache holds them): a long song never holds its T x 6150 features.
+    feats = [audio.feature_stream(p, loaded.fps, np.float16) for p in audio_paths]
     dances = generate_dances(loaded, feats, genre_ids=[c.genre for c in choices], seed=seed,
                              chunk_size=chunk_size,
-                             seed_genre_ids=[c.seed_genre for c in choices])
+                             seed_genre_ids=[c.seed_genre for c in choices],
+                             graphdef=precision_lib.graphdef_for(loaded.graphdef,
+                                                                 loaded.params, chosen))
     del feats
     if in_place and not loaded.config.predict_root:
         log("note: this model does not travel: it always dances on the spot")

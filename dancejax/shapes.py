@@ -50,6 +50,20 @@ def bucketed(fn: Callable[..., object], *arrays, minimum: int = 16) -> np.ndarra
     return out[:out.shape[0] - (size - n)]
 
 
+MAX_ROWS = 1 << 20  # rows of one compiled call of a row-wise function (rowwise)
+
+
+def rowwise(fn: Callable[..., object], *arrays, max_rows: int = MAX_ROWS) -> np.ndarray:
+    """:func:`bucketed` for ``n <= max_rows`` rows, else :func:`chunked` by ``max_rows``:
+    memory bounded whatever ``n`` (a 1-hour dance's 4.6 M joint rotations would otherwise
+    be one 8.4 M-row call with its temporaries). Only for a ``fn`` that treats every row
+    on its own (``fn(x)[i]`` depends on ``x[i]`` alone), where the split cannot show."""
+    n = np.shape(arrays[0])[0]
+    if n <= max_rows:
+        return bucketed(fn, *arrays)
+    return chunked(fn, *arrays, chunk=max_rows)
+
+
 def chunked(fn: Callable[..., object], *arrays, chunk: int) -> np.ndarray:
     """``fn`` over ``chunk`` rows at a time (the last chunk edge-padded), concatenated: one
     compiled shape for every length. ``fn`` must keep the length of axis 0."""

@@ -150,7 +150,18 @@ _continuous = jax.jit(lambda q: quat.make_continuous(q, axis=0))
 def make_continuous(quats) -> np.ndarray:
     """:func:`dancejax.quat.make_continuous` along axis 0 of ``quats (T, ..., 4)``, for
     NumPy arrays of any length (a few compiled programs serve every length)."""
-    return shapes.bucketed(_continuous, np.asarray(quats, np.float32))
+    q = np.asarray(quats, np.float32)
+    chunk = max(shapes.MAX_ROWS // max(int(np.prod(q.shape[1:-1])), 1), 2)
+    if len(q) <= chunk:
+        return shapes.bucketed(_continuous, q)
+    # In pieces, each led by the previous piece's last (already continuous) frame: every
+    # frame is compared with the same neighbour as in one call, so the result is the same.
+    out = np.empty_like(q)
+    out[:chunk] = shapes.bucketed(_continuous, q[:chunk])
+    for start in range(chunk, len(q), chunk - 1):
+        piece = np.concatenate([out[start - 1:start], q[start:start + chunk - 1]])
+        out[start:start + len(piece) - 1] = shapes.bucketed(_continuous, piece)[1:]
+    return out
 
 
 # ------------------------------------------------------------------------ channels
@@ -212,7 +223,7 @@ def motion_to_pose(motion: bvh.Motion) -> tuple[np.ndarray, np.ndarray]:
         # rotation is the same, and float32 keeps ~1e-5° instead of ~2e-4°.
         angles = np.remainder(angles + 180.0, 360.0) - 180.0
         flat = angles.astype(np.float32).reshape(-1, 3)
-        quats[:, joints] = shapes.bucketed(lambda a: _from_euler(a, order), flat).reshape(
+        quats[:, joints] = shapes.rowwise(lambda a: _from_euler(a, order), flat).reshape(
             num_frames, len(joints), 4)
     quats = make_continuous(quats)
     return root.astype(np.float32), quats
@@ -244,13 +255,18 @@ def pose_to_motion(skeleton: Skeleton, root_pos, quats, frame_time: float) -> bv
         if col >= 0:
             values[:, col] = root_pos[:, axis]
     for order, (joints, cols) in _rotation_groups(skeleton).items():
-        flat = np.asarray(q[:, joints], np.float32).reshape(-1, 4)
-        angles = shapes.bucketed(lambda x: _to_euler(x, order), flat)
-        angles = angles.astype(np.float64).reshape(num_frames, len(joints), 3)
-        angles = np.unwrap(angles, period=360.0, axis=0)
         cols = np.asarray(cols)
         keep = cols >= 0  # drop the angles of axes the joint has no channel for
-        values[:, cols[keep]] = angles[:, keep]
+        # Frames a block at a time (MAX_ROWS rotations: 24,385 frames at 43 joints), so a
+        # long dance never holds all its rotations in float32 and float64 at once.
+        block = max(shapes.MAX_ROWS // len(joints), 1)
+        for f0 in range(0, num_frames, block):
+            flat = np.asarray(q[f0:f0 + block, joints], np.float32).reshape(-1, 4)
+            angles = shapes.bucketed(lambda x: _to_euler(x, order), flat)
+            angles = angles.astype(np.float64).reshape(-1, len(joints), 3)
+            values[f0:f0 + block, cols[keep]] = angles[:, keep]
+        for c in cols[keep]:  # column by column: np.unwrap's temporaries stay small
+            values[:, c] = np.unwrap(values[:, c], period=360.0)
     return bvh.Motion(
         names=skeleton.names,
         parents=np.asarray(skeleton.parents, np.int64),
@@ -474,6 +490,6 @@ def resample(root_pos, quats, src_fps: float, dst_fps: float) -> tuple[np.ndarra
     frac = (t - i0).astype(np.float32)
     root = root_pos[i0] + frac[:, None] * (root_pos[i1] - root_pos[i0])
     num = quats.shape[1]
-    rot = shapes.bucketed(_slerp, quats[i0].reshape(-1, 4), quats[i1].reshape(-1, 4),
+    rot = shapes.rowwise(_slerp, quats[i0].reshape(-1, 4), quats[i1].reshape(-1, 4),
                     np.repeat(frac, num)).reshape(count, num, 4)
     return root.astype(np.float32), rot.astype(np.float32)

@@ -109,13 +109,15 @@ def _unroll(config: Config, net, window: dict, audio, seed, target, genre, key,
     """The model on one (batch of) window(s): ``(poses, root)`` where ``root`` is what
     :func:`losses.total_loss` takes for a model that travels, else None."""
     if not config.predict_root:
-        pred, _ = net(audio, seed, None if deterministic else target, key=key, genre=genre,
-                      deterministic=deterministic)
+        pred, _, _ = net.unroll(audio, seed, None if deterministic else target, key=key,
+                                genre=genre, deterministic=deterministic,
+                                backward=config.backward)
         return pred, None
     feat = window["root_feat"]
     pred, root_out, _ = net.unroll(audio, seed, None if deterministic else target, key=key,
                                    genre=genre, deterministic=deterministic,
-                                   seed_root=feat[:, 0], target_root=feat[:, 1:])
+                                   seed_root=feat[:, 0], target_root=feat[:, 1:],
+                                   backward=config.backward)
     return pred, (root_out, feat[:, 1:], window["contacts"][:, 1:])
 
 

@@ -120,6 +120,36 @@ def test_damaged_cache_entry_is_recomputed(tiny_corpus, cfg, cache_dir):
     np.testing.assert_array_equal(data.song_features(song, cfg.fps, cache_dir), first)
 
 
+def test_motion_cache_is_the_conversion_bit_for_bit(tiny_corpus, cfg, cache_dir, monkeypatch):
+    """A clip's converted motion (skeleton, root, quaternions at the model's fps) and its
+    labels (root features, contacts, kinematic beats) are cached by content; a hit gives
+    the computed arrays exactly and converts nothing; a damaged entry is recomputed."""
+    clip = tiny_corpus / "salsa" / "motion" / "take0_01.bvh"
+    fresh = data.load_motion(clip, cfg.fps)
+    first = data.load_motion(clip, cfg.fps, cache_dir)
+    labels = data.clip_labels(clip, *first, cfg.fps, cache_dir)
+    assert len(list(cache_dir.glob("motion-*.npz"))) == 1
+    assert len(list(cache_dir.glob("labels-*.npz"))) == 1
+
+    def boom(*a, **k):
+        raise AssertionError("recomputed despite the cache")
+
+    monkeypatch.setattr(data, "_convert_motion", boom)
+    monkeypatch.setattr(data, "floor_labels", boom)
+    skel, root, quats = data.load_motion(clip, cfg.fps, cache_dir)
+    assert skel == fresh[0] and root.dtype == quats.dtype == np.float32
+    np.testing.assert_array_equal(root, fresh[1])
+    np.testing.assert_array_equal(quats, fresh[2])
+    again = data.clip_labels(clip, skel, root, quats, cfg.fps, cache_dir)
+    assert set(again) == {"root_feat", "contacts", "beats"}
+    for k in again:
+        np.testing.assert_array_equal(again[k], labels[k])
+    monkeypatch.undo()
+    (entry,) = cache_dir.glob("motion-*.npz")
+    entry.write_bytes(b"not an npz")
+    np.testing.assert_array_equal(data.load_motion(clip, cfg.fps, cache_dir)[2], fresh[2])
+
+
 def test_batches_seeded_and_shaped(tiny_corpus, cfg, cache_dir):
     ds = data.load_dataset(tiny_corpus, cfg, cache_dir=cache_dir, progress=False)
     kw = dict(batch_size=3, seq_len=10, seed=1, steps=2)

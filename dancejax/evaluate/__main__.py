@@ -27,7 +27,7 @@ def evaluate_command(args: argparse.Namespace) -> int:
     results = evaluate(args.checkpoint, args.data, songs=args.songs, song_genre=args.song_genre,
                        baseline_checkpoint=args.baseline_checkpoint,
                        long_frames=args.long_frames, raw=args.raw, cache_dir=args.cache,
-                       progress=not args.quiet, log=log)
+                       progress=not args.quiet, precision=args.precision, log=log)
     print(format_table(results))
     for n in results["notes"]:
         print(f"note: {n}")
@@ -59,6 +59,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--raw", action="store_true",
                    help="measure the raw model output, not the filtered BVH")
     p.add_argument("--cache", help="feature cache folder (default ~/.cache/dancejax)")
+    p.add_argument("--precision", choices=("f32", "auto", "bf16"), default="f32",
+                   help="matrix products of the dances (default f32: figures that compare "
+                        "across machines; auto: what sample.py uses here)")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
     p.add_argument("--debug", action="store_true", help="show tracebacks")
     return p
@@ -69,4 +72,6 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    from dancejax import cli
+
+    sys.exit(cli.program(main))

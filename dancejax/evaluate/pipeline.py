@@ -10,6 +10,7 @@ from typing import Any, Callable, Sequence
 import numpy as np
 
 from dancejax import audio, checkpoint, data, floor, metrics, recognizer, sample_lib, skeleton
+from dancejax import precision as precision_lib
 from dancejax.evaluate.references import EvaluateError, build_references
 from dancejax.evaluate.scores import (NOVELTY_FRAC, Segment, Songs, figures, loudness,
                                       mean_pose, yardstick)
@@ -58,7 +59,7 @@ class _Dances:
     def __init__(self, loaded: checkpoint.Bundle, jobs: Sequence[tuple[int, Path]],
                  longs: Sequence[tuple[int, Path]], long_frames: int, raw: bool,
                  cache: Path | None, songs_info: Songs,
-                 seeds: dict[tuple[int, Path], int] | None = None):
+                 seeds: dict[tuple[int, Path], int] | None = None, precision: str = "f32"):
         fps = loaded.config.fps
         keys = [(gid, path, False) for gid, path in dict.fromkeys(jobs)]
         keys += [(gid, path, True) for gid, path in longs] if long_frames > 0 else []
@@ -72,7 +73,8 @@ class _Dances:
         seeds = seeds or {}
         out = sample_lib.generate_dances(
             loaded, feats, genre_ids=[k[0] for k in keys],
-            seed_genre_ids=[seeds.get(k[:2], k[0]) for k in keys])
+            seed_genre_ids=[seeds.get(k[:2], k[0]) for k in keys],
+            graphdef=precision_lib.graphdef_for(loaded.graphdef, loaded.params, precision))
         self.segments: dict[tuple[int, Path], Segment] = {}
         self.long: dict[int, Segment] = {}
         for (gid, path, is_long), dance, f in zip(keys, out, feats):
@@ -91,8 +93,8 @@ class _Dances:
 
 def _generate(loaded: checkpoint.Bundle, by_genre: dict[str, list[Path]],
               genres: Sequence[str], long_frames: int, raw: bool, cache: Path | None,
-              songs_info: Songs, heard: dict[Path, sample_lib.Choice] | None = None
-              ) -> _Dances:
+              songs_info: Songs, heard: dict[Path, sample_lib.Choice] | None = None,
+              precision: str = "f32") -> _Dances:
     """Each genre danced to its songs (with the long test) and to every other genre's
     songs; and, given ``heard``, each song danced in the genre chosen for it."""
     every = [p for v in by_genre.values() for p in v]
@@ -102,7 +104,7 @@ def _generate(loaded: checkpoint.Bundle, by_genre: dict[str, list[Path]],
         jobs.append((c.genre, p))
         seeds[(c.genre, p)] = c.seed_genre
     longs = [(genres.index(g), v[0]) for g, v in by_genre.items() if v]
-    return _Dances(loaded, jobs, longs, long_frames, raw, cache, songs_info, seeds)
+    return _Dances(loaded, jobs, longs, long_frames, raw, cache, songs_info, seeds, precision)
 
 
 def _check_match(loaded, dataset: data.Dataset, where: str) -> None:
@@ -118,8 +120,13 @@ def evaluate(checkpoint_path: str | os.PathLike, data_root: str | os.PathLike = 
              baseline_checkpoint: str | os.PathLike | None = None,
              long_frames: int = LONG_FRAMES, raw: bool = False,
              cache_dir: str | os.PathLike | None = None, progress: bool = False,
+             precision: str = "f32",
              log: Callable[[str], None] = lambda s: None) -> dict[str, Any]:
     """Run the whole evaluation; returns the results (the JSON that is written).
+
+    ``precision`` of the dances' matrix products (:mod:`dancejax.precision`): "f32" by
+    default, so that figures compare across machines; "auto" or "bf16" measure what
+    ``sample.py`` makes on bf16 hardware. Recorded as ``results["precision"]``.
 
     ``results["genres"][genre]["rows"]`` maps each dance (``model``, ``replica``,
     ``mean pose``, ``real clip``, ``other genre``) to :func:`figures`;
@@ -127,6 +134,10 @@ def evaluate(checkpoint_path: str | os.PathLike, data_root: str | os.PathLike = 
     """
     if long_frames < 0:
         raise EvaluateError(f"--long-frames must not be negative, got {long_frames}")
+    try:
+        precision, _ = precision_lib.resolve(precision)
+    except ValueError as e:
+        raise EvaluateError(str(e)) from None
     cache = Path(cache_dir) if cache_dir else data.default_cache_dir()
     loaded = checkpoint.Bundle.load(checkpoint_path)
     replica = checkpoint.Bundle.load(baseline_checkpoint) if baseline_checkpoint else None
@@ -149,13 +160,16 @@ def evaluate(checkpoint_path: str | os.PathLike, data_root: str | os.PathLike = 
     heard = (dict(zip(every, sample_lib.choose_genres(loaded, every, None)))
              if loaded.recognizer is not None else None)
     gen = _generate(loaded, by_genre, dataset.genres, long_frames, raw, cache, songs_info,
-                    heard)
+                    heard, precision)
     rep = None
     if replica is not None:
         log("generating with the replica")
-        rep = _generate(replica, by_genre, dataset.genres, long_frames, raw, cache, songs_info)
+        rep = _generate(replica, by_genre, dataset.genres, long_frames, raw, cache, songs_info,
+                        precision=precision)
     results = _header(loaded, refs, checkpoint_path, data_root, baseline_checkpoint,
                       long_frames, raw, notes)
+    if precision != "f32":  # f32 results keep their layout
+        results["precision"] = precision
     results["recognizer"] = _recognizer_figures(loaded, dataset, cache, log)
     real = _RealClips(dataset, songs_info)
     for g, paths in by_genre.items():
