@@ -87,11 +87,16 @@ def corpus_with(tmp_path: Path, name: str) -> Path:
 
 def assert_cache_clean(cache: Path) -> None:
     """Only whole entries: no temporary file, and every entry loads."""
+    kinds = {"features": {"features"}, "motion": {"skeleton", "root", "quats"},
+             "labels": {"root_feat", "contacts", "beats"}}
     for p in cache.iterdir() if cache.exists() else ():
-        assert p.name.startswith("features-") and p.name.endswith(".npz"), p.name
+        kind = p.name.split("-", 1)[0]
+        assert kind in kinds and p.name.endswith(".npz"), p.name
         assert ".tmp" not in p.name, p.name
         with np.load(p, allow_pickle=False) as z:
-            assert z["features"].shape[1] == audio.FEATURE_DIM
+            assert set(z.files) == kinds[kind], (p.name, z.files)
+            if kind == "features":
+                assert z["features"].shape[1] == audio.FEATURE_DIM
 
 
 # --------------------------------------------------------------------------------------

@@ -72,4 +72,4 @@ def test_python_m_convert(src, tmp_path):
                         str(tmp_path / "d.obj")], capture_output=True, text=True,
                        check=False, timeout=120, cwd=REPO, env=env)
     assert r.returncode == 2 and r.stderr.count("\n") == 1 and "d.obj" in r.stderr, r.stderr
-    assert not list(tmp_path.iterdir())
+    assert [p.name for p in tmp_path.iterdir()] in ([], ["default-cache"])  # its jax cache

@@ -234,7 +234,7 @@ def test_python_m_view_unknown_extension_is_one_line(tmp_path):
                        check=False, timeout=120, cwd=REPO, env=env)
     assert r.returncode == 2, r.stderr
     assert r.stderr.count("\n") == 1 and "dance.txt" in r.stderr and ".html" in r.stderr
-    assert not list(tmp_path.iterdir())
+    assert [p.name for p in tmp_path.iterdir()] in ([], ["default-cache"])  # its jax cache
 
 
 # ----------------------------------------------------------------------------- a browser
