@@ -3,8 +3,15 @@
 from __future__ import annotations
 
 import os
+import tempfile
 from pathlib import Path
 from typing import NamedTuple
+
+# librosa's numba functions are cached on disk (cache=True) in its site-packages; two
+# pytest-xdist workers compiling them at once can leave a damaged entry that segfaults a
+# later run (seen in CI: librosa.util.localmax). Each test process has its own cache.
+os.environ.setdefault("NUMBA_CACHE_DIR", os.path.join(
+    tempfile.gettempdir(), f"dancejax-numba-{os.getpid()}"))
 
 import numpy as np
 import pytest
