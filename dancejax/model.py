@@ -315,6 +315,14 @@ class DanceModel(nnx.Module):
         if backward not in ("custom", "autodiff"):
             raise ValueError(f"backward must be 'custom' or 'autodiff', got {backward!r}")
 
+        return self._unroll_autodiff(xs, carry, seed_pose, seed_root, genre_emb,
+                                     dropout_key if use_dropout else None, training)
+
+    def _unroll_autodiff(self, xs, carry, seed_pose, seed_root, genre_emb, dropout_key,
+                         training):
+        """:meth:`unroll` with ``jax.lax.scan`` over :meth:`step` (JAX differentiates it)."""
+        travels = bool(self.root_out)
+
         # The body closes over `self` and only reads its parameters: no NNX state changes
         # inside the scan, so it works under nnx.jit / nnx.grad and jax.jit of nnx.merge.
         def body(state, x):
@@ -324,7 +332,7 @@ class DanceModel(nnx.Module):
                 fed = jnp.where(x["mask"][:, None, None], x["gt"], prev_pred)
                 if travels:
                     fed_root = jnp.where(x["mask"][:, None], x["gt_root"], prev_root)
-            dk = jax.random.fold_in(dropout_key, x["t"]) if use_dropout else None
+            dk = jax.random.fold_in(dropout_key, x["t"]) if dropout_key is not None else None
             lstm, pose, root = self.step(lstm, x["emb"], fed, genre_emb, dropout_key=dk,
                                          prev_root=fed_root)
             if not travels:
