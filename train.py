@@ -25,10 +25,15 @@ def main(argv=None) -> int:
     p.add_argument("--save-every", type=int, help="checkpoint every N epochs (default 10)")
     p.add_argument("--export-every", type=int, help="write a validation BVH every N epochs")
     p.add_argument("--seed", type=int)
+    p.add_argument("--genres", metavar="G1,G2",
+                   help="train on these genres of the corpus only (default: all)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="any other config key, e.g. --set genre_embedding=8")
     p.add_argument("--resume", action="store_true", help="continue from the latest checkpoint")
     p.add_argument("--resume-from", type=int, metavar="EPOCH", help="restart from this epoch")
+    p.add_argument("--stop-after", type=int, metavar="EPOCH",
+                   help="end after this epoch (the schedule still spans --epochs); "
+                        "continue later with --resume")
     p.add_argument("--force", action="store_true", help="start over in a workdir of another run")
     p.add_argument("--devices", type=int, help="devices sharing each batch (default: all)")
     p.add_argument("--coordinator", metavar="HOST:PORT", help="multi-host: process 0's address")

@@ -85,6 +85,8 @@ def parse_set(items: list[str]) -> dict[str, Any]:
 def train_config(args: argparse.Namespace) -> config_lib.Config:
     """The Config of a new run: the preset, then --set, then the named flags."""
     overrides = parse_set(getattr(args, "set", []))
+    if getattr(args, "genres", None):
+        overrides["genres"] = tuple(g.strip() for g in args.genres.split(",") if g.strip())
     for flag, key in _TRAIN_FLAGS.items():
         value = getattr(args, flag, None)
         if value is not None:
@@ -107,7 +109,8 @@ def train_command(args: argparse.Namespace) -> int:
 
         jax.distributed.initialize(args.coordinator, num_processes=args.num_processes,
                                    process_id=args.process_id)
-    common = dict(cache_dir=args.cache, progress=not args.no_progress, devices=args.devices)
+    common = {"cache_dir": args.cache, "progress": not args.no_progress,
+              "devices": args.devices, "stop_after": getattr(args, "stop_after", None)}
     if resuming:
         history = train_lib.resume(args.workdir, args.data, epoch=args.resume_from,
                                    epochs=args.epochs, lr=args.lr, **common)

@@ -44,6 +44,7 @@ class Config:
     num_genres: int = 2  # set from the corpus by train_lib
     val_songs_per_genre: int = 1  # whole songs held out per genre
     val_clips_per_genre: int = 1  # whole takes held out per genre
+    genres: tuple[str, ...] = ()  # train on these corpus genres only (empty: every genre)
 
     # --- model ------------------------------------------------------------------------
     encoder_sizes: tuple[int, ...] = (512, 256, 172)  # audio MLP, applied to all frames at once
@@ -194,7 +195,7 @@ ADDED_KEYS: dict[str, Any] = {"genre_balance": False, "augment_turn": False,
                               "recognizer_augment": 0, "predict_root": False,
                               "beat_pairing": False,
                               "root_weight": 1.0, "contact_weight": 0.5,
-                              "backward": "autodiff"}
+                              "backward": "autodiff", "genres": ()}
 
 
 def from_dict(data: dict[str, Any]) -> Config:

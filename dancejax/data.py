@@ -338,6 +338,7 @@ def load_dataset(root: str | os.PathLike, config: Config, *,
     from tqdm.auto import tqdm  # progress bar on the first pass
 
     corpus = discover(root)
+    genres = select_genres(corpus, config.genres)
     for genre in corpus.genres:
         if not corpus.music[genre]:
             raise DataError(f"{corpus.root / genre / 'music'}: genre {genre!r} has no music "
@@ -392,16 +393,36 @@ def load_dataset(root: str | os.PathLike, config: Config, *,
         val_songs = p["val_songs"] or p["train_songs"]
         val += make(genre, p["val_clips"], val_songs)
 
-    stats = compute_stats(train, len(corpus.genres))
+    if genres != corpus.genres:  # split and paired as with every genre, then the rest dropped
+        train, val = (
+            [dataclasses.replace(e, genre_id=genres.index(e.genre)) for e in part
+             if e.genre in genres] for part in (train, val))
+    stats = compute_stats(train, len(genres))
     songs = {}
     if config.beat_pairing:  # every training song whole, with its beats
         songs = {g: tuple(Song(p.name, feats[p], song_beats(p, config.fps, cache_dir))
-                          for p in parts[g]["train_songs"]) for g in corpus.genres}
-    return Dataset(skeleton=skel0, genres=corpus.genres, train=tuple(train), val=tuple(val),
+                          for p in parts[g]["train_songs"]) for g in genres}
+    return Dataset(skeleton=skel0, genres=genres, train=tuple(train), val=tuple(val),
                    stats=stats,
-                   val_songs={g: parts[g]["val_songs"] for g in corpus.genres},
-                   train_songs={g: parts[g]["train_songs"] for g in corpus.genres},
+                   val_songs={g: parts[g]["val_songs"] for g in genres},
+                   train_songs={g: parts[g]["train_songs"] for g in genres},
                    songs=songs)
+
+
+def select_genres(corpus: Corpus, wanted: Sequence[str]) -> tuple[str, ...]:
+    """The genres a run trains on: ``wanted`` in corpus order (empty: every genre).
+
+    The split and the music pairing are drawn over the whole corpus first, so a one-genre
+    run holds out and pairs exactly what a run on every genre does (its validation clips
+    and songs are the same). Raises DataError for a genre the corpus does not have.
+    """
+    if not wanted:
+        return corpus.genres
+    unknown = [g for g in wanted if g not in corpus.genres]
+    if unknown:
+        raise DataError(f"{corpus.root}: no genre {', '.join(map(repr, unknown))} (it has "
+                        f"{', '.join(corpus.genres)})")
+    return tuple(g for g in corpus.genres if g in wanted)
 
 
 def clip_labels(path: Path, skel: skeleton.Skeleton, root: np.ndarray, quats: np.ndarray,

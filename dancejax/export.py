@@ -41,7 +41,7 @@ def with_recognizer(bundle: checkpoint.Bundle, data_root: str | os.PathLike, *,
     config = bundle.config if augment is None else bundle.config.replace(
         recognizer_augment=augment)
     corpus = data.discover(data_root)
-    if tuple(corpus.genres) != tuple(bundle.genres):
+    if data.select_genres(corpus, config.genres) != tuple(bundle.genres):
         raise ExportError(f"{data_root}: its genres {list(corpus.genres)} are not the "
                           f"model's {list(bundle.genres)}")
     parts = data.split(corpus, config)

@@ -65,7 +65,8 @@ from dancejax.errors import DancejaxError
 __all__ = ["DEFAULT_CHUNK", "DEFAULT_CUTOFF_HZ", "DEFAULT_FILTER_ORDER", "SampleError",
            "check_filter", "continuous_euler", "frozen_after",
            "generate_poses", "genre_id", "lowpass", "out_paths_for", "sample", "seed_pose",
-           "to_motion", "Choice", "choose_genres", "generate_dances", "has_unknown_genre"]
+           "to_motion", "Choice", "choose_genres", "generate_dances", "has_unknown_genre",
+           "predict_clip"]
 
 DEFAULT_CHUNK = 1024  # frames per compiled scan chunk (34 s at 30 fps)
 DEFAULT_CUTOFF_HZ = 6.0
@@ -166,6 +167,24 @@ def generate_poses(loaded: checkpoint.Bundle, features_list: Sequence[np.ndarray
                    **kwargs) -> list[np.ndarray]:
     """The poses of :func:`generate_dances`: per song ``(T_i, J, 4)``."""
     return [d.poses for d in generate_dances(loaded, features_list, **kwargs)]
+
+
+def predict_clip(graphdef: nnx.GraphDef, params: dict, stats: model.Stats,
+                 example: data.Example, max_frames: int | None = None) -> model.Dance:
+    """The model's dance for a corpus clip: started from the clip's first real pose and
+    danced to the music paired with it (the training pairing), so that frame ``t`` of the
+    result stands beside frame ``t`` of the clip.
+
+    Returns a :class:`dancejax.model.Dance` of ``n = min(F, max_frames)`` frames: poses
+    ``(n, J, 4)`` (frame 0 is the clip's own) and, for a model that travels, root ``(n-1,
+    5)`` of the generated frames.
+    """
+    n = example.num_frames if max_frames is None else min(example.num_frames, max_frames)
+    feats = data.normalize_audio(example.audio[:n], stats)
+    seed = example.quats[:1]
+    genre = jnp.asarray([example.genre_id], jnp.int32)
+    (dance,) = model.generate(graphdef, params, [feats[1:]], jnp.asarray(seed), genre=genre)
+    return dance._replace(poses=np.concatenate([seed, dance.poses], axis=0))
 
 
 def generate_dances(loaded: checkpoint.Bundle, features_list: Sequence[np.ndarray], *,

@@ -258,7 +258,7 @@ def resume(workdir: str | os.PathLike, data_root: str | os.PathLike = "data", *,
            **kwargs: Any) -> list[dict]:
     """Continue the run in ``workdir`` from ``epoch`` (default: its latest complete
     checkpoint) with its stored config, ``epochs``/``lr`` replaced if given; keyword
-    arguments as :func:`train`."""
+    arguments (``stop_after`` too) as :func:`train`."""
     workdir = Path(workdir).absolute()
     wd.check_writable(workdir)
     config, start = wd.resume_config(workdir, resume_from=epoch, epochs=epochs, lr=lr)
@@ -270,7 +270,8 @@ def resume(workdir: str | os.PathLike, data_root: str | os.PathLike = "data", *,
 def train(config: Config, workdir: str | os.PathLike, data_root: str | os.PathLike = "data",
           *, start_epoch: int | None = None, force: bool = False,
           cache_dir: str | os.PathLike | None = None, progress: bool = True,
-          devices: int | None = None, log: Callable[[str], None] = print) -> list[dict]:
+          devices: int | None = None, stop_after: int | None = None,
+          log: Callable[[str], None] = print) -> list[dict]:
     """Train ``config`` in ``workdir`` on the corpus at ``data_root``; returns the history
     (one dict per epoch of the whole run).
 
@@ -278,10 +279,15 @@ def train(config: Config, workdir: str | os.PathLike, data_root: str | os.PathLi
     :func:`resume`, which reads the run's config); else a new run (``force`` starts over in
     a workdir of another run). ``devices``: how many devices share each batch (default:
     all; see :func:`make_steps`); in a multi-host run (after ``jax.distributed.initialize``)
-    only process 0 writes logs and samples.
+    only process 0 writes logs and samples. ``stop_after``: end after that epoch (saved
+    whatever ``save_every`` says), the learning-rate schedule still spanning
+    ``config.epochs``, so that a long run is done in pieces with :func:`resume`.
     """
     workdir = Path(workdir).absolute()
     wd.check_writable(workdir)
+    if stop_after is not None and stop_after <= (start_epoch or 0):
+        raise TrainError(f"--stop-after {stop_after}: the run already has epoch "
+                         f"{start_epoch or 0}; nothing to train")
     mesh = make_mesh(devices)
     lead = jax.process_index() == 0  # only the lead process writes logs and samples
     _check_batch(config, mesh)
@@ -311,8 +317,9 @@ def train(config: Config, workdir: str | os.PathLike, data_root: str | os.PathLi
         if lead:
             wd.write_run_files(workdir, config, dataset, history)
         loop = _Loop(bundle, dataset, graphdef, mesh, workdir, ckpt, lead, progress, log)
-        for epoch in range((start_epoch or 0) + 1, config.epochs + 1):
-            state, record = loop.epoch(state, epoch)
+        last = min(config.epochs, stop_after or config.epochs)
+        for epoch in range((start_epoch or 0) + 1, last + 1):
+            state, record = loop.epoch(state, epoch, final=epoch == last)
             history.append(record)
     except (OSError, checkpoint.CheckpointError) as e:  # a full disk, a vanished folder, ...
         saved = ckpt.epochs()
@@ -391,7 +398,7 @@ class _Loop:
         if self.writer is not None:
             self.writer.close()
 
-    def epoch(self, state: State, epoch: int) -> tuple[State, dict]:
+    def epoch(self, state: State, epoch: int, final: bool = False) -> tuple[State, dict]:
         config = self.bundle.config
         t0 = time.time()
         weights = weights_for(config, epoch)
@@ -409,12 +416,14 @@ class _Loop:
                 if k not in ("epoch", "step", "params_digest"):
                     self.writer.add_scalar(k.replace("_", "/", 1), v, epoch)
             self.writer.flush()
-        if epoch % config.save_every == 0 or epoch == config.epochs:
+        if epoch % config.save_every == 0 or epoch == config.epochs or final:
             meta = self.bundle.replace(info=dict(self.bundle.info, epoch=epoch)).meta()
             self.ckpt.save(epoch, state, meta)
         if self.lead and (epoch % config.export_every == 0 or epoch == config.epochs):
-            export_sample(self.workdir / "samples" / f"epoch_{epoch:04d}.bvh", config,
-                          self.graphdef, state["params"], self.dataset, self.val_examples[0])
+            # a validation clip's dance and, beside it, a training clip's (thesis 5.4)
+            for suffix, example in (("", self.val_examples[0]), ("_train", self.dataset.train[0])):
+                export_sample(self.workdir / "samples" / f"epoch_{epoch:04d}{suffix}.bvh",
+                              config, self.graphdef, state["params"], self.dataset, example)
         self.log(f"epoch {epoch}: train loss {record.get('train_loss', float('nan')):.4f}, "
                  f"val loss {record.get('val_loss', float('nan')):.4f} "
                  f"({record['seconds']:.1f}s)")
@@ -471,15 +480,12 @@ def evaluate(eval_step: Callable, params: dict, val_batches: list[dict],
 
 def export_sample(path: Path, config: Config, graphdef: nnx.GraphDef, params: dict,
                   dataset: data.Dataset, example: data.Example, max_frames: int = 600) -> None:
-    """Write the model's prediction for (the start of) a validation clip as BVH, generated
-    from the clip's first real pose with its paired music."""
-    n = min(example.num_frames, max_frames)
-    audio = data.normalize_audio(example.audio[:n], dataset.stats)
-    seed = example.quats[:1]
-    genre = jnp.asarray([example.genre_id], jnp.int32)
-    (dance,) = model.generate(graphdef, params, [audio[1:]], jnp.asarray(seed), genre=genre)
-    quats = np.concatenate([seed, dance.poses], axis=0)
-    root = np.repeat(dataset.stats.root_mean[None], n, axis=0)
+    """Write the model's prediction for (the start of) a clip (validation or training) as
+    BVH (:func:`dancejax.sample_lib.predict_clip`), on the spot."""
+    from dancejax import sample_lib
+
+    quats = sample_lib.predict_clip(graphdef, params, dataset.stats, example, max_frames).poses
+    root = np.repeat(dataset.stats.root_mean[None], len(quats), axis=0)
     motion = skeleton.pose_to_motion(dataset.skeleton, root, quats, 1.0 / config.fps)
     path.parent.mkdir(parents=True, exist_ok=True)
     bvh.write(motion, path, overwrite=True)

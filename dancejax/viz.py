@@ -4,6 +4,9 @@
   acceleration (deg/s²) and jerk (deg/s³) of its local rotation, by finite differences.
 * :func:`plot_dynamics`: those three as rows of one PNG, for chosen joints (default the
   hip and the left forearm, as in the thesis's figures). matplotlib, Agg backend.
+* :func:`plot_prediction`: the same three for a predicted and a real clip side by side,
+  every 5th frame, one column per joint (default the left forearm and the abdomen: the
+  thesis's prediction-against-ground-truth figures).
 * :func:`render_video`: a stick figure, front view turned 30° about the vertical axis, as a
   ``.gif`` with Pillow alone: the video where there is no ffmpeg (with ffmpeg,
   :mod:`dancejax.video` renders the mp4 with the music in 3D).
@@ -22,14 +25,17 @@ import numpy as np
 
 from dancejax import bvh, figure, io, quat, shapes, skeleton
 
-__all__ = ["DEFAULT_JOINTS", "GIF_FPS", "GIF_MAX_SECONDS", "angular_dynamics", "find_joints",
-           "plot_dynamics", "render_video"]
+__all__ = ["DEFAULT_JOINTS", "GIF_FPS", "GIF_MAX_SECONDS", "PREDICTION_JOINTS",
+           "angular_dynamics", "find_joints", "plot_dynamics", "plot_prediction",
+           "render_video", "save_png"]
 
 DEFAULT_JOINTS = ("hip", "lForeArm")  # the thesis's figures (CMU names)
+PREDICTION_JOINTS = ("lForeArm", "abdomen")  # the thesis's prediction figures
 # Other skeletons' names for the default joints (matched case-insensitively).
 _ALIASES = {"hip": ("hips", "pelvis", "root", "mixamorig:hips"),
             "lforearm": ("leftforearm", "l_forearm", "leftlowerarm", "mixamorig:leftforearm",
-                         "lelbow", "leftelbow")}
+                         "lelbow", "leftelbow"),
+            "abdomen": ("spine", "spine1", "mixamorig:spine", "lowerback")}
 GIF_FPS = 10.0  # a GIF holds every frame in memory: fewer frames per second ...
 GIF_MAX_SECONDS = 60.0  # ... and at most the first minute
 
@@ -128,13 +134,100 @@ def plot_dynamics(motion: bvh.Motion, path: str | os.PathLike, *,
     axes[0].legend(loc="upper right", fontsize="small")
     axes[-1].set_xlabel("time (s)")
     fig.suptitle(title or f"{motion.num_frames} frames at {fps:g} fps")
-    fig.tight_layout()
+    return save_png(fig, path, overwrite=overwrite)
+
+
+def save_png(fig, path: str | os.PathLike, *, overwrite: bool = False) -> Path:
+    """Lay out and write a matplotlib figure as PNG, whole or not at all, then close it
+    (also when writing fails); returns the path."""
+    import matplotlib.pyplot as plt
+
+    path = Path(path)
     try:
+        fig.tight_layout()
         with io.atomic_path(path, overwrite=overwrite) as tmp:
             fig.savefig(tmp, format="png")
     finally:
         plt.close(fig)
     return path
+
+
+def plot_prediction(real, predicted, names: Sequence[str], fps: float,
+                    path: str | os.PathLike, *, joints: Sequence[str] | None = None,
+                    every: int = 5, title: str | None = None,
+                    overwrite: bool = False) -> Path:
+    """PNG of a prediction against the ground truth: rows angular velocity, acceleration
+    and jerk (:func:`angular_dynamics`), one column per joint, the predicted and the real
+    clip as two lines, plotted at every ``every``-th frame (the thesis plotted every 5th).
+
+    Args:
+      real, predicted: ``(F, J, 4)`` unit quaternions (wxyz) at ``fps``; the longer one is
+        cut to the shorter (F >= 4 after the cut).
+      names: the J joint names (``joints`` are looked up with :func:`find_joints`).
+      joints: default :data:`PREDICTION_JOINTS`, and where the skeleton has neither of
+        them, the two joints that move most in the real clip.
+
+    Returns the path written (whole or not at all).
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    if every < 1:
+        raise ValueError(f"every must be a positive int, got {every!r}")
+    real, predicted = np.asarray(real, np.float32), np.asarray(predicted, np.float32)
+    n = min(len(real), len(predicted))
+    if n < 4:
+        raise ValueError(f"need at least 4 frames of each clip, got {len(real)} and "
+                         f"{len(predicted)}")
+    dyn = {"predicted": angular_dynamics(predicted[:n], fps),
+           "real": angular_dynamics(real[:n], fps)}
+    if joints is None:
+        try:
+            idx = find_joints(list(names), PREDICTION_JOINTS)
+        except ValueError:
+            idx = sorted(np.argsort(-dyn["real"][0].mean(0))[:2].tolist())
+    else:
+        idx = find_joints(list(names), joints)
+    labels = ("angular velocity\n(deg/s)", "angular acceleration\n(deg/s²)",
+              "jerk\n(deg/s³)")
+    fig, axes = plt.subplots(3, len(idx), figsize=(5.5 * len(idx), 6.5), sharex=True,
+                             dpi=100, squeeze=False)
+    for col, j in enumerate(idx):
+        for row in range(3):
+            ax = axes[row, col]
+            shown = []
+            for name, style in (("real", {"color": "0.35", "lw": 1.0}),
+                                ("predicted", {"color": "tab:red", "lw": 1.0})):
+                values = dyn[name][row][::every, j]
+                t = (np.arange(len(values)) * every + 1 + row / 2) / fps
+                ax.plot(t, values, label=name, **style)
+                shown.append(values)
+            _cut_outliers(ax, np.concatenate(shown))
+            ax.grid(alpha=0.3)
+            if col == 0:
+                ax.set_ylabel(labels[row])
+        axes[0, col].set_title(names[j])
+        axes[-1, col].set_xlabel("time (s)")
+    axes[0, 0].legend(loc="upper right", fontsize="small")
+    fig.suptitle(title or f"predicted against real, {n} frames at {fps:g} fps, "
+                          f"every {every}th frame plotted")
+    return save_png(fig, path, overwrite=overwrite)
+
+
+def _cut_outliers(ax, values: np.ndarray) -> None:
+    """A few frames far above the rest (a capture glitch: the CMU clips' first frames jump
+    up to 85 deg in one frame) would flatten every other line: cut the axis at 1.2 times
+    the 99th percentile and say, in the plot, what went off it."""
+    if values.size < 20:
+        return
+    top = 1.2 * float(np.percentile(values, 99))
+    peak = float(values.max())
+    if top > 0 and peak > 1.5 * top:
+        ax.set_ylim(0, top)
+        ax.text(0.99, 0.97, f"off scale: {int((values > top).sum())} point(s), max {peak:,.0f}",
+                transform=ax.transAxes, ha="right", va="top", fontsize="x-small", color="0.3")
 
 
 # ----------------------------------------------------------------------------------------

@@ -121,6 +121,39 @@ def test_songs_genre_from_folder_and_unknown_genre(workdir, corpus, cache, tmp_p
     assert code == 2 and "tango" in capsys.readouterr().err
 
 
+def test_plot_clip_of_a_validation_clip(workdir, corpus, cache, tmp_path, capsys):
+    dataset = data.load_dataset(corpus, checkpoint.Bundle.load(workdir).config,
+                                cache_dir=cache, progress=False)
+    clip = dataset.val[0].clip
+    out = tmp_path / "plots" / "p.png"
+    argv = ["--checkpoint", str(workdir), "--data", str(corpus), "--cache", str(cache),
+            "--quiet", "--plot-clip", clip, "--out", str(out)]
+    assert evaluate_main(argv) == 0
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert f"wrote {out}" in capsys.readouterr().out
+    assert evaluate_main(argv) == 2 and "exists; pass --overwrite" in capsys.readouterr().err
+    code = evaluate_main(argv[:-3] + ["nope", "--out", str(tmp_path / "n.png")])
+    err = capsys.readouterr().err
+    assert code == 2 and err.count("\n") == 1 and f"validation clips: {clip}" in err
+    assert evaluate_main(argv[:-1] + [str(tmp_path / "p.json")]) == 2
+    assert not (tmp_path / "n.png").exists() and not (tmp_path / "p.json").exists()
+
+
+def test_prediction_starts_from_the_clip_and_is_as_long(workdir, corpus, cache):
+    from dancejax import sample_lib
+
+    loaded = checkpoint.Bundle.load(workdir)
+    dataset = data.load_dataset(corpus, loaded.config, cache_dir=cache, progress=False)
+    ex = dataset.train[0]
+    dance = sample_lib.predict_clip(loaded.graphdef, loaded.params, loaded.stats, ex, 50)
+    assert dance.poses.shape == (50, ex.quats.shape[1], 4)
+    np.testing.assert_array_equal(dance.poses[0], ex.quats[0])
+    np.testing.assert_allclose(np.linalg.norm(dance.poses, axis=-1), 1.0, atol=1e-5)
+    whole = sample_lib.predict_clip(loaded.graphdef, loaded.params, loaded.stats, ex)
+    assert whole.root is None and whole.poses.shape[0] == ex.num_frames
+    np.testing.assert_allclose(whole.poses[:50], dance.poses, atol=1e-5)  # causal
+
+
 def test_table_formats_missing_values():
     row = {"genre_accuracy": float("nan"), "fid_k": 1.0, "div_k": None, "speed_ratio": 0.5,
            "jerk_ratio": 0.5, "hip_flips": 0, "hip_flips_raw": 2, "frozen": 1,

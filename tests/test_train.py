@@ -48,9 +48,13 @@ def test_run_writes_everything(baseline):
     assert all(np.isfinite(h["train_loss"]) for h in history)
     assert list((workdir / "tb").iterdir()), "no TensorBoard event file"
     samples = sorted((workdir / "samples").glob("*.bvh"))
-    assert [p.name for p in samples] == ["epoch_0002.bvh", "epoch_0004.bvh"]
-    motion = bvh.read(samples[-1])
+    # a validation clip's dance and, beside it, a training clip's (thesis 5.4)
+    assert [p.name for p in samples] == ["epoch_0002.bvh", "epoch_0002_train.bvh",
+                                         "epoch_0004.bvh", "epoch_0004_train.bvh"]
+    motion = bvh.read(samples[-2])
     assert motion.num_joints == 4 and motion.frame_time == pytest.approx(1 / 30)
+    val, train = (bvh.read(p) for p in samples[2:])
+    assert not np.array_equal(val.channels, train.channels)  # two clips, two dances
     pairing = json.loads((workdir / "pairing.json").read_text())
     assert {row["split"] for row in pairing} == {"train", "val"}
     # the music-genre recognizer, fitted on the training songs only, rides in the checkpoint
@@ -91,6 +95,49 @@ def test_resume_latest_with_more_epochs_and_new_lr(baseline, corpus, cache, tmp_
     stored = json.loads((workdir / "config.json").read_text())
     assert stored["lr"] == 5e-4 and stored["epochs"] == 6
     assert checkpoint.Checkpointer(workdir).epochs() == [2, 4, 6]
+
+
+def test_stop_after_then_resume_is_the_whole_run(baseline, corpus, cache, tmp_path):
+    _, history = baseline
+    workdir = tmp_path / "pieces"
+    first = train_lib.train(get_config("tiny"), workdir, corpus, cache_dir=cache,
+                            progress=False, stop_after=3, log=lambda s: None)
+    assert [h["epoch"] for h in first] == [1, 2, 3]
+    # saved where it stopped, though save_every is 2; the schedule still spans 4 epochs
+    assert checkpoint.Checkpointer(workdir).epochs() == [2, 3]
+    assert first[2]["lr"] == history[2]["lr"]
+    with pytest.raises(train_lib.TrainError, match="already has epoch 3"):
+        train_lib.resume(workdir, corpus, cache_dir=cache, progress=False, stop_after=3)
+    rest = train_lib.resume(workdir, corpus, cache_dir=cache, progress=False,
+                            log=lambda s: None)
+    assert [h["epoch"] for h in rest] == [1, 2, 3, 4]
+    assert rest[-1]["params_digest"] == history[-1]["params_digest"]
+
+
+def test_one_genre_run_holds_out_and_pairs_as_the_whole_corpus(baseline, corpus, cache,
+                                                              tmp_path):
+    from dancejax import data
+
+    both = data.load_dataset(corpus, get_config("tiny"), cache_dir=cache, progress=False)
+    for genre in ("salsa", "indian"):
+        one = data.load_dataset(corpus, get_config("tiny", genres=(genre,)), cache_dir=cache,
+                                progress=False)
+        assert one.genres == (genre,) and set(one.val_songs) == {genre}
+        for mine, whole in ((one.train, both.train), (one.val, both.val)):
+            same = [e for e in whole if e.genre == genre]
+            assert [(e.clip, e.song, e.offset) for e in mine] == [
+                (e.clip, e.song, e.offset) for e in same]
+            assert {e.genre_id for e in mine} == {0}
+        assert one.stats.seed_poses.shape[0] == 1
+    with pytest.raises(data.DataError, match="no genre 'tango'"):
+        data.load_dataset(corpus, get_config("tiny", genres=("tango",)), cache_dir=cache,
+                          progress=False)
+    r = subprocess.run([sys.executable, str(REPO / "train.py"), "--data", str(corpus),
+                        "--workdir", str(tmp_path / "w"), "--config", "tiny",
+                        "--genres", "salsa,tango", "--cache", str(cache)],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2 and "no genre 'tango'" in r.stderr
+    assert r.stderr.strip().count("\n") == 0 and not (tmp_path / "w").exists()
 
 
 def test_workdir_of_another_run_is_refused(baseline, corpus, cache, tmp_path):

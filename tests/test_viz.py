@@ -50,6 +50,40 @@ def test_plot_dynamics_png(motion, tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["d.png", "e.png"]
 
 
+def test_plot_prediction_png(tmp_path):
+    t = np.arange(50) / 30
+    angles = np.stack([90 * t, 20 * np.sin(3 * t), 0 * t], -1)
+    real = np.stack([np.asarray(quat.from_euler(angles * k, "ZXY")) for k in (1, 2, 0)], 1)
+    pred = real[::-1].copy()
+    names = ["Hips", "Spine", "Head"]
+    out = viz.plot_prediction(real, pred, names, 30.0, tmp_path / "p.png")
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    with Image.open(out) as im:  # two columns: spine ("abdomen") and the busiest other
+        assert im.size[0] > 900 and im.size[1] > 500
+    one = viz.plot_prediction(real, pred[:30], names, 30.0, tmp_path / "q.png",
+                              joints=["Spine"], every=1)
+    with Image.open(one) as im:
+        assert im.size[0] < 700
+    with pytest.raises(FileExistsError):
+        viz.plot_prediction(real, pred, names, 30.0, out)
+    # a glitch of one frame (the CMU clips' starts) is cut off the axis, and said
+    import matplotlib.pyplot as plt
+
+    fig, (a, b) = plt.subplots(1, 2)
+    steady = np.random.default_rng(0).uniform(0, 100, 200)
+    viz._cut_outliers(a, np.r_[2500.0, steady])
+    viz._cut_outliers(b, steady)
+    assert a.get_ylim() == (0, pytest.approx(1.2 * np.percentile(np.r_[2500.0, steady], 99)))
+    assert [t.get_text() for t in a.texts] == ["off scale: 1 point(s), max 2,500"]
+    assert not b.texts and b.get_ylim()[1] < 110
+    plt.close(fig)
+    with pytest.raises(ValueError, match="at least 4 frames"):
+        viz.plot_prediction(real[:3], pred, names, 30.0, tmp_path / "r.png")
+    with pytest.raises(ValueError, match="no joint named 'tail'"):
+        viz.plot_prediction(real, pred, names, 30.0, tmp_path / "r.png", joints=["tail"])
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["p.png", "q.png"]
+
+
 def test_render_gif(motion, tmp_path):
     skel = skeleton.Skeleton.from_motion(motion)
     positions = skeleton.motion_positions(motion)

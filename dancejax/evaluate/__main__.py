@@ -13,10 +13,13 @@ from dancejax import errors, io
 from dancejax.evaluate.pipeline import DEFAULT_CHECKPOINT, LONG_FRAMES, evaluate
 from dancejax.evaluate.references import EvaluateError
 from dancejax.evaluate.report import format_table, json_ready
+from dancejax.sample_lib import DEFAULT_CUTOFF_HZ, DEFAULT_FILTER_ORDER
 
 
 def evaluate_command(args: argparse.Namespace) -> int:
-    out = Path(args.out)
+    if args.plot_clip:
+        return plot_clip_command(args)
+    out = Path(args.out or "results.json")
     if out.is_dir():
         raise EvaluateError(f"--out {out}: is a folder, not a file")
     if out.exists() and not args.overwrite:
@@ -27,13 +30,34 @@ def evaluate_command(args: argparse.Namespace) -> int:
     results = evaluate(args.checkpoint, args.data, songs=args.songs, song_genre=args.song_genre,
                        baseline_checkpoint=args.baseline_checkpoint,
                        long_frames=args.long_frames, raw=args.raw, cache_dir=args.cache,
-                       progress=not args.quiet, precision=args.precision, log=log)
+                       progress=not args.quiet, precision=args.precision,
+                       filter_order=args.filter_order, cutoff=args.cutoff, log=log)
     print(format_table(results))
     for n in results["notes"]:
         print(f"note: {n}")
     out.parent.mkdir(parents=True, exist_ok=True)
     io.write_text(out, json.dumps(json_ready(results), indent=1, allow_nan=False) + "\n",
                   overwrite=args.overwrite)
+    print(f"wrote {out}")
+    return 0
+
+
+def plot_clip_command(args: argparse.Namespace) -> int:
+    from dancejax.evaluate.clip import plot_clip
+
+    out = Path(args.out or f"{args.plot_clip.removesuffix('.gz').removesuffix('.bvh')}"
+                           f"-prediction.png")
+    if out.suffix.lower() != ".png":
+        raise EvaluateError(f"--out {out}: --plot-clip writes a PNG (name it .png)")
+    if out.is_dir():
+        raise EvaluateError(f"--out {out}: is a folder, not a file")
+    if out.exists() and not args.overwrite:
+        raise EvaluateError(f"--out {out}: exists; pass --overwrite to replace it")
+    log = (lambda s: None) if args.quiet else (lambda s: print(s, file=sys.stderr))
+    out.parent.mkdir(parents=True, exist_ok=True)
+    plot_clip(args.checkpoint, args.data, args.plot_clip, out, raw=args.raw,
+              cache_dir=args.cache, precision=args.precision, overwrite=args.overwrite,
+              filter_order=args.filter_order, cutoff=args.cutoff, log=log)
     print(f"wrote {out}")
     return 0
 
@@ -52,12 +76,22 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--song-genre", help="the genre of every --songs song")
     p.add_argument("--baseline-checkpoint", metavar="CKPT",
                    help="the thesis replica (plain MSE) for the baseline row")
-    p.add_argument("--out", default="results.json", help="JSON file (default %(default)s)")
+    p.add_argument("--out", help="JSON file (default results.json); with --plot-clip the PNG "
+                                 "(default CLIP-prediction.png)")
+    p.add_argument("--plot-clip", metavar="CLIP",
+                   help="instead of scoring: plot this clip's prediction against the real "
+                        "clip (angular velocity, acceleration, jerk of the left forearm and "
+                        "the abdomen, every 5th frame)")
     p.add_argument("--overwrite", action="store_true", help="replace an existing --out")
     p.add_argument("--long-frames", type=int, default=LONG_FRAMES,
                    help="length of the frozen test's generation (default %(default)s; 0: off)")
     p.add_argument("--raw", action="store_true",
                    help="measure the raw model output, not the filtered BVH")
+    p.add_argument("--filter-order", type=int, default=DEFAULT_FILTER_ORDER,
+                   help="Butterworth order of the measured BVH, as sample.py's (default "
+                        "%(default)s; 0: unfiltered)")
+    p.add_argument("--cutoff", type=float, default=DEFAULT_CUTOFF_HZ,
+                   help="low-pass cutoff in Hz, as sample.py's (default %(default)s)")
     p.add_argument("--cache", help="feature cache folder (default ~/.cache/dancejax)")
     p.add_argument("--precision", choices=("f32", "auto", "bf16"), default="f32",
                    help="matrix products of the dances (default f32: figures that compare "

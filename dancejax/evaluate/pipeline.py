@@ -33,23 +33,27 @@ def _genre_of_song(path: Path, given: str | None, genres: Sequence[str]) -> str:
     return name
 
 
-def measured_dance(loaded, quats: np.ndarray, raw: bool, root: np.ndarray | None = None
-                   ) -> np.ndarray:
+def measured_dance(loaded, quats: np.ndarray, raw: bool, root: np.ndarray | None = None,
+                   filter_order: int = sample_lib.DEFAULT_FILTER_ORDER,
+                   cutoff: float = sample_lib.DEFAULT_CUTOFF_HZ) -> np.ndarray:
     """The dance's rotations as measured: what sample.py writes (filtered BVH) unless
     ``raw``. ``root``: a travelling model's root output (its feet are locked)."""
-    return measured(loaded, quats, raw, root)[1]
+    return measured(loaded, quats, raw, root, filter_order, cutoff)[1]
 
 
-def measured(loaded, quats: np.ndarray, raw: bool, root: np.ndarray | None = None
-             ) -> tuple[np.ndarray, np.ndarray]:
+def measured(loaded, quats: np.ndarray, raw: bool, root: np.ndarray | None = None,
+             filter_order: int = sample_lib.DEFAULT_FILTER_ORDER,
+             cutoff: float = sample_lib.DEFAULT_CUTOFF_HZ) -> tuple[np.ndarray, np.ndarray]:
     """``(root path (T, 3), rotations (T, J, 4))`` of a dance as measured: what sample.py
-    writes (the filtered BVH, travelling and with planted feet held where the model
-    travels) unless ``raw`` (the model's own output, its root path integrated)."""
+    writes (the BVH low-pass filtered with ``filter_order`` and ``cutoff``, as sample.py's
+    flags, travelling and with planted feet held where the model travels) unless ``raw``
+    (the model's own output, its root path integrated)."""
     if raw:
         path = (sample_lib.root_path(loaded, root, quats) if root is not None else
                 np.repeat(np.asarray(loaded.stats.root_mean, np.float32)[None], len(quats), 0))
         return path, quats
-    return skeleton.motion_to_pose(sample_lib.to_motion(loaded, quats, root=root))
+    return skeleton.motion_to_pose(sample_lib.to_motion(
+        loaded, quats, root=root, filter_order=filter_order, cutoff=cutoff))
 
 
 class _Dances:
@@ -59,7 +63,9 @@ class _Dances:
     def __init__(self, loaded: checkpoint.Bundle, jobs: Sequence[tuple[int, Path]],
                  longs: Sequence[tuple[int, Path]], long_frames: int, raw: bool,
                  cache: Path | None, songs_info: Songs,
-                 seeds: dict[tuple[int, Path], int] | None = None, precision: str = "f32"):
+                 seeds: dict[tuple[int, Path], int] | None = None, precision: str = "f32",
+                 filt: tuple[int, float] = (sample_lib.DEFAULT_FILTER_ORDER,
+                                            sample_lib.DEFAULT_CUTOFF_HZ)):
         fps = loaded.config.fps
         keys = [(gid, path, False) for gid, path in dict.fromkeys(jobs)]
         keys += [(gid, path, True) for gid, path in longs] if long_frames > 0 else []
@@ -78,7 +84,7 @@ class _Dances:
         self.segments: dict[tuple[int, Path], Segment] = {}
         self.long: dict[int, Segment] = {}
         for (gid, path, is_long), dance, f in zip(keys, out, feats):
-            root, q = measured(loaded, dance.poses, raw, dance.root)
+            root, q = measured(loaded, dance.poses, raw, dance.root, *filt)
             seg = Segment(quats=q, raw_root=dance.poses[:, 0], root=root,
                           music_beats=np.zeros(0) if is_long else songs_info.beats(path)[0],
                           loudness=loudness(f))
@@ -94,7 +100,8 @@ class _Dances:
 def _generate(loaded: checkpoint.Bundle, by_genre: dict[str, list[Path]],
               genres: Sequence[str], long_frames: int, raw: bool, cache: Path | None,
               songs_info: Songs, heard: dict[Path, sample_lib.Choice] | None = None,
-              precision: str = "f32") -> _Dances:
+              precision: str = "f32", filt: tuple[int, float] = (
+                  sample_lib.DEFAULT_FILTER_ORDER, sample_lib.DEFAULT_CUTOFF_HZ)) -> _Dances:
     """Each genre danced to its songs (with the long test) and to every other genre's
     songs; and, given ``heard``, each song danced in the genre chosen for it."""
     every = [p for v in by_genre.values() for p in v]
@@ -104,7 +111,8 @@ def _generate(loaded: checkpoint.Bundle, by_genre: dict[str, list[Path]],
         jobs.append((c.genre, p))
         seeds[(c.genre, p)] = c.seed_genre
     longs = [(genres.index(g), v[0]) for g, v in by_genre.items() if v]
-    return _Dances(loaded, jobs, longs, long_frames, raw, cache, songs_info, seeds, precision)
+    return _Dances(loaded, jobs, longs, long_frames, raw, cache, songs_info, seeds, precision,
+                   filt)
 
 
 def _check_match(loaded, dataset: data.Dataset, where: str) -> None:
@@ -120,9 +128,14 @@ def evaluate(checkpoint_path: str | os.PathLike, data_root: str | os.PathLike = 
              baseline_checkpoint: str | os.PathLike | None = None,
              long_frames: int = LONG_FRAMES, raw: bool = False,
              cache_dir: str | os.PathLike | None = None, progress: bool = False,
-             precision: str = "f32",
+             precision: str = "f32", filter_order: int = sample_lib.DEFAULT_FILTER_ORDER,
+             cutoff: float = sample_lib.DEFAULT_CUTOFF_HZ,
              log: Callable[[str], None] = lambda s: None) -> dict[str, Any]:
     """Run the whole evaluation; returns the results (the JSON that is written).
+
+    ``filter_order``, ``cutoff``: the low-pass filter of the measured BVH, as sample.py's
+    ``--filter-order``/``--cutoff`` (order 0: unfiltered; ignored with ``raw``); recorded as
+    ``results["filter"]``.
 
     ``precision`` of the dances' matrix products (:mod:`dancejax.precision`): "f32" by
     default, so that figures compare across machines; "auto" or "bf16" measure what
@@ -138,8 +151,16 @@ def evaluate(checkpoint_path: str | os.PathLike, data_root: str | os.PathLike = 
         precision, _ = precision_lib.resolve(precision)
     except ValueError as e:
         raise EvaluateError(str(e)) from None
+    try:
+        sample_lib.check_filter(1e9, filter_order, cutoff)  # the rate is checked per dance
+    except sample_lib.SampleError as e:
+        raise EvaluateError(str(e)) from None
+    filt = (filter_order, cutoff)
     cache = Path(cache_dir) if cache_dir else data.default_cache_dir()
     loaded = checkpoint.Bundle.load(checkpoint_path)
+    if cutoff > 0 and filter_order > 0 and cutoff >= loaded.config.fps / 2:
+        raise EvaluateError(f"--cutoff {cutoff:g} Hz must be below half the model's frame "
+                            f"rate ({loaded.config.fps / 2:g} Hz)")
     replica = checkpoint.Bundle.load(baseline_checkpoint) if baseline_checkpoint else None
     given = [Path(s) for s in songs or []]
     for p in given:
@@ -160,16 +181,18 @@ def evaluate(checkpoint_path: str | os.PathLike, data_root: str | os.PathLike = 
     heard = (dict(zip(every, sample_lib.choose_genres(loaded, every, None)))
              if loaded.recognizer is not None else None)
     gen = _generate(loaded, by_genre, dataset.genres, long_frames, raw, cache, songs_info,
-                    heard, precision)
+                    heard, precision, filt)
     rep = None
     if replica is not None:
         log("generating with the replica")
         rep = _generate(replica, by_genre, dataset.genres, long_frames, raw, cache, songs_info,
-                        precision=precision)
+                        precision=precision, filt=filt)
     results = _header(loaded, refs, checkpoint_path, data_root, baseline_checkpoint,
                       long_frames, raw, notes)
     if precision != "f32":  # f32 results keep their layout
         results["precision"] = precision
+    if not raw:
+        results["filter"] = {"order": filter_order, "cutoff_hz": cutoff}
     results["recognizer"] = _recognizer_figures(loaded, dataset, cache, log)
     real = _RealClips(dataset, songs_info)
     for g, paths in by_genre.items():
