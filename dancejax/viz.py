@@ -226,8 +226,9 @@ def _cut_outliers(ax, values: np.ndarray) -> None:
     peak = float(values.max())
     if top > 0 and peak > 1.5 * top:
         ax.set_ylim(0, top)
-        ax.text(0.99, 0.97, f"off scale: {int((values > top).sum())} point(s), max {peak:,.0f}",
-                transform=ax.transAxes, ha="right", va="top", fontsize="x-small", color="0.3")
+        ax.text(1.0, 1.01, f"off scale: {int((values > top).sum())} point(s), max {peak:,.0f}",
+                transform=ax.transAxes, ha="right", va="bottom", fontsize="x-small",
+                color="0.3")
 
 
 # ----------------------------------------------------------------------------------------
