@@ -642,15 +642,21 @@ def format(motion: Motion, *, precision: int | None = None) -> str:  # noqa: A00
     ``precision=None`` writes the shortest text that reads back to the identical float64;
     an int writes ``%.{precision}g`` (``precision=9`` is within 1e-9 relative).
     """
+    _check_text_args(motion, precision)
     return "".join(_text_blocks(motion, precision))
 
 
-def _text_blocks(motion: Motion, precision: int | None) -> Iterator[str]:
-    """:func:`format`'s text: the hierarchy, then the frames a block at a time."""
+def _check_text_args(motion: Motion, precision: int | None) -> None:
+    """What :func:`format` and :func:`write` refuse, checked before any text is made."""
     if not isinstance(motion, Motion):
         raise TypeError(f"expected a Motion, got {type(motion).__name__}")
     if precision is not None and not (isinstance(precision, int) and 1 <= precision <= 17):
         raise ValueError(f"precision must be None or an int in [1, 17], got {precision!r}")
+
+
+def _text_blocks(motion: Motion, precision: int | None) -> Iterator[str]:
+    """:func:`format`'s text: the hierarchy, then the frames a block at a time (a
+    generator: its caller checks the arguments first, :func:`_check_text_args`)."""
     sites: dict[int, list[tuple[float, float, float]]] = {}
     for j, off in motion.end_sites:
         sites.setdefault(j, []).append(off)
@@ -728,10 +734,7 @@ def write(motion: Motion, path: str | os.PathLike[str], *, overwrite: bool = Fal
     file. Raises FileExistsError if ``path`` exists and ``overwrite`` is False; no
     temporary file is left on any failure.
     """
-    if precision is not None and not (isinstance(precision, int) and 1 <= precision <= 17):
-        raise ValueError(f"precision must be None or an int in [1, 17], got {precision!r}")
-    if not isinstance(motion, Motion):
-        raise TypeError(f"expected a Motion, got {type(motion).__name__}")
+    _check_text_args(motion, precision)
     path = Path(os.fspath(path))
     chunks = (block.encode("utf-8") for block in _text_blocks(motion, precision))
     level = 6 if path.suffix.lower() == ".gz" else None

@@ -309,12 +309,11 @@ class DanceModel(nnx.Module):
                 prev = jnp.concatenate([seed_root[:, None], target_root[:, :-1]], axis=1)
                 xs["gt_root"] = jnp.swapaxes(prev, 0, 1)  # (T, B, 3)
 
+        if backward not in ("custom", "autodiff"):
+            raise ValueError(f"backward must be 'custom' or 'autodiff', got {backward!r}")
         if training and backward == "custom":
             return self._unroll_custom(xs, carry, seed_pose, seed_root, genre_emb,
                                        dropout_key if use_dropout else None, bsz)
-        if backward not in ("custom", "autodiff"):
-            raise ValueError(f"backward must be 'custom' or 'autodiff', got {backward!r}")
-
         return self._unroll_autodiff(xs, carry, seed_pose, seed_root, genre_emb,
                                      dropout_key if use_dropout else None, training)
 

@@ -176,15 +176,16 @@ def predict_clip(graphdef: nnx.GraphDef, params: dict, stats: model.Stats,
     result stands beside frame ``t`` of the clip.
 
     Returns a :class:`dancejax.model.Dance` of ``n = min(F, max_frames)`` frames: poses
-    ``(n, J, 4)`` (frame 0 is the clip's own) and, for a model that travels, root ``(n-1,
-    5)`` of the generated frames.
+    ``(n, J, 4)`` (frame 0 is the clip's own) and, for a model that travels, root ``(n,
+    5)`` (frame 0, which the model did not generate, repeats frame 1's).
     """
     n = example.num_frames if max_frames is None else min(example.num_frames, max_frames)
     feats = data.normalize_audio(example.audio[:n], stats)
     seed = example.quats[:1]
     genre = jnp.asarray([example.genre_id], jnp.int32)
     (dance,) = model.generate(graphdef, params, [feats[1:]], jnp.asarray(seed), genre=genre)
-    return dance._replace(poses=np.concatenate([seed, dance.poses], axis=0))
+    root = None if dance.root is None else np.concatenate([dance.root[:1], dance.root], 0)
+    return model.Dance(poses=np.concatenate([seed, dance.poses], axis=0), root=root)
 
 
 def generate_dances(loaded: checkpoint.Bundle, features_list: Sequence[np.ndarray], *,

@@ -16,17 +16,28 @@ from dancejax.evaluate.report import format_table, json_ready
 from dancejax.sample_lib import DEFAULT_CUTOFF_HZ, DEFAULT_FILTER_ORDER
 
 
-def evaluate_command(args: argparse.Namespace) -> int:
-    if args.plot_clip:
-        return plot_clip_command(args)
-    out = Path(args.out or "results.json")
+def _out_path(args: argparse.Namespace, default: str) -> Path:
+    """``--out`` (else ``default``), checked before any work: not a folder, and an existing
+    file only with ``--overwrite``."""
+    out = Path(args.out or default)
     if out.is_dir():
         raise EvaluateError(f"--out {out}: is a folder, not a file")
     if out.exists() and not args.overwrite:
         raise EvaluateError(f"--out {out}: exists; pass --overwrite to replace it")
+    return out
+
+
+def _log(args: argparse.Namespace):
+    return (lambda s: None) if args.quiet else (lambda s: print(s, file=sys.stderr))
+
+
+def evaluate_command(args: argparse.Namespace) -> int:
+    if args.plot_clip:
+        return plot_clip_command(args)
+    out = _out_path(args, "results.json")
     if args.song_genre and not args.songs:
         raise EvaluateError("--song-genre needs --songs")
-    log = (lambda s: None) if args.quiet else (lambda s: print(s, file=sys.stderr))
+    log = _log(args)
     results = evaluate(args.checkpoint, args.data, songs=args.songs, song_genre=args.song_genre,
                        baseline_checkpoint=args.baseline_checkpoint,
                        long_frames=args.long_frames, raw=args.raw, cache_dir=args.cache,
@@ -45,19 +56,14 @@ def evaluate_command(args: argparse.Namespace) -> int:
 def plot_clip_command(args: argparse.Namespace) -> int:
     from dancejax.evaluate.clip import plot_clip
 
-    out = Path(args.out or f"{args.plot_clip.removesuffix('.gz').removesuffix('.bvh')}"
-                           f"-prediction.png")
+    out = _out_path(args, f"{args.plot_clip.removesuffix('.gz').removesuffix('.bvh')}"
+                          f"-prediction.png")
     if out.suffix.lower() != ".png":
         raise EvaluateError(f"--out {out}: --plot-clip writes a PNG (name it .png)")
-    if out.is_dir():
-        raise EvaluateError(f"--out {out}: is a folder, not a file")
-    if out.exists() and not args.overwrite:
-        raise EvaluateError(f"--out {out}: exists; pass --overwrite to replace it")
-    log = (lambda s: None) if args.quiet else (lambda s: print(s, file=sys.stderr))
     out.parent.mkdir(parents=True, exist_ok=True)
     plot_clip(args.checkpoint, args.data, args.plot_clip, out, raw=args.raw,
               cache_dir=args.cache, precision=args.precision, overwrite=args.overwrite,
-              filter_order=args.filter_order, cutoff=args.cutoff, log=log)
+              filter_order=args.filter_order, cutoff=args.cutoff, log=_log(args))
     print(f"wrote {out}")
     return 0
 

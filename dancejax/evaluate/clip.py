@@ -55,11 +55,8 @@ def plot_clip(checkpoint_path: str | os.PathLike, data_root: str | os.PathLike, 
     example, split = find_clip(dataset, clip)
     graphdef = precision_lib.graphdef_for(loaded.graphdef, loaded.params, precision)
     dance = sample_lib.predict_clip(graphdef, loaded.params, loaded.stats, example, max_frames)
-    root = None if dance.root is None else dance.root
-    if root is not None:  # the seed frame has no root output: repeat the first
-        root = root[[0] + list(range(len(root)))]
     try:
-        _, predicted = measured(loaded, dance.poses, raw, root, filter_order, cutoff)
+        _, predicted = measured(loaded, dance.poses, raw, dance.root, filter_order, cutoff)
     except sample_lib.SampleError as e:
         raise EvaluateError(str(e)) from None
     epoch = loaded.info.get("epoch")

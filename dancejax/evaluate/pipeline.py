@@ -151,16 +151,13 @@ def evaluate(checkpoint_path: str | os.PathLike, data_root: str | os.PathLike = 
         precision, _ = precision_lib.resolve(precision)
     except ValueError as e:
         raise EvaluateError(str(e)) from None
-    try:
-        sample_lib.check_filter(1e9, filter_order, cutoff)  # the rate is checked per dance
-    except sample_lib.SampleError as e:
-        raise EvaluateError(str(e)) from None
     filt = (filter_order, cutoff)
     cache = Path(cache_dir) if cache_dir else data.default_cache_dir()
     loaded = checkpoint.Bundle.load(checkpoint_path)
-    if cutoff > 0 and filter_order > 0 and cutoff >= loaded.config.fps / 2:
-        raise EvaluateError(f"--cutoff {cutoff:g} Hz must be below half the model's frame "
-                            f"rate ({loaded.config.fps / 2:g} Hz)")
+    try:  # the dances are measured at the model's rate
+        sample_lib.check_filter(loaded.config.fps, filter_order, cutoff)
+    except sample_lib.SampleError as e:
+        raise EvaluateError(str(e)) from None
     replica = checkpoint.Bundle.load(baseline_checkpoint) if baseline_checkpoint else None
     given = [Path(s) for s in songs or []]
     for p in given:
