@@ -13,6 +13,8 @@ place of ``state/``::
 
 ``meta`` is plain JSON (:meth:`Bundle.meta`); the normalisation statistics are nested
 lists of float32 values, which round-trip exactly through JSON. No pickle anywhere.
+An exported folder may store its parameters as bfloat16 (``save(..., dtype="bfloat16")``,
+half the size); loading casts them back to the float32 the model computes in.
 
 A trained model is one value, a :class:`Bundle`: config, skeleton, statistics, genres,
 info and parameters. ``Bundle.load(path)`` reads any of the folders above (restoring the
@@ -73,6 +75,8 @@ STATS_KEYS = tuple(f.name for f in dataclasses.fields(Stats))
 _META_KEYS = ("format", "config", "skeleton", "stats", "genres", "info")
 _OPTIONAL_META_KEYS = ("recognizer",)  # added later: older checkpoints have none
 _EPOCH_NAME = re.compile(r"(0|[1-9][0-9]*)")
+# The dtypes an exported folder may store its floating parameters in (name -> dtype).
+STORAGE_DTYPES = {"float32": np.dtype(np.float32), "bfloat16": np.dtype(jnp.bfloat16)}
 
 
 class CheckpointError(DancejaxError, ValueError):
@@ -273,15 +277,21 @@ class Bundle:
         params = _restore_params(ckpt / items[0], target, items[0] == STATE_ITEM, where)
         return bundle.replace(params=params)
 
-    def save(self, path: str | os.PathLike, *, overwrite: bool = False) -> Path:
+    def save(self, path: str | os.PathLike, *, overwrite: bool = False,
+             dtype: str | None = None) -> Path:
         """Write this bundle as a params-only inference folder at ``path``; returns it.
 
         Written whole into a temporary sibling, then moved into place. An existing
         non-empty ``path`` is refused unless ``overwrite=True``, and even then only if it
         is a dancejax checkpoint (so a typo cannot delete an unrelated folder).
+        ``dtype`` (a :data:`STORAGE_DTYPES` name) stores the floating parameters in that
+        dtype, rounded to nearest ("bfloat16": half the bytes of float32; recorded as
+        ``info.params_dtype``); None stores them as they are.
         """
         if self.params is None:
             raise CheckpointError(f"{path}: nothing to save (the bundle has no parameters)")
+        if dtype is not None and (stored := self.stored_as(dtype)) is not self:
+            return stored.save(path, overwrite=overwrite)
         path = _abspath(path)
         meta = self.meta()
         _check_export_target(path, overwrite)
@@ -299,13 +309,32 @@ class Bundle:
             raise CheckpointError(f"{path}: export failed ({_one_line(e)})") from e
         return path
 
-    def export(self, path: str | os.PathLike, *, overwrite: bool = False) -> Path:
+    def export(self, path: str | os.PathLike, *, overwrite: bool = False,
+               dtype: str | None = None) -> Path:
         """:meth:`save`, recording where the model came from (``info.exported_from``: the
         folder's name as loaded, not an absolute path of this machine)."""
         info = dict(self.info)
         if self.path is not None:
             info["exported_from"] = os.fspath(self.path)
-        return self.replace(info=info).save(path, overwrite=overwrite)
+        return self.replace(info=info).save(path, overwrite=overwrite, dtype=dtype)
+
+    def stored_as(self, dtype: str) -> "Bundle":
+        """This bundle with its floating parameters rounded to ``dtype`` (a
+        :data:`STORAGE_DTYPES` name) and ``info.params_dtype`` saying so; ``self`` if they
+        are all in that dtype already and the info says so."""
+        if dtype not in STORAGE_DTYPES:
+            raise CheckpointError(f"storage dtype {dtype!r} is not one of "
+                                  f"{', '.join(STORAGE_DTYPES)}")
+        want = STORAGE_DTYPES[dtype]
+        leaves = jax.tree.leaves(self.params)
+        if (self.info.get("params_dtype") == dtype
+                and all(np.asarray(x).dtype == want for x in leaves
+                        if jnp.issubdtype(np.asarray(x).dtype, jnp.floating))):
+            return self
+        cast = lambda x: (np.asarray(x).astype(want)
+                          if jnp.issubdtype(np.asarray(x).dtype, jnp.floating) else x)
+        return self.replace(params=jax.tree.map(cast, self.params),
+                            info={**self.info, "params_dtype": dtype})
 
 
 def _check_keys(what: str, raw: dict, keys: tuple[str, ...],
@@ -567,11 +596,16 @@ def _restore_params(item_dir: Path, target: dict, from_state: bool, where: str) 
     try:
         saved = handler.metadata(item_dir)
         saved = getattr(saved, "tree", saved)
-        shapes = {leaf.name: tuple(leaf.shape) for leaf in jax.tree.leaves(saved)
-                  if hasattr(leaf, "name")}
+        saved = [leaf for leaf in jax.tree.leaves(saved) if hasattr(leaf, "name")]
+        shapes = {leaf.name: tuple(leaf.shape) for leaf in saved}
         _check_saved_shapes(shapes, target, prefix, where)
+        dtypes = {leaf.name: np.dtype(leaf.dtype) for leaf in saved}
         item = {"params": target} if from_state else target
-        item = jax.tree.map(lambda x: np.zeros(x.shape, x.dtype), item)
+        # Read each array in the dtype it was stored in (an export may hold bfloat16),
+        # then cast to the model's.
+        item = jax.tree_util.tree_map_with_path(
+            lambda p, x: np.zeros(x.shape, _stored_dtype(dtypes.get(_name(p)), x.dtype)),
+            item)
         restored = handler.restore(item_dir, args=ocp.args.PyTreeRestore(
             item=item, restore_args=jax.tree.map(
                 lambda _: ocp.RestoreArgs(restore_type=np.ndarray), item),
@@ -583,10 +617,20 @@ def _restore_params(item_dir: Path, target: dict, from_state: bool, where: str) 
     finally:
         handler.close()
     params = restored["params"] if from_state else restored
+    params = jax.tree.map(lambda got, want: np.asarray(got).astype(want.dtype), params, target)
     for path, leaf in jax.tree_util.tree_flatten_with_path(params)[0]:
         if not np.all(np.isfinite(leaf)):
             raise CheckpointError(f"{where}: parameter {_name(path)} has non-finite values")
     return jax.tree.map(jnp.asarray, params)
+
+
+def _stored_dtype(saved: np.dtype | None, wanted: np.dtype) -> np.dtype:
+    """The dtype to read a saved array in: the saved one where it is a storage dtype that
+    casts to the model's float (bfloat16 for float32), else the model's own."""
+    if (saved is not None and saved != wanted and saved in STORAGE_DTYPES.values()
+            and jnp.issubdtype(wanted, jnp.floating)):
+        return saved
+    return wanted
 
 
 def _name(path) -> str:
@@ -638,4 +682,4 @@ def params_digest(tree: Any) -> str:
 
 
 __all__ = ["Bundle", "CheckpointError", "Checkpointer", "params_digest", "CHECKPOINTS_DIR",
-           "META_FILE", "STATS_KEYS"]
+           "META_FILE", "STATS_KEYS", "STORAGE_DTYPES"]

@@ -1,13 +1,15 @@
 """Export a training checkpoint as a small, self-contained inference model (parameters,
 config, skeleton and statistics; no optimizer state):
 
-    python -m dancejax.export --checkpoint runs/mine [--epoch N] --out models/mine
+    python -m dancejax.export --checkpoint runs/mine [--epoch N] --out models/mine [--dtype bfloat16]
 
 ``sample.py --checkpoint models/mine`` and ``python -m dancejax.evaluate`` then use it.
 A model saved before the music-genre recognizer existed (so ``sample.py`` without
 ``--genre`` dances genre 0) gets one fitted on its own training songs with
 ``--recognizer-data DATA`` (the corpus it was trained on; ``--recognizer-augment N``
 augmented copies of each song, default the model's ``recognizer_augment``).
+``--dtype bfloat16`` stores the parameters in half the bytes (loading casts them back to
+float32; the dance moves by the weights' rounding, see the README).
 """
 
 from __future__ import annotations
@@ -53,10 +55,11 @@ def with_recognizer(bundle: checkpoint.Bundle, data_root: str | os.PathLike, *,
 def export_model(source: str | Path, out: str | Path, *, epoch: int | None = None,
                  overwrite: bool = False, recognizer_data: str | Path | None = None,
                  recognizer_augment: int | None = None,
-                 cache_dir: Path | None = None) -> Path:
+                 cache_dir: Path | None = None, dtype: str | None = None) -> Path:
     """Parameters and meta of ``source`` (a workdir, checkpoints folder or step folder; with
-    ``epoch``, that epoch of a workdir) written to ``out`` (:meth:`checkpoint.Bundle.export`);
-    with ``recognizer_data``, a newly fitted music-genre recognizer (:func:`with_recognizer`)."""
+    ``epoch``, that epoch of a workdir) written to ``out`` (:meth:`checkpoint.Bundle.export`,
+    parameters stored in ``dtype`` if given); with ``recognizer_data``, a newly fitted
+    music-genre recognizer (:func:`with_recognizer`)."""
     source = Path(source)
     if epoch is not None:
         source = checkpoint.Checkpointer(source).step_dir(epoch)
@@ -66,7 +69,7 @@ def export_model(source: str | Path, out: str | Path, *, epoch: int | None = Non
                                  cache_dir=cache_dir)
     elif recognizer_augment is not None:
         raise ExportError("--recognizer-augment needs --recognizer-data (the corpus to fit on)")
-    return bundle.export(out, overwrite=overwrite)
+    return bundle.export(out, overwrite=overwrite, dtype=dtype)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -81,6 +84,9 @@ def main(argv: list[str] | None = None) -> int:
                         "DATA (the corpus it was trained on)")
     p.add_argument("--recognizer-augment", type=int, metavar="N",
                    help="augmented copies of each song for --recognizer-data")
+    p.add_argument("--dtype", choices=tuple(checkpoint.STORAGE_DTYPES),
+                   help="store the parameters in this dtype (bfloat16: half the size; "
+                        "default: as trained, float32)")
     p.add_argument("--debug", action="store_true")
     args = p.parse_args(argv)
 
@@ -88,8 +94,9 @@ def main(argv: list[str] | None = None) -> int:
         path = export_model(a.checkpoint, a.out, epoch=a.epoch, overwrite=a.overwrite,
                             recognizer_data=a.recognizer_data,
                             recognizer_augment=a.recognizer_augment,
-                            cache_dir=data.default_cache_dir())
-        print(f"exported {path}")
+                            cache_dir=data.default_cache_dir(), dtype=a.dtype)
+        size = sum(f.stat().st_size for f in Path(path).rglob("*") if f.is_file())
+        print(f"exported {path} ({size / 1e6:.1f} MB)")
 
     return errors.run(command, args)
 

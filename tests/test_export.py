@@ -4,11 +4,13 @@ from __future__ import annotations
 
 import dataclasses
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 from conftest import build_corpus
 
-from dancejax import checkpoint, export
+from dancejax import checkpoint, export, sample_lib
 
 
 @pytest.fixture(scope="module")
@@ -68,3 +70,39 @@ def test_export_fits_a_recognizer_for_a_model_without_one(tiny_run, tmp_path, ca
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "other" in err and "not the corpus" in err
     assert not (tmp_path / "x").exists()
+
+
+def test_bfloat16_export_is_smaller_and_loads_as_float32(run, tmp_path, capsys):
+    """``--dtype bfloat16`` stores the rounded weights (about half the bytes of the
+    arrays); loading gives float32 arrays equal to the trained ones rounded to bfloat16,
+    the model runs on them, and exporting that again changes nothing."""
+    full, half = tmp_path / "f32", tmp_path / "bf16"
+    assert export.main(["--checkpoint", str(run), "--out", str(full)]) == 0
+    assert export.main(["--checkpoint", str(run), "--out", str(half), "--dtype", "bfloat16"]) == 0
+    assert "MB)" in capsys.readouterr().out
+    size = lambda p: sum(f.stat().st_size for f in p.rglob("*") if f.is_file())
+    assert size(half / "params") < 0.7 * size(full / "params")
+
+    trained, back = checkpoint.Bundle.load(run), checkpoint.Bundle.load(half)
+    assert back.info["params_dtype"] == "bfloat16" and back.config == trained.config
+    leaves = jax.tree.leaves(back.params)
+    assert leaves and all(np.asarray(x).dtype == np.float32 for x in leaves)
+    rounded = jax.tree.map(lambda x: np.asarray(x).astype(jnp.bfloat16).astype(np.float32),
+                           trained.params)
+    assert checkpoint.params_digest(back.params) == checkpoint.params_digest(rounded)
+    assert checkpoint.params_digest(back.params) != checkpoint.params_digest(trained.params)
+
+    again = back.export(tmp_path / "again", dtype="bfloat16")
+    assert (checkpoint.params_digest(checkpoint.Bundle.load(again).params)
+            == checkpoint.params_digest(back.params))
+
+    feats = np.random.default_rng(0).normal(size=(40, trained.config.audio_dim))
+    (a,), (b,) = (sample_lib.generate_poses(m, [feats.astype(np.float32)], genre_ids=[0])
+                  for m in (trained, back))
+    assert np.all(np.isfinite(b)) and np.abs(a - b).max() < 0.1
+
+
+def test_unknown_storage_dtype_is_refused(run, tmp_path):
+    with pytest.raises(checkpoint.CheckpointError, match="float16"):
+        checkpoint.Bundle.load(run).export(tmp_path / "m", dtype="float16")
+    assert not (tmp_path / "m").exists()
