@@ -176,3 +176,24 @@ def test_table_formats_missing_values():
     assert "1.0 (0.5-2.0)" in text
     assert json.dumps(evaluate.json_ready({"a": np.float32(np.nan), "b": [np.int64(3)]}),
                       allow_nan=False) == '{"a": null, "b": [3]}'
+
+
+def test_a_one_genre_model_is_evaluated_on_its_genre(corpus, cache, tmp_path):
+    """A ``--genres salsa`` run (thesis 6.4) is evaluated like any other, on its genre's
+    validation songs against that genre's real clips."""
+    from dancejax import train_lib
+    from dancejax.config import get_config
+
+    run = tmp_path / "salsa-only"
+    train_lib.train(get_config("tiny", genres=("salsa",), epochs=2), run, corpus,
+                    cache_dir=cache, progress=False, log=lambda s: None)
+    out = tmp_path / "results.json"
+    assert evaluate_main(["--checkpoint", str(run), "--data", str(corpus), "--out", str(out),
+                          "--long-frames", str(LONG), "--cache", str(cache), "--quiet"]) == 0
+    res = json.loads(out.read_text())
+    assert list(res["genres"]) == ["salsa"]
+    model = res["genres"]["salsa"]["rows"]["model"]
+    assert model["frames"] > 0 and model["frozen_frames"] == LONG
+    assert np.isfinite(model["speed_ratio"]) and np.isfinite(model["jerk_ratio"])
+    assert model["genre_accuracy"] is None  # one class: nothing to tell apart
+    assert any("one genre" in n for n in res["notes"])

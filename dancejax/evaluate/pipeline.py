@@ -219,6 +219,10 @@ def _check_models(loaded: checkpoint.Bundle, replica: checkpoint.Bundle | None,
     """Errors where a model does not fit the corpus; notes where the figures may mislead."""
     _check_match(loaded, dataset, str(loaded.path))
     notes = []
+    if len(dataset.genres) < 2:
+        notes.append(f"a model of one genre ({dataset.genres[0]}): no genre accuracy (the "
+                     f"genre classifier needs two genres); the other figures compare with "
+                     f"that genre's real clips as for any model")
     digest = loaded.info.get("data_digest")
     if digest and digest != data.data_digest(data_root):
         notes.append(f"{data_root} is not the corpus this model was trained on (data digest "

@@ -71,7 +71,9 @@ def figures(segments: Sequence[Segment], genre, refs, *,
 
     clf_feats = np.concatenate([refs.classifier_inputs(p) for p in pos])
     pred = metrics.predict(refs.classifier, clf_feats)
-    out["genre_accuracy"] = float(np.mean(pred == genre.index))
+    # One genre (a --genres run): a classifier of one class says nothing.
+    out["genre_accuracy"] = (float(np.mean(pred == genre.index)) if len(refs.genres) > 1
+                             else None)
     out["windows"] = int(len(pred))
 
     stats = genre.kin_stats
