@@ -290,8 +290,8 @@ class Bundle:
         """
         if self.params is None:
             raise CheckpointError(f"{path}: nothing to save (the bundle has no parameters)")
-        if dtype is not None and (stored := self.stored_as(dtype)) is not self:
-            return stored.save(path, overwrite=overwrite)
+        if dtype is not None:
+            return self.stored_as(dtype).save(path, overwrite=overwrite)
         path = _abspath(path)
         meta = self.meta()
         _check_export_target(path, overwrite)
@@ -320,19 +320,16 @@ class Bundle:
 
     def stored_as(self, dtype: str) -> "Bundle":
         """This bundle with its floating parameters rounded to ``dtype`` (a
-        :data:`STORAGE_DTYPES` name) and ``info.params_dtype`` saying so; ``self`` if they
-        are all in that dtype already and the info says so."""
+        :data:`STORAGE_DTYPES` name) and ``info.params_dtype`` saying so."""
         if dtype not in STORAGE_DTYPES:
             raise CheckpointError(f"storage dtype {dtype!r} is not one of "
                                   f"{', '.join(STORAGE_DTYPES)}")
         want = STORAGE_DTYPES[dtype]
-        leaves = jax.tree.leaves(self.params)
-        if (self.info.get("params_dtype") == dtype
-                and all(np.asarray(x).dtype == want for x in leaves
-                        if jnp.issubdtype(np.asarray(x).dtype, jnp.floating))):
-            return self
-        cast = lambda x: (np.asarray(x).astype(want)
-                          if jnp.issubdtype(np.asarray(x).dtype, jnp.floating) else x)
+
+        def cast(x):
+            x = np.asarray(x)
+            return x.astype(want) if jnp.issubdtype(x.dtype, jnp.floating) else x
+
         return self.replace(params=jax.tree.map(cast, self.params),
                             info={**self.info, "params_dtype": dtype})
 
@@ -627,8 +624,7 @@ def _restore_params(item_dir: Path, target: dict, from_state: bool, where: str) 
 def _stored_dtype(saved: np.dtype | None, wanted: np.dtype) -> np.dtype:
     """The dtype to read a saved array in: the saved one where it is a storage dtype that
     casts to the model's float (bfloat16 for float32), else the model's own."""
-    if (saved is not None and saved != wanted and saved in STORAGE_DTYPES.values()
-            and jnp.issubdtype(wanted, jnp.floating)):
+    if saved in STORAGE_DTYPES.values() and jnp.issubdtype(wanted, jnp.floating):
         return saved
     return wanted
 
