@@ -495,7 +495,14 @@ class Checkpointer:
         own: ``save`` refused to start when the epoch's folder existed."""
         deadline = time.monotonic() + timeout_s
         for thread in set(threading.enumerate()) - threads_before:
-            thread.join(max(deadline - time.monotonic(), 0.0))
+            while True:
+                try:
+                    thread.join(max(deadline - time.monotonic(), 0.0))
+                    break
+                except RuntimeError:  # started but not yet running: join() refuses it
+                    if time.monotonic() >= deadline:
+                        break
+                    time.sleep(0.01)
         for leftover in (self.directory / f"{epoch}{TMP_SUFFIX}", self.step_dir(epoch)):
             if leftover.is_dir() and not _is_complete(leftover):
                 shutil.rmtree(leftover, ignore_errors=True)
