@@ -15,9 +15,9 @@ REPO = Path(__file__).resolve().parents[1]
 RECORDS = REPO / "experiments"
 REPORT = REPO / "EXPERIMENTS.md"
 
-# runs trained here, with their history: (record, the epoch they were evaluated at)
+# runs trained for section 7, with their history: record -> the epoch evaluated
 TRAINED = {"thesis": 40, "tf0": 10, "salsa-only": 10, "indian-only": 10}
-# evaluations of a checkpoint whose history is another record's
+# section 7's evaluations of a checkpoint whose history is another record's (or none)
 EVALUATED = ("tf30-step500", "bundled", "filter-order1", "filter-none")
 
 
@@ -40,12 +40,6 @@ def test_trained_run_has_its_whole_record(run):
     assert history[-1]["epoch"] == TRAINED[run] == _results(run)["epoch"]
 
 
-@pytest.mark.parametrize("run", EVALUATED)
-def test_evaluated_run_has_its_results(run):
-    results = _results(run)
-    assert results["genres"], f"{run}: no genre measured"
-
-
 def test_every_file_the_report_names_exists():
     text = REPORT.read_text()
     paths = set(re.findall(r"experiments/[\w.*-]+(?:/[\w.*-]+)?", text))
@@ -55,11 +49,13 @@ def test_every_file_the_report_names_exists():
     assert missing == []
 
 
-@pytest.mark.parametrize("run", sorted(TRAINED) + ["tf30-step500", "bundled"])
+@pytest.mark.parametrize("run", sorted(TRAINED) + list(EVALUATED))
 def test_report_quotes_the_runs_figures(run):
     """Each genre's FID_k, rounded as the tables print it, is in the report: a table typed
     from another run, or left behind by a re-evaluation, fails here."""
     text = REPORT.read_text()
-    for genre, entry in _results(run)["genres"].items():
+    genres = _results(run)["genres"]
+    assert genres, f"{run}: no genre measured"
+    for genre, entry in genres.items():
         fid = entry["rows"]["model"]["fid_k"]
         assert f"{fid:.1f}" in text, f"{run} {genre}: FID_k {fid:.1f} not in EXPERIMENTS.md"
