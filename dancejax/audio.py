@@ -1,7 +1,8 @@
 """Audio in: any wav/flac/ogg/mp3 -> 16 kHz mono -> STFT features aligned to motion frames.
 
-NumPy, SciPy, soundfile and soxr only at this floor (librosa is imported lazily, for the
-decoding fallback and the optional onset/beat extras). No JAX.
+NumPy, SciPy, soundfile and soxr only at this floor (audioread lazily, for files libsndfile
+cannot read; librosa lazily, through :mod:`dancejax.numba_cache`, for the optional
+onset/beat extras). No JAX.
 
 The frame rule, stated once
 ---------------------------
@@ -44,6 +45,7 @@ import scipy.fft
 import soundfile as sf
 import soxr
 
+from dancejax import numba_cache
 from dancejax.errors import DancejaxError
 
 SAMPLE_RATE = 16000  # Hz; everything below works at this rate
@@ -196,6 +198,21 @@ def _downmix(y: np.ndarray) -> np.ndarray:
     return out
 
 
+def _audioread_decode(path: str) -> tuple[np.ndarray, int]:
+    """``path`` through audioread -> ``((N,) float32 mono, native rate)``; its 16-bit
+    samples scaled by 1/32768, as ``librosa.load`` does."""
+    import audioread
+
+    blocks = []
+    with audioread.audio_open(path) as f:
+        native_sr, channels = int(f.samplerate), int(f.channels)
+        for buf in f:
+            blocks.append(np.frombuffer(buf, "<i2"))
+    y = np.concatenate(blocks) if blocks else np.zeros(0, "<i2")
+    y = y[: len(y) - len(y) % max(channels, 1)].reshape(-1, max(channels, 1))
+    return _downmix(y.astype(np.float32) * np.float32(1.0 / 32768.0)), native_sr
+
+
 def _decode(path: str, first: str | None = None) -> tuple[np.ndarray, int]:
     """File -> ``((N,) float32 mono, native sample rate)``; AudioError on any failure.
 
@@ -210,15 +227,12 @@ def _decode(path: str, first: str | None = None) -> tuple[np.ndarray, int]:
             return _downmix(y), int(native_sr)
     if _needs_ffmpeg(path):
         raise _ffmpeg_error(path)
-    # libsndfile could not read it; librosa's fallback (audioread: ffmpeg, gstreamer, or
-    # the stdlib readers) may. Anything it raises is still "cannot decode".
+    # libsndfile could not read it; audioread (ffmpeg, gstreamer, or the stdlib readers:
+    # what librosa.load falls back on, called directly so that decoding needs neither
+    # librosa nor its numba functions) may. Anything it raises is still "cannot decode".
     try:
-        import librosa
-
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            y, native_sr = librosa.load(path, sr=None, mono=True, dtype=np.float32)
-    except Exception:  # noqa: BLE001 - audioread/librosa raise many types
+        y, native_sr = _audioread_decode(path)
+    except Exception:  # noqa: BLE001 - audioread's backends raise many types
         raise AudioError(f"{path}: {_decode_cause(first)}") from None
     y = np.asarray(y, dtype=np.float32).reshape(-1)
     if y.size == 0 or not native_sr or native_sr <= 0:
@@ -500,7 +514,7 @@ def _stft_features(y: np.ndarray, fps: float, name: str) -> np.ndarray:
 
 def _onset_envelope(y: np.ndarray) -> np.ndarray:
     """``(N,)`` at 16 kHz -> librosa onset envelope, frame ``j`` at sample ``j * ONSET_HOP``."""
-    import librosa
+    librosa = numba_cache.librosa()
 
     env = librosa.onset.onset_strength(y=y, sr=SAMPLE_RATE, hop_length=ONSET_HOP)
     return np.asarray(env, dtype=np.float32)
@@ -529,7 +543,7 @@ def beat_times(samples, *, sr: int = SAMPLE_RATE) -> np.ndarray:
 
     Empty for audio with no detectable beat (silence).
     """
-    import librosa
+    librosa = numba_cache.librosa()
 
     y = _prepare(samples, sr, "<samples>")
     env = _onset_envelope(y)

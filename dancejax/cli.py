@@ -8,6 +8,7 @@ exit code 2 and no traceback; ``--debug`` shows the traceback (:func:`dancejax.e
 from __future__ import annotations
 
 import argparse
+import faulthandler
 import json
 import os
 from collections.abc import Callable
@@ -63,7 +64,10 @@ def enable_compilation_cache(cache_dir: str | os.PathLike | None = None) -> Path
 def program(main: Callable[[], int]) -> int:
     """How every entry point runs as a program: ``sys.exit(cli.program(main))``. Compiled
     programs persist on disk (:func:`enable_compilation_cache`), so the next run loads
-    them instead of compiling; ``main()`` itself (what the tests call) changes nothing."""
+    them instead of compiling; ``main()`` itself (what the tests call) changes nothing. A
+    crash inside native code (a segmentation fault) prints where it happened
+    (``faulthandler``) instead of ending the program silently."""
+    faulthandler.enable()
     enable_compilation_cache()
     return main()
 

@@ -58,12 +58,7 @@ class DataError(DancejaxError, ValueError):
     """A corpus that cannot be used; the message names the path and the cause."""
 
 
-def default_cache_dir() -> Path:
-    """``$DANCEJAX_CACHE``, else ``$XDG_CACHE_HOME/dancejax``, else ``~/.cache/dancejax``."""
-    if os.environ.get("DANCEJAX_CACHE"):
-        return Path(os.environ["DANCEJAX_CACHE"])
-    base = os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache"
-    return Path(base) / "dancejax"
+default_cache_dir = io.default_cache_dir  # where it always was, for callers of data
 
 
 # ----------------------------------------------------------------------------------------

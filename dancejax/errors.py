@@ -10,15 +10,27 @@ Every error that a user can cause (a bad file, a bad flag, a full disk) is a
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
 import warnings
 from collections.abc import Callable
 
-__all__ = ["DancejaxError", "run"]
+__all__ = ["DancejaxError", "run", "signal_message"]
 
 
 class DancejaxError(Exception):
     """Base of every error a user can cause; the message names the file and the cause."""
+
+
+def signal_message(returncode: int) -> str | None:
+    """``"SIGSEGV (segmentation fault)"`` for a child's negative return code, else None."""
+    if returncode >= 0:
+        return None
+    try:
+        sig = signal.Signals(-returncode)
+    except ValueError:
+        return f"signal {-returncode}"
+    return f"{sig.name} ({(signal.strsignal(sig) or sig.name).lower()})"
 
 
 def _show_warning(message, category, filename, lineno, file=None, line=None) -> None:

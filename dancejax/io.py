@@ -27,8 +27,19 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["atomic_path", "cached_array", "cached_arrays", "file_digest", "write_bytes",
-           "write_chunks", "write_text"]
+__all__ = ["atomic_path", "cached_array", "cached_arrays", "default_cache_dir", "file_digest",
+           "write_bytes", "write_chunks", "write_text"]
+
+
+def default_cache_dir() -> Path:
+    """Where dancejax keeps what it can compute again (features, compiled programs, numba's
+    machine code): ``$DANCEJAX_CACHE``, else the user's cache folder from ``platformdirs``
+    (``$XDG_CACHE_HOME/dancejax``, else ``~/.cache/dancejax`` on Linux)."""
+    if os.environ.get("DANCEJAX_CACHE"):
+        return Path(os.environ["DANCEJAX_CACHE"])
+    import platformdirs
+
+    return Path(platformdirs.user_cache_dir("dancejax", appauthor=False))
 
 
 def _exists_error(path: Path) -> FileExistsError:

@@ -36,7 +36,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from dancejax import audio, classify, io
+from dancejax import audio, classify, io, numba_cache
 
 __all__ = ["FEATURE_DIM", "Heard", "Recognizer", "fit", "leave_one_song_out",
            "song_windows", "window_features"]
@@ -63,7 +63,7 @@ def _frame_features(y: np.ndarray, sr: int) -> dict[str, np.ndarray]:
 
     One STFT (librosa's defaults: 2048-sample Hann frames, centred, zero-padded) feeds
     every feature, exactly as each would compute it from ``y`` itself."""
-    import librosa
+    librosa = numba_cache.librosa()
 
     y = np.asarray(y, np.float32)
     mag = np.abs(librosa.stft(y, n_fft=2048, hop_length=HOP))
@@ -138,7 +138,7 @@ def _window_rows(f: dict[str, np.ndarray], starts, offset: int, size: int) -> np
 
 def _augmented(y: np.ndarray, sr: int, rng: np.random.Generator) -> np.ndarray:
     """One augmented copy: pitch shift, time stretch, gain and noise, drawn from ``rng``."""
-    import librosa
+    librosa = numba_cache.librosa()
 
     steps, rate = rng.uniform(-2.0, 2.0), rng.uniform(0.9, 1.1)
     gain, snr_db = 10.0 ** (rng.uniform(-6.0, 6.0) / 20.0), rng.uniform(20.0, 35.0)

@@ -29,7 +29,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from dancejax import bvh, figure, io, skeleton
+from dancejax import bvh, errors, figure, io, skeleton
 from dancejax.errors import DancejaxError
 
 if TYPE_CHECKING:
@@ -287,12 +287,13 @@ def render_video(motion: bvh.Motion, path: str | os.PathLike, *,
     width, height = int(width) + int(width) % 2, int(height) + int(height) % 2
     count, frames = _frames(motion, width, height)
     with io.atomic_path(path, overwrite=overwrite) as tmp:
-        _pipe(ffmpeg, frames, tmp, width, height, count / FPS, audio_path)
+        _pipe(ffmpeg, frames, tmp, width, height, count / FPS, audio_path, name=path)
     return path
 
 
 def _pipe(ffmpeg: str, frames, path: Path, width: int, height: int, seconds: float,
-          audio_path) -> None:
+          audio_path, *, name: Path) -> None:
+    """ffmpeg encodes ``frames`` into ``path``; its failures name ``name`` (the user's)."""
     cmd = [ffmpeg, "-loglevel", "error", "-y", "-f", "rawvideo", "-pix_fmt", "rgb24",
            "-s", f"{width}x{height}", "-r", f"{FPS:g}", "-i", "-"]
     if audio_path is not None:
@@ -312,5 +313,9 @@ def _pipe(ffmpeg: str, frames, path: Path, width: int, height: int, seconds: flo
             proc.stdin.close()
         err = proc.stderr.read().decode(errors="replace")
         proc.wait()
+    died = errors.signal_message(proc.returncode)
+    if died is not None:
+        raise OSError(f"{name}: ffmpeg died by {died}; run the command again, and if it dies "
+                      "again, reinstall ffmpeg")
     if proc.returncode != 0:
-        raise OSError(f"{path}: ffmpeg failed ({' '.join(err.split())[:300] or proc.returncode})")
+        raise OSError(f"{name}: ffmpeg failed ({' '.join(err.split())[:300] or proc.returncode})")

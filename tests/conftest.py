@@ -7,15 +7,24 @@ import tempfile
 from pathlib import Path
 from typing import NamedTuple
 
-# librosa's numba functions are cached on disk (cache=True) in its site-packages; two
-# pytest-xdist workers compiling them at once can leave a damaged entry that segfaults a
-# later run (seen in CI: librosa.util.localmax). Each test process has its own cache.
-os.environ.setdefault("NUMBA_CACHE_DIR", os.path.join(
-    tempfile.gettempdir(), f"dancejax-numba-{os.getpid()}"))
+# librosa's numba cache (dancejax.numba_cache): one folder for every test session on this
+# machine, shared by each xdist worker and every subprocess a test starts, as a user's runs
+# share theirs (safe: one writer at a time). The controller makes it ready before the
+# workers start (pytest_configure), so that no test's output holds the compile message.
+os.environ.setdefault("NUMBA_CACHE_DIR", os.path.join(tempfile.gettempdir(),
+                                                      "dancejax-test-numba"))
 
 import numpy as np
 import pytest
 import soundfile as sf
+
+
+def pytest_configure(config):
+    if not hasattr(config, "workerinput"):  # the controller (or a run without xdist)
+        from dancejax import numba_cache
+
+        numba_cache.ensure_ready(numba_cache.cache_folder())
+
 
 SHARED_DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 REPO_DATA = Path(__file__).resolve().parents[1] / "data"

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import shutil
 import time
 from fractions import Fraction
 from pathlib import Path
@@ -13,7 +14,7 @@ import soundfile as sf
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from dancejax import audio
+from dancejax import audio, numba_cache
 from dancejax.audio import AudioError
 
 SR = audio.SAMPLE_RATE
@@ -340,3 +341,20 @@ def test_real_song():
     print(f"\nfeatures({path.name}, {seconds:.2f} s) took {took:.2f} s -> {x.shape}")
     assert x.shape == (math.floor(seconds * 30), 6150)
     assert np.isfinite(x).all() and x.max() > 0
+
+
+@pytest.mark.skipif(shutil.which("ffmpeg") is None,
+                    reason="ffmpeg is not installed: no m4a to decode")
+def test_m4a_decodes_through_audioread_as_librosa_would(tmp_path):
+    """A file libsndfile cannot read (m4a) goes through audioread directly, with
+    librosa.load's own scaling: the same samples, and no librosa import needed."""
+    import subprocess
+
+    wav = write(tmp_path / "tone.wav", tone(440, 1.0, 22050), 22050)
+    m4a = tmp_path / "tone.m4a"
+    subprocess.run(["ffmpeg", "-loglevel", "error", "-i", str(wav), "-c:a", "aac", str(m4a)],
+                   check=True)
+    y, sr = audio._decode(str(m4a))
+    want, want_sr = numba_cache.librosa().load(str(m4a), sr=None, mono=True)
+    assert sr == want_sr and y.dtype == np.float32
+    np.testing.assert_allclose(y, want, atol=1e-6)

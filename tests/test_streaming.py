@@ -13,7 +13,7 @@ import soundfile as sf
 from conftest import make_bvh_text, make_song
 from test_sample import export_random_model, tiny_skeleton
 
-from dancejax import audio, bvh, checkpoint, recognizer, sample_lib
+from dancejax import audio, bvh, checkpoint, numba_cache, recognizer, sample_lib
 
 
 def _stereo_song(path, seconds=4.0, sr=44100, seed=0):
@@ -74,7 +74,7 @@ def test_generation_from_streamed_features_equals_from_the_array(tmp_path):
 
 def test_one_stft_feeds_every_recognizer_feature():
     """The recognizer's single STFT gives librosa's own per-feature results exactly."""
-    import librosa
+    librosa = numba_cache.librosa()
 
     rng = np.random.default_rng(0)
     sr = audio.SAMPLE_RATE

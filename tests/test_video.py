@@ -94,3 +94,18 @@ def test_errors_come_before_any_work(clip, tmp_path, monkeypatch):
         with pytest.raises(video.VideoError, match="cannot read the song"):
             video.render_video(clip, tmp_path / "d.mp4", audio_path=tmp_path / "no.ogg")
     assert not list(tmp_path.iterdir())
+
+
+def test_ffmpeg_dying_by_a_signal_is_one_line_naming_it(clip, tmp_path, monkeypatch):
+    """A crashed ffmpeg (here one that kills itself with SIGSEGV) is never silent: one line
+    naming the signal and what to do, and no half-written video."""
+    fake = tmp_path / "bin" / "ffmpeg"
+    fake.parent.mkdir()
+    fake.write_text("#!/bin/sh\nkill -SEGV $$\n")
+    fake.chmod(0o755)
+    monkeypatch.setattr(video.shutil, "which", lambda name: str(fake))
+    with pytest.raises(OSError, match=r"ffmpeg died by SIGSEGV \(segmentation fault\); run"
+                       ) as e:
+        video.render_video(clip, tmp_path / "d.mp4", width=32, height=32)
+    assert "\n" not in str(e.value) and str(tmp_path / "d.mp4") in str(e.value)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["bin"]

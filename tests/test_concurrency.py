@@ -1,0 +1,143 @@
+"""Runs beside each other: librosa's numba cache has one writer (dancejax.numba_cache).
+
+numba writes its on-disk cache with no lock between processes; two first runs at once
+left an index pointing at the wrong machine code, and every later run died by SIGSEGV.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from conftest import build_corpus, make_song
+
+from dancejax import errors, numba_cache
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def _env(cache: Path, jax_cache: Path) -> dict:
+    """A fresh dancejax cache (features, numba) shared by every run; numba's folder from it."""
+    env = dict(os.environ, DANCEJAX_CACHE=str(cache), JAX_COMPILATION_CACHE_DIR=str(jax_cache),
+               JAX_PLATFORMS="cpu")
+    env.pop("NUMBA_CACHE_DIR", None)
+    return env
+
+
+def _sample(song: Path, out: Path, env: dict) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, str(REPO / "sample.py"), "--audio", str(song),
+                             "--out", str(out)], env=env, stdin=subprocess.DEVNULL,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+
+
+def _train(corpus: Path, workdir: Path, env: dict) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, str(REPO / "train.py"), "--data", str(corpus),
+                             "--workdir", str(workdir), "--config", "tiny", "--epochs", "1",
+                             "--steps-per-epoch", "2", "--batch-size", "2", "--no-progress"],
+                            env=env, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True)
+
+
+def _folder(cache: Path) -> Path:
+    (folder,) = [p for p in (cache / "numba").iterdir() if p.is_dir()]
+    return folder
+
+
+@pytest.mark.slow
+def test_concurrent_first_runs_on_an_empty_cache_all_succeed(tmp_path):
+    """Four sample.py (no --genre: the recognizer, beats and onsets all run librosa) and two
+    train.py started together on an empty cache all succeed, and so does a fifth run after
+    them; three times, each on a new empty cache."""
+    song = tmp_path / "song.wav"
+    make_song(song, 6.0, seed=3)
+    corpus = build_corpus(tmp_path / "corpus")
+    jax_cache = tmp_path / "jax"  # compiled XLA programs may be shared: numba's is the test
+    for rep in range(3):
+        cache, out = tmp_path / f"cache{rep}", tmp_path / f"out{rep}"
+        out.mkdir()
+        env = _env(cache, jax_cache)
+        procs = [_sample(song, out / f"dance{i}.bvh", env) for i in range(4)]
+        procs += [_train(corpus, out / f"run{i}", env) for i in range(2)]
+        logs = [p.communicate(timeout=900)[0] for p in procs]
+        for p, log in zip(procs, logs):
+            assert p.returncode == 0, f"rep {rep}, {p.args[1]}: rc {p.returncode}\n{log[-2000:]}"
+        assert sum("compiling librosa's numba functions" in log for log in logs) == 1, logs
+        fifth = _sample(song, out / "fifth.bvh", env)
+        log = fifth.communicate(timeout=600)[0]
+        assert fifth.returncode == 0, log[-2000:]
+        assert "compiling" not in log and "waiting" not in log, log
+        assert all((out / f"dance{i}.bvh").stat().st_size > 0 for i in range(4))
+        assert numba_cache.is_ready(_folder(cache))  # nothing of ours wrote to it after
+        shutil.rmtree(cache)
+
+
+def _ready_copy(tmp_path: Path) -> Path:
+    """A copy of this session's ready cache folder under a root of the test's own."""
+    folder = numba_cache.ensure_ready(numba_cache.cache_folder())
+    copy = tmp_path / "root" / folder.name
+    shutil.copytree(folder, copy)
+    return copy
+
+
+def test_the_folder_is_ready_until_a_file_in_it_changes(tmp_path):
+    copy = _ready_copy(tmp_path)
+    assert numba_cache.is_ready(copy)
+    index = next(copy.rglob("*.nbi"))
+    os.utime(index, ns=(0, 0))
+    assert not numba_cache.is_ready(copy)
+
+
+@pytest.mark.slow
+def test_a_damaged_cache_is_detected_and_compiled_afresh(tmp_path, capfd):
+    """Two signatures' machine code swapped (what racing writers leave): loading it dies by
+    SIGSEGV. ensure_ready says so in one line, empties the folder and compiles it afresh;
+    after it, a process that loads the cache runs."""
+    copy = _ready_copy(tmp_path)
+    stem = next(copy.rglob("guf-pitch._pi_wrapper-*.nbi")).with_suffix("")
+    first, second = Path(f"{stem}.1.nbc"), Path(f"{stem}.2.nbc")
+    tmp = first.with_suffix(".swap")
+    first.rename(tmp), second.rename(first), tmp.rename(second)
+    (copy / "ready.json").unlink()  # as an older version's folder: never checked
+    probe = [sys.executable, "-m", "dancejax.librosa_warmup"]
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(copy), DANCEJAX_NUMBA_WARMUP=str(copy))
+    assert subprocess.run(probe, env=env, capture_output=True).returncode == -signal.SIGSEGV
+
+    numba_cache.ensure_ready(copy)
+    err = capfd.readouterr().err
+    assert "librosa's numba cache is damaged (the check died by SIGSEGV" in err, err
+    assert numba_cache.is_ready(copy)
+    assert subprocess.run(probe, env=env, capture_output=True).returncode == 0
+
+
+def test_cache_folder_names_versions_and_cpu_under_numba_cache_dir(tmp_path, monkeypatch):
+    monkeypatch.setenv("NUMBA_CACHE_DIR", str(tmp_path))
+    folder = numba_cache.cache_folder()
+    assert folder.parent == tmp_path and folder.name.startswith("librosa-")
+    assert "-numba-" in folder.name and f"-py{sys.version_info.major}" in folder.name
+    monkeypatch.setenv("NUMBA_CACHE_DIR", str(folder))  # a child of ours: used as it is
+    assert numba_cache.cache_folder() == folder
+    monkeypatch.delenv("NUMBA_CACHE_DIR")
+    monkeypatch.setenv("DANCEJAX_CACHE", str(tmp_path / "c"))
+    assert numba_cache.cache_folder().parent == tmp_path / "c" / "numba"
+
+
+def test_signal_message_names_the_signal():
+    assert errors.signal_message(-signal.SIGSEGV).startswith("SIGSEGV (segmentation")
+    assert errors.signal_message(-signal.SIGKILL).startswith("SIGKILL")
+    assert errors.signal_message(0) is None and errors.signal_message(2) is None
+
+
+def test_a_crash_in_native_code_is_never_silent():
+    """Every entry point runs through cli.program: a segmentation fault prints the Python
+    frames it happened in (faulthandler), not just a dead process."""
+    code = ("import ctypes\nfrom dancejax import cli\n"
+            "def main():\n    ctypes.string_at(0)\n    return 0\ncli.program(main)\n")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                       timeout=120, env=dict(os.environ, JAX_PLATFORMS="cpu"))
+    assert r.returncode == -signal.SIGSEGV
+    assert "Segmentation fault" in r.stderr and "in main" in r.stderr, r.stderr
