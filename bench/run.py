@@ -197,18 +197,20 @@ def _random_batch(cfg, batch: int, seq_len: int):
     rng = np.random.default_rng(0)
     q = rng.normal(size=(batch, seq_len + 1, NUM_JOINTS, 4)).astype(np.float32)
     q /= np.linalg.norm(q, axis=-1, keepdims=True)
-    return {"audio": rng.normal(size=(batch, seq_len + 1, AUDIO_DIM)).astype(np.float32),
+    return {"audio": rng.normal(size=(batch, seq_len + 1, cfg.audio_dim)).astype(np.float32),
             "poses": q, "root": np.zeros((batch, seq_len + 1, 3), np.float32),
             "genre": np.zeros(batch, np.int32)}
 
 
 def job_train(preset: str, name: str, batched: bool = False, bf16: bool = False,
-              backward: str = "autodiff") -> Callable[[Options], Iterator[dict]]:
+              backward: str = "autodiff", overrides: dict | None = None
+              ) -> Callable[[Options], Iterator[dict]]:
     """``batched``: a diagnostic; the same model and loss called once on the whole batch
     with one key, instead of make_steps's vmap over per-example losses (whose keys come
     from each example's index). It shows what that vmap costs; it is not how dancejax
     trains. ``bf16``: the what-if of :func:`bf16_graphdef`. ``backward``: the config's
-    ``backward`` ("custom": :mod:`dancejax.recurrence`'s VJP)."""
+    ``backward`` ("custom": :mod:`dancejax.recurrence`'s VJP). ``overrides``: config keys
+    on top of the preset (``audio_features="compact"``: the audio size follows)."""
     def run(opt: Options) -> Iterator[dict]:
         import jax
         import optax
@@ -222,7 +224,10 @@ def job_train(preset: str, name: str, batched: bool = False, bf16: bool = False,
                          audio_dim=AUDIO_DIM)
         if "_b32" in name:
             cfg = cfg.replace(batch_size=32, seq_len=120)
-        cfg = cfg.replace(backward=backward)
+        cfg = cfg.replace(backward=backward, **(overrides or {}))
+        from dancejax import music_features
+
+        cfg = cfg.replace(audio_dim=music_features.feature_dim(cfg.audio_features))
         keys = train_lib.root_keys(cfg.seed)
         mesh = train_lib.make_mesh(1)
         graphdef, state = train_lib.create_state(cfg, keys["init"])
@@ -275,6 +280,7 @@ def job_train(preset: str, name: str, batched: bool = False, bf16: bool = False,
                 if batched else "train_lib.make_steps")
         if bf16:
             what = "WHAT-IF bf16 matmul inputs, f32 accumulation and parameters; " + what
+        what += "".join(f", {k}={v}" for k, v in (overrides or {}).items())
         note = (f"{what}, {preset} preset, batch {cfg.batch_size} x {cfg.seq_len} frames, "
                 f"loss {cfg.loss}, backward {cfg.backward}, median of {opt.train_steps} "
                 f"steps")
@@ -634,6 +640,9 @@ JOBS: tuple[Job, ...] = (
     _gen("default", 16),
     Job(("train_fps_default", "compile_train_default_s"),
         job_train("default", "train_fps_default")),
+    Job(("train_fps_default_compact",),
+        job_train("default", "train_fps_default_compact",
+                  overrides={"audio_features": "compact"})),
     Job(("train_fps_thesis_b32_batched",),
         job_train("thesis", "train_fps_thesis_b32_batched", batched=True)),
     _profile("thesis", 1),

@@ -201,13 +201,15 @@ def _downmix(y: np.ndarray) -> np.ndarray:
 def _audioread_decode(path: str) -> tuple[np.ndarray, int]:
     """``path`` through audioread -> ``((N,) float32 mono, native rate)``; its 16-bit
     samples scaled by 1/32768, as ``librosa.load`` does."""
-    import audioread
+    with warnings.catch_warnings():  # its stdlib readers (aifc, sunau) warn on import
+        warnings.simplefilter("ignore")
+        import audioread
 
-    blocks = []
-    with audioread.audio_open(path) as f:
-        native_sr, channels = int(f.samplerate), int(f.channels)
-        for buf in f:
-            blocks.append(np.frombuffer(buf, "<i2"))
+        blocks = []
+        with audioread.audio_open(path) as f:
+            native_sr, channels = int(f.samplerate), int(f.channels)
+            for buf in f:
+                blocks.append(np.frombuffer(buf, "<i2"))
     y = np.concatenate(blocks) if blocks else np.zeros(0, "<i2")
     y = y[: len(y) - len(y) % max(channels, 1)].reshape(-1, max(channels, 1))
     return _downmix(y.astype(np.float32) * np.float32(1.0 / 32768.0)), native_sr
@@ -448,13 +450,49 @@ def feature_stream(path, fps: float = 30.0, dtype=np.float32) -> "SongFeatures":
     return SongFeatures(y, fps, path, dtype)
 
 
-class SongFeatures:
-    """The ``(T, 6150)`` STFT features of a 16 kHz signal, computed when sliced.
+class BlockFeatures:
+    """Per-frame features computed a block of frames at a time when sliced: ``x[t0:t1]``
+    is ``(t1 - t0, D)`` of ``self.dtype``, the same rows as the whole array
+    (``np.asarray(x)``). Blocks lie on a fixed grid of ``_BLOCK_FRAMES`` frames, so any
+    slice takes its rows from the very same computations as the whole array, bit for bit.
+    A subclass sets ``shape (T, D)``, ``dtype`` and ``_block(b0, b1) -> (b1 - b0, D)``."""
 
-    ``x[t0:t1]`` is ``(t1 - t0, 6150)`` of ``dtype``, identical to the same rows of the
-    whole array (each motion frame's six STFT frames depend only on the signal around
-    them); ``np.asarray(x)`` is the whole array. It holds the signal (``4 * N`` bytes) and
-    nothing per frame, so :func:`dancejax.model.generate` can consume it chunk by chunk.
+    shape: tuple[int, int]
+    dtype: np.dtype
+    ndim = 2
+
+    def __len__(self) -> int:
+        return self.shape[0]
+
+    def __getitem__(self, index) -> np.ndarray:
+        name = type(self).__name__
+        if not isinstance(index, slice):
+            raise TypeError(f"{name} takes a slice of frames, e.g. x[t0:t1]")
+        t0, t1, step = index.indices(self.shape[0])
+        if step != 1:
+            raise ValueError(f"{name} slices must be contiguous (step 1)")
+        t1 = max(t1, t0)
+        out = np.empty((t1 - t0, self.shape[1]), dtype=self.dtype)
+        for b0 in range(t0 - t0 % _BLOCK_FRAMES, t1, _BLOCK_FRAMES):
+            b1 = min(b0 + _BLOCK_FRAMES, self.shape[0])
+            rows = self._block(b0, b1)
+            a, b = max(t0, b0), min(t1, b1)
+            out[a - t0:b - t0] = rows[a - b0:b - b0]
+        return out
+
+    def __array__(self, dtype=None, copy=None) -> np.ndarray:
+        whole = self[:]
+        return whole if dtype is None else whole.astype(dtype, copy=False)
+
+    def _block(self, t0: int, t1: int) -> np.ndarray:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+
+class SongFeatures(BlockFeatures):
+    """The ``(T, 6150)`` STFT features of a 16 kHz signal, computed when sliced
+    (:class:`BlockFeatures`; each motion frame's six STFT frames depend only on the signal
+    around them). It holds the signal (``4 * N`` bytes) and nothing per frame, so
+    :func:`dancejax.model.generate` can consume it chunk by chunk.
     """
 
     def __init__(self, y: np.ndarray, fps: float, name: str = "<samples>",
@@ -464,27 +502,6 @@ class SongFeatures:
         self._centres = _stft_centres(frame_bounds(n_frames, fps))  # (T, 6)
         self.dtype = np.dtype(dtype)
         self.shape = (n_frames, FEATURE_DIM)
-        self.ndim = 2
-
-    def __len__(self) -> int:
-        return self.shape[0]
-
-    def __getitem__(self, index) -> np.ndarray:
-        if not isinstance(index, slice):
-            raise TypeError("SongFeatures takes a slice of frames, e.g. x[t0:t1]")
-        t0, t1, step = index.indices(self.shape[0])
-        if step != 1:
-            raise ValueError("SongFeatures slices must be contiguous (step 1)")
-        t1 = max(t1, t0)
-        out = np.empty((t1 - t0, FEATURE_DIM), dtype=self.dtype)
-        for b0 in range(t0, t1, _BLOCK_FRAMES):
-            b1 = min(b0 + _BLOCK_FRAMES, t1)
-            out[b0 - t0:b1 - t0] = self._block(b0, b1)
-        return out
-
-    def __array__(self, dtype=None, copy=None) -> np.ndarray:
-        whole = self[:]
-        return whole if dtype is None else whole.astype(dtype, copy=False)
 
     def _block(self, t0: int, t1: int) -> np.ndarray:
         """Frames ``[t0, t1)`` as float32 ``(t1 - t0, 6150)``."""

@@ -25,6 +25,7 @@ LOSSES = ("mse", "laban", "mse+laban", "mse+laban-every-4")
 GENRE_CONDITIONING = ("input", "every_layer", "film")
 LR_SCHEDULES = ("constant", "cosine")
 BACKWARDS = ("autodiff", "custom")
+AUDIO_FEATURES = ("stft", "compact")  # dancejax.music_features
 
 
 class ConfigError(DancejaxError, ValueError):
@@ -39,7 +40,11 @@ class Config:
 
     # --- data -------------------------------------------------------------------------
     fps: float = 30.0  # motion frames per second inside the model (BVH at 120 is down-sampled)
-    audio_dim: int = 6150  # 1025 STFT bins x 6 STFT frames per motion frame
+    # What the model hears per motion frame (dancejax.music_features): "stft", the thesis's
+    # 1025 x 6 STFT magnitudes, or "compact", 80 values (mel envelope, onset, chroma, beat
+    # phase, tempo) from the same STFT frames.
+    audio_features: str = "stft"
+    audio_dim: int = 6150  # values per frame of audio_features; set from the corpus
     num_joints: int = 43  # set from the corpus skeleton by train_lib; never trusted as a literal
     num_genres: int = 2  # set from the corpus by train_lib
     val_songs_per_genre: int = 1  # whole songs held out per genre
@@ -195,7 +200,8 @@ ADDED_KEYS: dict[str, Any] = {"genre_balance": False, "augment_turn": False,
                               "recognizer_augment": 0, "predict_root": False,
                               "beat_pairing": False,
                               "root_weight": 1.0, "contact_weight": 0.5,
-                              "backward": "autodiff", "genres": ()}
+                              "backward": "autodiff", "genres": (),
+                              "audio_features": "stft"}
 
 
 def from_dict(data: dict[str, Any]) -> Config:
@@ -224,6 +230,9 @@ def _check_values(c: Config) -> None:
     if c.backward not in BACKWARDS:
         raise ConfigError(f"config key 'backward': {c.backward!r} is not one of "
                           f"{', '.join(BACKWARDS)}")
+    if c.audio_features not in AUDIO_FEATURES:
+        raise ConfigError(f"config key 'audio_features': {c.audio_features!r} is not one of "
+                          f"{', '.join(AUDIO_FEATURES)}")
     if c.lr_schedule not in LR_SCHEDULES:
         raise ConfigError(f"config key 'lr_schedule': {c.lr_schedule!r} is not one of "
                           f"{', '.join(LR_SCHEDULES)}")

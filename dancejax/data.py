@@ -40,7 +40,7 @@ from typing import Iterator, Sequence
 
 import numpy as np
 
-from dancejax import audio, beats, bvh, errors, floor, io, quat, skeleton
+from dancejax import audio, beats, bvh, errors, floor, io, music_features, quat, skeleton
 from dancejax.model import Stats  # what compute_stats makes; the model runs with it
 from dancejax.config import Config
 from dancejax.errors import DancejaxError
@@ -204,15 +204,19 @@ def _cache_entry(cache_dir: Path | None, kind: str, path: Path, *params) -> Path
     return Path(cache_dir) / f"{kind}-{hashlib.sha256(spec.encode()).hexdigest()[:24]}.npz"
 
 
-def song_features(path: str | os.PathLike, fps: float, cache_dir: Path | None) -> np.ndarray:
-    """Raw STFT magnitude features (T, 6150) float16 of one song, through the cache
-    (:func:`dancejax.io.cached_array`; first run and cached run give identical arrays)."""
+def song_features(path: str | os.PathLike, fps: float, cache_dir: Path | None,
+                  kind: str = "stft") -> np.ndarray:
+    """Raw features ``(T, A)`` float16 of one song, of ``kind``
+    (:mod:`dancejax.music_features`: the STFT magnitudes, 6150, or the compact 80), through
+    the cache (:func:`dancejax.io.cached_array`; first run and cached run give identical
+    arrays)."""
     path = Path(path)
+    extra = () if kind == "stft" else (kind, music_features.FEATURE_VERSION)
     entry = _cache_entry(cache_dir, "features", path, fps, audio.SAMPLE_RATE, audio.N_FFT,
-                         audio.STFT_PER_FRAME)
+                         audio.STFT_PER_FRAME, *extra)
     try:
-        return io.cached_array(entry, lambda: audio.features(path, fps=fps).astype(
-            np.float16), name="features", strict=True)
+        return io.cached_array(entry, lambda: music_features.features(
+            path, fps=fps, kind=kind).astype(np.float16), name="features", strict=True)
     except OSError as e:
         raise DataError(f"{entry}: cannot write the feature cache ({e.strerror or e}); "
                         f"free some space or choose another folder with --cache") from None
@@ -348,7 +352,7 @@ def load_dataset(root: str | os.PathLike, config: Config, *,
                disable=None if progress else True, leave=False)
     feats: dict[Path, np.ndarray] = {}
     for s in all_songs:
-        feats[s] = song_features(s, config.fps, cache_dir)
+        feats[s] = song_features(s, config.fps, cache_dir, config.audio_features)
         bar.update()
     skel0: skeleton.Skeleton | None = None
     motions: dict[Path, tuple[np.ndarray, np.ndarray]] = {}

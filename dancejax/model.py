@@ -109,6 +109,33 @@ def feed_mask(key: Array | None, num_steps: int, batch_size: int,
     return jax.vmap(lambda k: jax.random.bernoulli(k, teacher_forcing, (batch_size,)))(keys)
 
 
+def _per_example(key: Array | None) -> bool:
+    """Whether ``key`` is a batch of typed keys ``(B,)``, one per example."""
+    return key is not None and jnp.ndim(key) == 1
+
+
+def _split(key: Array) -> tuple[Array, Array]:
+    """Two keys from one, or two ``(B,)`` batches from a batch (each example's own split)."""
+    if _per_example(key):
+        both = jax.vmap(jax.random.split)(key)
+        return both[:, 0], both[:, 1]
+    first, second = jax.random.split(key)
+    return first, second
+
+
+def _fold_in(key: Array, t: Array) -> Array:
+    return (jax.vmap(jax.random.fold_in, in_axes=(0, None))(key, t) if _per_example(key)
+            else jax.random.fold_in(key, t))
+
+
+def _bernoulli(key: Array, p, shape: tuple[int, ...]) -> Array:
+    """``(B, ...)`` draws: from one key, or row b from key b of a ``(B,)`` batch, exactly as
+    that example would draw its ``(1, ...)`` alone."""
+    if _per_example(key):
+        return jax.vmap(lambda k: jax.random.bernoulli(k, p, (1, *shape[1:]))[0])(key)
+    return jax.random.bernoulli(key, p, shape)
+
+
 class DanceModel(nnx.Module):
     """Music-to-dance network; every size comes from the :class:`Config`."""
 
@@ -204,7 +231,7 @@ class DanceModel(nnx.Module):
         x, new_a = self._stack(self.lstm_a, carry.a, x, genre_emb, "film_a", first=True)
         rate = self.config.dropout
         if dropout_key is not None and rate > 0.0:
-            keep = jax.random.bernoulli(dropout_key, 1.0 - rate, x.shape)
+            keep = _bernoulli(dropout_key, 1.0 - rate, x.shape)
             x = jnp.where(keep, x / (1.0 - rate), 0.0)
         x, new_b = self._stack(self.lstm_b, carry.b, x, genre_emb, "film_b", first=False)
         if mode == "every_layer":
@@ -260,7 +287,10 @@ class DanceModel(nnx.Module):
           target_poses: ``(B, T, J, 4)`` ground truth, or None for generation.
           key: PRNG key, split once into ``tf_key`` (teacher-forcing draws, see
             :func:`feed_mask`) and ``dropout_key`` (``fold_in(dropout_key, t)`` per step).
-            Needed in training unless neither randomness is used.
+            Needed in training unless neither randomness is used. Or ``(B,)`` keys, one
+            per example: each example then draws exactly what it would draw unrolled
+            alone (batch 1) with its key, so a batch's result does not depend on how it
+            is split (training's semantics, :func:`dancejax.train_lib.make_steps`).
           genre: ``(B,) int32`` when ``config.genre_embedding > 0``; else ignored.
           teacher_forcing / condition_length: default to the config's values.
             ``condition_length`` must be a Python int.
@@ -331,7 +361,7 @@ class DanceModel(nnx.Module):
                 fed = jnp.where(x["mask"][:, None, None], x["gt"], prev_pred)
                 if travels:
                     fed_root = jnp.where(x["mask"][:, None], x["gt_root"], prev_root)
-            dk = jax.random.fold_in(dropout_key, x["t"]) if dropout_key is not None else None
+            dk = _fold_in(dropout_key, x["t"]) if dropout_key is not None else None
             lstm, pose, root = self.step(lstm, x["emb"], fed, genre_emb, dropout_key=dk,
                                          prev_root=fed_root)
             if not travels:
@@ -360,8 +390,8 @@ class DanceModel(nnx.Module):
         if dropout_key is not None:  # the masks DanceModel.step draws, step by step
             shape = (bsz, self.config.lstm_a_size)
             rate = self.config.dropout
-            steps["keep"] = jax.vmap(lambda t: jax.random.bernoulli(
-                jax.random.fold_in(dropout_key, t), 1.0 - rate, shape))(xs["t"])
+            steps["keep"] = jax.vmap(lambda t: _bernoulli(
+                _fold_in(dropout_key, t), 1.0 - rate, shape))(xs["t"])
         init = (carry, seed_pose.astype(self.head.kernel.dtype), seed_root if travels else ())
         (carry, last, last_root), (poses, roots) = recurrence.unroll(
             static, w, genre_emb, init, steps)
@@ -385,8 +415,7 @@ class DanceModel(nnx.Module):
                              "for dropout / teacher-forcing draws")
         if key is None:
             return None, None
-        tf_key, dropout_key = jax.random.split(key)
-        return tf_key, dropout_key
+        return _split(key)
 
     def _teacher_feed(self, tf_key, seed_pose, target_poses, teacher_forcing,
                       condition_length) -> tuple[Array, Array]:
@@ -397,7 +426,8 @@ class DanceModel(nnx.Module):
         if n == 0 and tf_is_const:
             mask = jnp.full((num_steps, bsz), bool(tf))
         else:
-            mask = feed_mask(tf_key, num_steps, bsz, tf, n)
+            mask = (jax.vmap(lambda k: feed_mask(k, num_steps, 1, tf, n)[:, 0], out_axes=1)(
+                tf_key) if _per_example(tf_key) else feed_mask(tf_key, num_steps, bsz, tf, n))
         prev_gt = jnp.concatenate([seed_pose[:, None], target_poses[:, :-1]], axis=1)
         return jnp.swapaxes(prev_gt, 0, 1), mask
 

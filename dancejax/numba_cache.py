@@ -50,6 +50,8 @@ _CHILD_ENV = "DANCEJAX_NUMBA_WARMUP"  # set in the warm-up child: use this folde
 _READY = "ready.json"
 _LOCK_WAIT_S = 1800.0  # a compile takes about a minute; a live holder this slow is stuck
 _MAX_CHILDREN = 4  # compile, check; after a crash: compile afresh, check
+_WARMUP = ("-m", "dancejax.librosa_warmup")  # what the child runs (a test may point it
+# at a script that crashes)
 
 
 class NumbaCacheError(DancejaxError):
@@ -117,7 +119,7 @@ def _empty(folder: Path) -> None:
 def _warm_child(folder: Path) -> subprocess.CompletedProcess:
     """Every librosa call dancejax makes, in a child process using ``folder`` as its cache."""
     env = dict(os.environ, NUMBA_CACHE_DIR=str(folder), **{_CHILD_ENV: str(folder)})
-    return subprocess.run([sys.executable, "-m", "dancejax.librosa_warmup"], env=env,
+    return subprocess.run([sys.executable, *_WARMUP], env=env,
                           stdin=subprocess.DEVNULL, capture_output=True, text=True)
 
 

@@ -57,8 +57,8 @@ import numpy as np
 import scipy.signal
 from flax import nnx
 
-from dancejax import (audio, bvh, checkpoint, data, floor, gltf, model, page, quat,
-                      recognizer, skeleton, video, viz)
+from dancejax import (audio, bvh, checkpoint, data, floor, gltf, model, music_features, page,
+                      quat, recognizer, skeleton, video, viz)
 from dancejax import precision as precision_lib
 from dancejax.errors import DancejaxError
 
@@ -546,13 +546,16 @@ def sample(checkpoint_path: str | os.PathLike, audio_paths: Sequence[str | os.Pa
     loaded = checkpoint.Bundle.load(checkpoint_path)
     fps_out = float(fps or loaded.fps)
     check_filter(fps_out, filter_order, cutoff)
-    if loaded.config.audio_dim != audio.FEATURE_DIM:
+    kind = loaded.config.audio_features
+    if loaded.config.audio_dim != music_features.feature_dim(kind):
         raise SampleError(f"{checkpoint_path}: the model takes {loaded.config.audio_dim} "
-                          f"audio values per frame, dancejax.audio makes {audio.FEATURE_DIM}")
+                          f"audio values per frame, its {kind!r} features are "
+                          f"{music_features.feature_dim(kind)}")
     choices = choose_genres(loaded, audio_paths, genre, log)
     # Decoded now, their STFT computed chunk by chunk as the model consumes them (float16,
     # as the feature cache holds them): a long song never holds its T x 6150 features.
-    feats = [audio.feature_stream(p, loaded.fps, np.float16) for p in audio_paths]
+    feats = [music_features.feature_stream(p, loaded.fps, np.float16, kind)
+             for p in audio_paths]
     dances = generate_dances(loaded, feats, genre_ids=[c.genre for c in choices], seed=seed,
                              chunk_size=chunk_size,
                              seed_genre_ids=[c.seed_genre for c in choices],

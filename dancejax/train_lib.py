@@ -148,34 +148,34 @@ def make_steps(config: Config, graphdef: nnx.GraphDef, skel: skeleton.Skeleton |
     gradients once per step (under plain jit the all-reduce landed inside the backward
     time scan, once per time step). Parameters and optimizer state are replicated. Every
     example draws its own randomness from ``fold_in(key, example index in the global
-    batch)``, so results do not depend on the number of devices.
+    batch)``, so results do not depend on the number of devices; the model runs once on
+    the whole (per-device) batch, the keys passed as a batch (``DanceModel.unroll``), not
+    under a per-example ``vmap``.
     """
     tx = make_optimizer(config)
     fk_skel = skel if config.fk_weight > 0 else None
     mesh = mesh or make_mesh(1)
 
-    def window_loss(params, window, weights, key, deterministic):
-        """Loss of one window (no batch axis); batched with vmap."""
-        window = jax.tree.map(lambda x: x[None], window)
-        audio, seed, target, root, genre = _split_window(window)
-        if config.audio_dropout > 0.0 and not deterministic:
-            # Hide the whole window's music (zeros: the training mean after normalising),
-            # so that the pose and the genre input must carry the dance there.
-            key, audio_key = jax.random.split(key)
-            hide = jax.random.bernoulli(audio_key, config.audio_dropout)
-            audio = jnp.where(hide, jnp.zeros_like(audio), audio)
-        pred, travel = _unroll(config, model.merge(graphdef, params), window, audio, seed,
-                               target, genre, key, deterministic)
+    def batch_loss(params, windows, weights, keys):
+        """Mean loss of a batch of windows, one model call; ``keys (B,)``: each window's
+        draws (music hidden, teacher forcing, dropout) from its own key, as it would draw
+        them alone (:meth:`dancejax.model.DanceModel.unroll`)."""
+        audio, seed, target, root, genre = _split_window(windows)
+        if config.audio_dropout > 0.0:
+            # Hide a whole window's music (zeros: the training mean after normalising), so
+            # that the pose and the genre input must carry the dance there.
+            split = jax.vmap(jax.random.split)(keys)
+            keys, audio_keys = split[:, 0], split[:, 1]
+            hide = jax.vmap(lambda k: jax.random.bernoulli(k, config.audio_dropout))(
+                audio_keys)
+            audio = jnp.where(hide[:, None, None], jnp.zeros_like(audio), audio)
+        pred, travel = _unroll(config, model.merge(graphdef, params), windows, audio, seed,
+                               target, genre, keys, False)
         total, terms = losses.total_loss(pred, target, weights, config.fps, skel=fk_skel,
                                          root_pos=root, fk_weight=config.fk_weight,
                                          root=travel, root_weight=config.root_weight,
                                          contact_weight=config.contact_weight)
         return total, dict(terms, loss=total)
-
-    def batch_loss(params, windows, weights, keys):
-        totals, terms = jax.vmap(window_loss, in_axes=(None, 0, None, 0, None))(
-            params, windows, weights, keys, False)
-        return totals.mean(), jax.tree.map(jnp.mean, terms)
 
     def shard_grads(params, windows, weights, keys):
         grads, terms = jax.grad(batch_loss, has_aux=True)(params, windows, weights, keys)

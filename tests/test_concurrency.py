@@ -92,26 +92,46 @@ def test_the_folder_is_ready_until_a_file_in_it_changes(tmp_path):
     assert not numba_cache.is_ready(copy)
 
 
-@pytest.mark.slow
-def test_a_damaged_cache_is_detected_and_compiled_afresh(tmp_path, capfd):
-    """Two signatures' machine code swapped (what racing writers leave): loading it dies by
-    SIGSEGV. ensure_ready says so in one line, empties the folder and compiles it afresh;
-    after it, a process that loads the cache runs."""
-    copy = _ready_copy(tmp_path)
-    stem = next(copy.rglob("guf-pitch._pi_wrapper-*.nbi")).with_suffix("")
-    first, second = Path(f"{stem}.1.nbc"), Path(f"{stem}.2.nbc")
-    tmp = first.with_suffix(".swap")
-    first.rename(tmp), second.rename(first), tmp.rename(second)
-    (copy / "ready.json").unlink()  # as an older version's folder: never checked
-    probe = [sys.executable, "-m", "dancejax.librosa_warmup"]
-    env = dict(os.environ, NUMBA_CACHE_DIR=str(copy), DANCEJAX_NUMBA_WARMUP=str(copy))
-    assert subprocess.run(probe, env=env, capture_output=True).returncode == -signal.SIGSEGV
+_CRASHING_WARMUP = """
+import ctypes, os, pathlib
+if (pathlib.Path(os.environ["DANCEJAX_NUMBA_WARMUP"]) / "damaged").exists():
+    ctypes.string_at(0)  # what loading a damaged cache does: SIGSEGV
+from dancejax.librosa_warmup import warm_up
+warm_up()
+"""
 
+
+@pytest.mark.slow
+def test_a_damaged_cache_is_detected_and_compiled_afresh(tmp_path, capfd, monkeypatch):
+    """A folder whose check dies by SIGSEGV (what a damaged cache does: swapping two
+    signatures' machine code, as racing writers leave it, did so here) is reported in one
+    line, emptied and compiled afresh; then it is ready and a process that loads it runs."""
+    copy = _ready_copy(tmp_path)
+    (copy / "damaged").write_text("")
+    (copy / "ready.json").unlink()  # as an older version's folder: never checked
+    script = tmp_path / "warmup.py"
+    script.write_text(_CRASHING_WARMUP)
+    monkeypatch.setattr(numba_cache, "_WARMUP", (str(script),))
     numba_cache.ensure_ready(copy)
     err = capfd.readouterr().err
     assert "librosa's numba cache is damaged (the check died by SIGSEGV" in err, err
-    assert numba_cache.is_ready(copy)
+    assert sum(line.startswith("warning:") for line in err.splitlines()) == 1
+    assert numba_cache.is_ready(copy) and not (copy / "damaged").exists()
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(copy), DANCEJAX_NUMBA_WARMUP=str(copy))
+    probe = [sys.executable, "-m", "dancejax.librosa_warmup"]
     assert subprocess.run(probe, env=env, capture_output=True).returncode == 0
+    assert numba_cache.is_ready(copy)  # the probe loaded it all: nothing written
+
+
+def test_a_check_that_always_crashes_is_one_error_naming_the_folder(tmp_path, monkeypatch):
+    script = tmp_path / "crash.py"
+    script.write_text("import ctypes\nctypes.string_at(0)\n")
+    monkeypatch.setattr(numba_cache, "_WARMUP", (str(script),))
+    folder = tmp_path / "root" / "f"
+    with pytest.raises(numba_cache.NumbaCacheError, match="died by SIGSEGV") as e:
+        numba_cache.ensure_ready(folder)
+    assert str(folder) in str(e.value) and "\n" not in str(e.value)
+    assert not numba_cache.is_ready(folder)
 
 
 def test_cache_folder_names_versions_and_cpu_under_numba_cache_dir(tmp_path, monkeypatch):

@@ -456,3 +456,32 @@ def test_a_travelling_model_predicts_and_feeds_back_its_root(data):
         m.unroll(audio, seed, target, key=key, teacher_forcing=1.0)
     poses_only, _ = m(audio, seed, deterministic=True)
     np.testing.assert_array_equal(poses_only, poses)
+
+
+@pytest.mark.parametrize("backward", ["autodiff", "custom"])
+def test_per_example_keys_draw_what_each_example_draws_alone(backward, data):
+    """A batch unrolled once with (B,) keys equals each example unrolled alone (batch 1)
+    with its own key: teacher forcing at 0.5 and dropout both drawn; gradients too."""
+    audio, seed, target = data
+    m = DanceModel(tiny(dropout=0.5, teacher_forcing=0.5), rngs=nnx.Rngs(5))
+    graphdef, params = model_lib.split(m)
+    keys = jax.vmap(jax.random.fold_in, in_axes=(None, 0))(jax.random.key(9), jnp.arange(B))
+
+    def batched(p):
+        out, _, _ = model_lib.merge(graphdef, p).unroll(audio, seed, target, key=keys,
+                                                        backward=backward)
+        return out
+
+    def alone(p):
+        def one(a, s, t, k):
+            out, _, _ = model_lib.merge(graphdef, p).unroll(a[None], s[None], t[None], key=k,
+                                                            backward=backward)
+            return out[0]
+        return jax.vmap(one)(audio, seed, target, keys)
+
+    np.testing.assert_allclose(batched(params), alone(params), atol=1e-6)
+    assert float(jnp.abs(batched(params) - m(audio, seed, target, key=keys[0])[0]).max()) > 1e-4
+    g1 = jax.grad(lambda p: jnp.sum(batched(p) ** 3))(params)
+    g2 = jax.grad(lambda p: jnp.sum(alone(p) ** 3))(params)
+    for a, b in zip(jax.tree.leaves(g1), jax.tree.leaves(g2)):
+        np.testing.assert_allclose(a, b, atol=2e-5, rtol=1e-4)

@@ -73,7 +73,8 @@ class _Dances:
         song_feats: dict[Path, np.ndarray] = {}
         for gid, path, is_long in keys:
             if path not in song_feats:
-                song_feats[path] = data.song_features(path, fps, cache)
+                song_feats[path] = data.song_features(path, fps, cache,
+                                                      loaded.config.audio_features)
             f = song_feats[path]
             feats.append(f[np.arange(long_frames) % len(f)] if is_long else f)
         seeds = seeds or {}
