@@ -304,8 +304,8 @@ class DanceModel(nnx.Module):
           backward: how training differentiates the recurrence: "autodiff" (default: JAX's
             own reverse of the scan) or "custom" (:mod:`dancejax.recurrence`: the weight
             gradients as one product each after the backward scan). Same values and,
-            within float rounding, the same gradients; on the 2-core CPU the custom one
-            measured slower (BENCHMARKS.md), so it is not the default.
+            within float rounding, the same gradients; only the speed differs
+            (BENCHMARKS.md).
 
         Teacher forcing: the thesis says the ground truth "replaces the hidden state" of
         the second LSTM, which cannot be meant literally (that state has 500 units, a pose

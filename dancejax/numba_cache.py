@@ -13,12 +13,13 @@ Python and CPU (:func:`cache_folder`), and lets one process at a time write it:
 - A folder is *ready* when its ``ready.json`` lists exactly the files in it (name, size,
   modification time) and librosa's sources are as they were then (numba's own staleness
   key). A ready folder is only read: no lock, and the check is a listing of ~80 files.
-- Otherwise the process takes the folder's lock (``filelock``; the operating system
-  releases it when its holder dies, however it dies) and runs every librosa call dancejax
-  makes in a child process (``python -m dancejax.librosa_warmup``), which compiles what is
-  missing; then again, until a child runs them all from disk and writes nothing. Only
-  then is ``ready.json`` written. Every other process waits for the lock, then finds the
-  folder ready.
+- Otherwise the process takes the folder's lock (``flock`` on ``<folder>.lock``; the
+  operating system releases it when its holders end, however they end) and runs every
+  librosa call dancejax makes in a child process (``python -m dancejax.librosa_warmup``),
+  which compiles what is missing; the child holds the lock too, so a parent killed
+  meanwhile lets nobody in while its child still writes. Then again, until a child runs
+  them all from disk and writes nothing; only then is ``ready.json`` written. Every other
+  process waits for the lock, then finds the folder ready.
 - A child that dies by a signal means a damaged cache (an older version's, or a numba
   bug's): one line says so, the folder is emptied and compiled afresh. If a fresh compile
   dies too, the error says so in one line, naming the folder.
@@ -29,6 +30,7 @@ before calling dancejax keeps its own settings for the librosa modules it loaded
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import hashlib
 import importlib.metadata
@@ -38,6 +40,7 @@ import os
 import shutil
 import subprocess
 import sys
+from collections.abc import Iterator
 from pathlib import Path
 from types import ModuleType
 
@@ -116,14 +119,15 @@ def _empty(folder: Path) -> None:
     folder.mkdir(parents=True, exist_ok=True)
 
 
-def _warm_child(folder: Path) -> subprocess.CompletedProcess:
-    """Every librosa call dancejax makes, in a child process using ``folder`` as its cache."""
+def _warm_child(folder: Path, lock_fd: int) -> subprocess.CompletedProcess:
+    """Every librosa call dancejax makes, in a child process using ``folder`` as its cache
+    and holding the folder's lock with its parent (``lock_fd``)."""
     env = dict(os.environ, NUMBA_CACHE_DIR=str(folder), **{_CHILD_ENV: str(folder)})
-    return subprocess.run([sys.executable, *_WARMUP], env=env,
+    return subprocess.run([sys.executable, *_WARMUP], env=env, pass_fds=(lock_fd,),
                           stdin=subprocess.DEVNULL, capture_output=True, text=True)
 
 
-def _build(folder: Path) -> None:
+def _build(folder: Path, lock_fd: int) -> None:
     """Run the warm-up child until one writes nothing; then record the folder as ready.
     Called with the folder's lock held."""
     crashed = 0
@@ -132,7 +136,7 @@ def _build(folder: Path) -> None:
             print(f"compiling librosa's numba functions into {folder} (once per install, "
                   "about a minute)", file=sys.stderr, flush=True)
         before = _listing(folder)
-        proc = _warm_child(folder)
+        proc = _warm_child(folder, lock_fd)
         died = signal_message(proc.returncode)
         if died is not None:
             crashed += 1
@@ -156,31 +160,47 @@ def _build(folder: Path) -> None:
                           "delete the folder and try again")
 
 
+@contextlib.contextmanager
+def _locked(path: Path) -> Iterator[int]:
+    """Hold an exclusive ``flock`` on ``path`` (created if missing); yields its descriptor.
+    One line on stderr if another process holds it first. The lock belongs to the open
+    file, so a child given the descriptor (``pass_fds``) holds it too: a parent killed
+    while its child compiles leaves the lock held until that child ends."""
+    import fcntl
+    import time
+
+    fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o666)
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            print(f"waiting for another dancejax process to compile librosa's numba "
+                  f"functions into {path.with_suffix('')}", file=sys.stderr, flush=True)
+            deadline = time.monotonic() + _LOCK_WAIT_S
+            while True:
+                try:
+                    fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                    break
+                except BlockingIOError:
+                    if time.monotonic() > deadline:
+                        raise NumbaCacheError(f"{path}: still held after {_LOCK_WAIT_S:.0f} "
+                                              "s by another process") from None
+                    time.sleep(0.2)
+        yield fd
+    finally:
+        os.close(fd)  # closing the last descriptor of the open file releases the lock
+
+
 def ensure_ready(folder: str | os.PathLike) -> Path:
     """Make ``folder`` a ready cache (see the module's text); returns it. Waits, with one
     line on stderr, while another process builds it."""
-    import filelock
-
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     if is_ready(folder):
         return folder
-    lock = filelock.FileLock(str(folder) + ".lock")
-    try:
-        lock.acquire(timeout=1.0)
-    except filelock.Timeout:
-        print(f"waiting for another dancejax process to compile librosa's numba functions "
-              f"into {folder}", file=sys.stderr, flush=True)
-        try:
-            lock.acquire(timeout=_LOCK_WAIT_S)
-        except filelock.Timeout:
-            raise NumbaCacheError(f"{folder}.lock: still held after {_LOCK_WAIT_S:.0f} s by "
-                                  "another process") from None
-    try:
+    with _locked(folder.with_name(folder.name + ".lock")) as fd:
         if not is_ready(folder):
-            _build(folder)
-    finally:
-        lock.release()
+            _build(folder, fd)
     return folder
 
 

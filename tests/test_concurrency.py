@@ -11,6 +11,7 @@ import shutil
 import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -132,6 +133,25 @@ def test_a_check_that_always_crashes_is_one_error_naming_the_folder(tmp_path, mo
         numba_cache.ensure_ready(folder)
     assert str(folder) in str(e.value) and "\n" not in str(e.value)
     assert not numba_cache.is_ready(folder)
+
+
+@pytest.mark.slow
+def test_a_run_killed_while_compiling_leaves_a_cache_the_next_run_completes(tmp_path):
+    """SIGKILL the process that is compiling: its child keeps the lock until it ends, so
+    the next run waits for it (one line), then checks the folder and finds it sound."""
+    folder = tmp_path / "root" / "f"
+    code = "import sys\nfrom dancejax import numba_cache\nnumba_cache.ensure_ready(sys.argv[1])\n"
+    first = subprocess.Popen([sys.executable, "-c", code, str(folder)],
+                             stderr=subprocess.PIPE, text=True)
+    assert "compiling librosa's numba functions" in first.stderr.readline()
+    time.sleep(2.0)  # the child is importing and compiling
+    first.kill()
+    assert first.wait(30) == -signal.SIGKILL
+    second = subprocess.run([sys.executable, "-c", code, str(folder)], capture_output=True,
+                            text=True, timeout=900)
+    assert second.returncode == 0, second.stderr
+    assert "waiting for another dancejax process" in second.stderr, second.stderr
+    assert numba_cache.is_ready(folder)
 
 
 def test_cache_folder_names_versions_and_cpu_under_numba_cache_dir(tmp_path, monkeypatch):
