@@ -93,35 +93,68 @@ def test_the_folder_is_ready_until_a_file_in_it_changes(tmp_path):
     assert not numba_cache.is_ready(copy)
 
 
+# Stand-ins for the warm-up child (numba_cache._WARMUP), so that the tests of what happens
+# around a child take seconds: each "compiles" by writing one file, as numba writes its.
 _CRASHING_WARMUP = """
 import ctypes, os, pathlib
-if (pathlib.Path(os.environ["DANCEJAX_NUMBA_WARMUP"]) / "damaged").exists():
+folder = pathlib.Path(os.environ["DANCEJAX_NUMBA_WARMUP"])
+if (folder / "damaged").exists():
     ctypes.string_at(0)  # what loading a damaged cache does: SIGSEGV
-from dancejax.librosa_warmup import warm_up
-warm_up()
+if not (folder / "compiled.nbi").exists():
+    (folder / "compiled.nbi").write_text("x")
+"""
+_SLOW_WARMUP = """
+import os, pathlib, time
+folder = pathlib.Path(os.environ["DANCEJAX_NUMBA_WARMUP"])
+if not (folder / "compiled.nbi").exists():
+    time.sleep(8.0)  # compiling
+    (folder / "compiled.nbi").write_text("x")
 """
 
 
-@pytest.mark.slow
+def _stand_in(tmp_path: Path, monkeypatch, text: str) -> Path:
+    script = tmp_path / "warmup.py"
+    script.write_text(text)
+    monkeypatch.setattr(numba_cache, "_WARMUP", (str(script),))
+    return script
+
+
 def test_a_damaged_cache_is_detected_and_compiled_afresh(tmp_path, capfd, monkeypatch):
     """A folder whose check dies by SIGSEGV (what a damaged cache does: swapping two
     signatures' machine code, as racing writers leave it, did so here) is reported in one
-    line, emptied and compiled afresh; then it is ready and a process that loads it runs."""
-    copy = _ready_copy(tmp_path)
-    (copy / "damaged").write_text("")
-    (copy / "ready.json").unlink()  # as an older version's folder: never checked
-    script = tmp_path / "warmup.py"
-    script.write_text(_CRASHING_WARMUP)
-    monkeypatch.setattr(numba_cache, "_WARMUP", (str(script),))
-    numba_cache.ensure_ready(copy)
+    line, emptied and compiled afresh; then it is ready."""
+    folder = tmp_path / "root" / "f"
+    folder.mkdir(parents=True)
+    (folder / "damaged").write_text("")  # an older version's folder: no ready.json
+    _stand_in(tmp_path, monkeypatch, _CRASHING_WARMUP)
+    numba_cache.ensure_ready(folder)
     err = capfd.readouterr().err
     assert "librosa's numba cache is damaged (the check died by SIGSEGV" in err, err
     assert sum(line.startswith("warning:") for line in err.splitlines()) == 1
-    assert numba_cache.is_ready(copy) and not (copy / "damaged").exists()
-    env = dict(os.environ, NUMBA_CACHE_DIR=str(copy), DANCEJAX_NUMBA_WARMUP=str(copy))
-    probe = [sys.executable, "-m", "dancejax.librosa_warmup"]
-    assert subprocess.run(probe, env=env, capture_output=True).returncode == 0
-    assert numba_cache.is_ready(copy)  # the probe loaded it all: nothing written
+    assert numba_cache.is_ready(folder) and not (folder / "damaged").exists()
+    assert (folder / "compiled.nbi").exists()
+
+
+def test_a_run_killed_while_compiling_leaves_a_cache_the_next_run_completes(tmp_path,
+                                                                            monkeypatch):
+    """SIGKILL the process whose child is compiling: the child keeps the lock until it
+    ends, so the next run waits for it (one line), then checks the folder: ready."""
+    script = _stand_in(tmp_path, monkeypatch, _SLOW_WARMUP)
+    folder = tmp_path / "root" / "f"
+    code = ("import sys\nfrom dancejax import numba_cache\n"
+            "numba_cache._WARMUP = (sys.argv[2],)\nnumba_cache.ensure_ready(sys.argv[1])\n")
+    first = subprocess.Popen([sys.executable, "-c", code, str(folder), str(script)],
+                             stderr=subprocess.PIPE, text=True)
+    assert "compiling librosa's numba functions" in first.stderr.readline()
+    time.sleep(1.0)  # the child is "compiling"
+    first.kill()
+    assert first.wait(30) == -signal.SIGKILL
+    assert not (folder / "compiled.nbi").exists()  # the orphaned child is still at it
+    second = subprocess.run([sys.executable, "-c", code, str(folder), str(script)],
+                            capture_output=True, text=True, timeout=300)
+    assert second.returncode == 0, second.stderr
+    assert "waiting for another dancejax process" in second.stderr, second.stderr
+    assert (folder / "compiled.nbi").read_text() == "x" and numba_cache.is_ready(folder)
 
 
 def test_a_check_that_always_crashes_is_one_error_naming_the_folder(tmp_path, monkeypatch):
@@ -133,25 +166,6 @@ def test_a_check_that_always_crashes_is_one_error_naming_the_folder(tmp_path, mo
         numba_cache.ensure_ready(folder)
     assert str(folder) in str(e.value) and "\n" not in str(e.value)
     assert not numba_cache.is_ready(folder)
-
-
-@pytest.mark.slow
-def test_a_run_killed_while_compiling_leaves_a_cache_the_next_run_completes(tmp_path):
-    """SIGKILL the process that is compiling: its child keeps the lock until it ends, so
-    the next run waits for it (one line), then checks the folder and finds it sound."""
-    folder = tmp_path / "root" / "f"
-    code = "import sys\nfrom dancejax import numba_cache\nnumba_cache.ensure_ready(sys.argv[1])\n"
-    first = subprocess.Popen([sys.executable, "-c", code, str(folder)],
-                             stderr=subprocess.PIPE, text=True)
-    assert "compiling librosa's numba functions" in first.stderr.readline()
-    time.sleep(2.0)  # the child is importing and compiling
-    first.kill()
-    assert first.wait(30) == -signal.SIGKILL
-    second = subprocess.run([sys.executable, "-c", code, str(folder)], capture_output=True,
-                            text=True, timeout=900)
-    assert second.returncode == 0, second.stderr
-    assert "waiting for another dancejax process" in second.stderr, second.stderr
-    assert numba_cache.is_ready(folder)
 
 
 def test_cache_folder_names_versions_and_cpu_under_numba_cache_dir(tmp_path, monkeypatch):
