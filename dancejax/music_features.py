@@ -116,13 +116,3 @@ def feature_stream(path, fps: float = 30.0, dtype=np.float32, kind: str = "stft"
 def features(path, fps: float = 30.0, kind: str = "stft") -> np.ndarray:
     """``(T, feature_dim(kind))`` float32 features of the song at ``path``, whole."""
     return np.asarray(feature_stream(path, fps, np.float32, kind))
-
-
-def features_from_samples(samples, sr: int = audio.SAMPLE_RATE, fps: float = 30.0, *,
-                          kind: str = "stft", name: str = "<samples>") -> np.ndarray:
-    """:func:`features` of an in-memory signal (``(N,)`` or ``(N, C)`` at ``sr``)."""
-    feature_dim(kind)
-    if kind == "stft":
-        return audio.features_from_samples(samples, sr, fps, name=name)
-    y = audio._prepare(samples, sr, name)
-    return np.asarray(CompactFeatures(y, audio._check_fps(fps), name))
