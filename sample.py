@@ -29,7 +29,11 @@ def main(argv=None) -> int:
     p.add_argument("--in-place", action="store_true",
                    help="keep the dancer on the spot (the root does not travel)")
     p.add_argument("--seed", type=int, default=0,
-                   help="0: the genre's seed pose; other values: a slightly varied one")
+                   help="another dance for each seed, the same for the same seed (a sampling "
+                        "model's draws; the seed pose varied slightly unless 0)")
+    p.add_argument("--temperature", type=float, default=1.0,
+                   help="a sampling model's noise: 1 as trained (default), 0 its most likely "
+                        "dance, between: calmer")
     p.add_argument("--fps", type=int, choices=(30, 120), help="BVH frame rate (default 30)")
     p.add_argument("--filter-order", type=int, default=DEFAULT_FILTER_ORDER,
                    help="Butterworth low-pass order (default %(default)s)")

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from dancejax import audio, checkpoint, data, evaluate, metrics, sample_lib
+from dancejax import checkpoint, data, evaluate, metrics, sample_lib
 
 
 def main() -> None:
@@ -39,7 +39,8 @@ def main() -> None:
     print(f"{args.checkpoint}: genre input {'yes' if loaded.has_genre_embedding else 'no'}; "
           f"share of windows classified as the asked genre, per 20 s")
     for label, path in songs.items():
-        feats = audio.features(path, fps=fps)[:frames]
+        feats = data.song_features(path, fps, data.default_cache_dir(),
+                                   loaded.config.audio_features)[:frames]
         asked = list(dataset.genres)
         ids = [sample_lib.genre_id(loaded, g) for g in asked]
         dances = sample_lib.generate_poses(loaded, [feats] * len(ids), genre_ids=ids)

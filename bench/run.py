@@ -469,6 +469,27 @@ def job_ratio(name: str, ours: str, peer: str, goal: float
     return run
 
 
+def job_roofline_share(opt: Options) -> Iterator[dict]:
+    """The thesis training step's achieved GFLOP/s (6 FLOPs per weight per frame: forward
+    2, backward 4) over the cores' own f32 GEMM rate."""
+    from dancejax import model as model_lib
+    from dancejax.config import get_config
+    from flax import nnx
+
+    fps, peak = opt.results.get("train_fps_thesis_b32"), opt.results.get(
+        "roofline_gemm_f32_gflops")
+    cfg = get_config("thesis", num_joints=NUM_JOINTS, num_genres=len(GENRES),
+                     audio_dim=AUDIO_DIM)
+    weights = model_lib.count_params(nnx.eval_shape(
+        lambda: model_lib.DanceModel(cfg, rngs=nnx.Rngs(0))))
+    achieved = 6 * weights * fps / 1e9 if fps else None
+    value = achieved / peak if achieved and peak else None
+    yield figure("train_thesis_roofline_share", value, "x", goal=">= 0.8",
+                 met=None if value is None else value >= 0.8,
+                 note=(f"6 x {weights / 1e6:.1f} M weights x train_fps_thesis_b32 = "
+                       f"{achieved or 0:.1f} GFLOP/s over roofline_gemm_f32_gflops"))
+
+
 # ----------------------------------------------------------------------------------------
 # Whole programs: cold sample.py, its peak memory, data preparation
 
@@ -649,6 +670,8 @@ JOBS: tuple[Job, ...] = (
     _profile("thesis", 16),
     Job(("roofline_matvec_31mb_gbps", "roofline_matvec_256mb_gbps", "roofline_gemm_f32_gflops",
          "roofline_gemm_bf16_gflops"), job_roofline),
+    Job(("train_thesis_roofline_share",), job_roofline_share,
+        needs=("train_fps_thesis_b32", "roofline_gemm_f32_gflops")),
     # What bf16 matmul inputs would give (BENCHMARKS.md: the lever left), and what they
     # do to the bundled model's dance.
     Job(("bf16_gen_fps_thesis_b1",), job_gen("thesis", 1, bf16=True)),

@@ -113,6 +113,9 @@ def train_command(args: argparse.Namespace) -> int:
 
         jax.distributed.initialize(args.coordinator, num_processes=args.num_processes,
                                    process_id=args.process_id)
+    import time
+
+    started = time.monotonic()
     common = {"cache_dir": args.cache, "progress": not args.no_progress,
               "devices": args.devices, "stop_after": getattr(args, "stop_after", None)}
     if resuming:
@@ -122,8 +125,10 @@ def train_command(args: argparse.Namespace) -> int:
         history = train_lib.train(config, args.workdir, args.data, force=args.force, **common)
     if history:
         last = history[-1]
+        epochs = sum(h["seconds"] for h in history)  # the whole run's, resumed pieces too
         print(f"done: epoch {last['epoch']}, step {last['step']}, "
-              f"params_digest {last['params_digest'][:16]}")
+              f"params_digest {last['params_digest'][:16]}; {epochs:,.0f} s of epochs in "
+              f"all, {time.monotonic() - started:,.0f} s this command")
     return 0
 
 
@@ -147,7 +152,8 @@ def sample_command(args: argparse.Namespace) -> int:
         print(f"precision: {chosen} ({why})")
     sample_lib.sample(args.checkpoint, args.audio, outs, overwrite=args.overwrite,
                       precision=chosen,
-                      seed=args.seed, genre=args.genre, fps=args.fps,
+                      seed=args.seed, temperature=args.temperature, genre=args.genre,
+                      fps=args.fps,
                       filter_order=args.filter_order, cutoff=args.cutoff, plot=args.plot,
                       video=args.video, view=args.view, in_place=args.in_place)
     return 0

@@ -21,7 +21,8 @@ from typing import Any
 
 from dancejax.errors import DancejaxError
 
-LOSSES = ("mse", "laban", "mse+laban", "mse+laban-every-4")
+LOSSES = ("mse", "laban", "mse+laban", "mse+laban-every-4", "nll", "nll+laban")
+HEADS = ("pose", "mixture")  # dancejax.model: one pose per frame, or a sampled mixture
 GENRE_CONDITIONING = ("input", "every_layer", "film")
 LR_SCHEDULES = ("constant", "cosine")
 BACKWARDS = ("autodiff", "custom")
@@ -63,13 +64,25 @@ class Config:
     # input of every LSTM layer of both stacks and of the head), "film" (a learned scale and
     # shift of every LSTM layer's output, per genre).
     genre_conditioning: str = "input"
+    # What the last layer gives per frame: "pose", one pose (the thesis), or "mixture", a
+    # mixture of mixture_components diagonal Gaussians over the next frame
+    # (dancejax.mixture), trained by its likelihood (loss "nll" or "nll+laban") and sampled.
+    head: str = "pose"
+    mixture_components: int = 8
+    # A mixture's pose centres relative to the pose fed in (loc = fed + output): the model
+    # learns how the pose changes, not the pose itself.
+    mixture_residual: bool = True
+    # Probability per training step and window that the network does not see the pose fed
+    # in (zeros instead; a residual mixture stays centred on it), so that its state, the
+    # genre and the music must carry the next frame (MoGlow's dropout of the pose history).
+    pose_dropout: float = 0.0
 
     # --- feeding back the previous pose -------------------------------------------------
     teacher_forcing: float = 0.3  # probability per step of feeding the ground-truth pose
     condition_length: int = 0  # >0: acLSTM schedule of N ground-truth / N own-output frames
 
     # --- loss -------------------------------------------------------------------------
-    loss: str = "mse+laban-every-4"  # one of LOSSES
+    loss: str = "mse+laban-every-4"  # one of LOSSES ("nll..." for a mixture head)
     laban_weight: float = 1.0
     fk_weight: float = 0.0  # weight of the optional forward-kinematics position loss
 
@@ -193,7 +206,8 @@ def _check_type(name: str, value: Any, hint: Any) -> Any:
 
 
 # Keys added after the first release, with the value that reproduces how a run saved
-# before them was trained; a saved config without them gets these values.
+# before them was trained; a saved config without them gets these values. (The mixture keys
+# only matter for a mixture head, which no run saved before them has.)
 ADDED_KEYS: dict[str, Any] = {"genre_balance": False, "augment_turn": False,
                               "audio_dropout": 0.0, "genre_conditioning": "input",
                               "cross_genre": 0.0, "genre_dropout": 0.0,
@@ -201,7 +215,9 @@ ADDED_KEYS: dict[str, Any] = {"genre_balance": False, "augment_turn": False,
                               "beat_pairing": False,
                               "root_weight": 1.0, "contact_weight": 0.5,
                               "backward": "autodiff", "genres": (),
-                              "audio_features": "stft"}
+                              "audio_features": "stft", "head": "pose",
+                              "mixture_components": 8, "mixture_residual": True,
+                              "pose_dropout": 0.0}
 
 
 def from_dict(data: dict[str, Any]) -> Config:
@@ -227,6 +243,14 @@ def from_dict(data: dict[str, Any]) -> Config:
 def _check_values(c: Config) -> None:
     if c.loss not in LOSSES:
         raise ConfigError(f"config key 'loss': {c.loss!r} is not one of {', '.join(LOSSES)}")
+    if c.head not in HEADS:
+        raise ConfigError(f"config key 'head': {c.head!r} is not one of {', '.join(HEADS)}")
+    if (c.head == "mixture") != c.loss.startswith("nll"):
+        raise ConfigError(f"config key 'loss': {c.loss!r} does not fit head {c.head!r} (a "
+                          f"mixture head trains by likelihood, 'nll' or 'nll+laban'; a pose "
+                          f"head by the others)")
+    if c.head == "mixture" and c.backward != "autodiff":
+        raise ConfigError("config key 'backward': a mixture head needs 'autodiff'")
     if c.backward not in BACKWARDS:
         raise ConfigError(f"config key 'backward': {c.backward!r} is not one of "
                           f"{', '.join(BACKWARDS)}")
@@ -240,7 +264,9 @@ def _check_values(c: Config) -> None:
         raise ConfigError(f"config key 'teacher_forcing': {c.teacher_forcing} is not in [0, 1]")
     if not 0.0 <= c.dropout < 1.0:
         raise ConfigError(f"config key 'dropout': {c.dropout} is not in [0, 1)")
-    for name in ("audio_dropout", "cross_genre", "genre_dropout"):
+    if c.pose_dropout > 0 and c.head != "mixture":
+        raise ConfigError("config key 'pose_dropout' needs head 'mixture'")
+    for name in ("audio_dropout", "cross_genre", "genre_dropout", "pose_dropout"):
         if not 0.0 <= getattr(c, name) <= 1.0:
             raise ConfigError(f"config key {name!r}: {getattr(c, name)} is not in [0, 1]")
     if c.genre_conditioning not in GENRE_CONDITIONING:
@@ -250,7 +276,7 @@ def _check_values(c: Config) -> None:
         raise ConfigError("config keys 'cross_genre' and 'genre_dropout' need a genre input "
                           "(genre_embedding > 0): without one the genre is only in the music")
     for name in ("audio_dim", "num_joints", "num_genres", "lstm_a_size", "lstm_a_layers",
-                 "lstm_b_size", "lstm_b_layers", "batch_size", "seq_len", "steps_per_epoch",
+                 "lstm_b_size", "lstm_b_layers", "mixture_components", "batch_size", "seq_len", "steps_per_epoch",
                  "epochs", "save_every", "export_every"):
         if getattr(c, name) < 1:
             raise ConfigError(f"config key {name!r}: must be at least 1, got {getattr(c, name)}")

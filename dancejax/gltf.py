@@ -190,7 +190,8 @@ def _check_scale(unit_scale) -> float:
     return float(unit_scale)
 
 
-def _glb_bytes(motion: bvh.Motion, name: str, unit_scale: float) -> bytes:
+def _glb_bytes(motion: bvh.Motion, name: str, unit_scale: float,
+               meta: dict | None = None) -> bytes:
     import pygltflib as g
 
     skel = skeleton.Skeleton.from_motion(motion)
@@ -203,7 +204,8 @@ def _glb_bytes(motion: bvh.Motion, name: str, unit_scale: float) -> bytes:
     samplers, channels = _animation(g, packer, motion, skel)
     blob = packer.blob()
     doc = g.GLTF2(
-        asset=g.Asset(generator="dancejax", version="2.0"),
+        asset=(g.Asset(generator="dancejax", version="2.0", extras={"dancejax": meta})
+               if meta else g.Asset(generator="dancejax", version="2.0")),
         scene=0, scenes=[g.Scene(name=name, nodes=[top, body])], nodes=nodes,
         meshes=[g.Mesh(name=f"{name}_body", primitives=primitives)], materials=materials,
         skins=[skin],
@@ -304,20 +306,21 @@ def _stem(path: Path) -> str:
 
 
 def write_glb(motion: bvh.Motion, path: str | os.PathLike, *, overwrite: bool = False,
-              unit_scale: float = UNIT_SCALE) -> Path:
+              unit_scale: float = UNIT_SCALE, meta: dict | None = None) -> Path:
     """Write ``motion`` (F frames, J joints) as binary glTF to ``path``; returns the path.
 
     See the module docstring for what is in the file. ``unit_scale``: the top node's
     scale (0.01 for centimetre BVH, 1.0 for a file in metres). Whole or not at all
     (:func:`dancejax.io.write_bytes`); FileExistsError if ``path`` exists and
     ``overwrite`` is False. ``path`` must end in ``.glb`` (GltfError otherwise).
+    ``meta``: JSON values kept as ``asset.extras["dancejax"]`` (how the dance was made).
     """
     path = Path(os.fspath(path))
     if not isinstance(motion, bvh.Motion):
         raise TypeError(f"expected a bvh.Motion, got {type(motion).__name__}")
     if path.suffix.lower() != ".glb":
         raise GltfError(path, "a binary glTF file must end in .glb")
-    data = _glb_bytes(motion, _stem(path), _check_scale(unit_scale))
+    data = _glb_bytes(motion, _stem(path), _check_scale(unit_scale), meta)
     return io.write_bytes(path, data, overwrite=overwrite)
 
 
@@ -675,8 +678,9 @@ def read_dance(path: str | os.PathLike) -> bvh.Motion:
 
 
 def write_dance(motion: bvh.Motion, path: str | os.PathLike, *,
-                overwrite: bool = False) -> Path:
-    """``motion`` to ``path`` in the type its name says (``.glb``, ``.bvh``, ``.bvh.gz``)."""
+                overwrite: bool = False, meta: dict | None = None) -> Path:
+    """``motion`` to ``path`` in the type its name says (``.glb``, ``.bvh``, ``.bvh.gz``);
+    ``meta`` goes into a glb's ``asset.extras["dancejax"]`` (BVH has no place for it)."""
     if check_suffix(path, WRITABLE, "output") == ".glb":
-        return write_glb(motion, path, overwrite=overwrite)
+        return write_glb(motion, path, overwrite=overwrite, meta=meta)
     return bvh.write(motion, path, overwrite=overwrite)

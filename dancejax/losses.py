@@ -244,10 +244,14 @@ def loss_weights(name: str, epoch: int, laban_weight: float = 1.0) -> dict[str, 
     * ``"mse+laban"``: mse 1, laban ``laban_weight``.
     * ``"mse+laban-every-4"``: mse 1 always; laban ``laban_weight`` on every 4th epoch
       (epochs 4, 8, 12, ..., i.e. ``epoch % 4 == 0``) and 0 otherwise.
+    * ``"nll"``, ``"nll+laban"`` (a mixture head, :mod:`dancejax.mixture`): the negative
+      log-likelihood of the true frame, weight 1 (key ``"nll"``), beside no Laban term or
+      ``laban_weight`` of it (on the sampled frames); mse 0.
 
     Returns:
-      ``{"mse": float, "laban": float}``, plain Python floats; pass them to the jitted
-      step as arrays so that a change does not recompile.
+      ``{"mse": float, "laban": float}`` (and ``"nll"`` for the likelihood schedules),
+      plain Python floats; pass them to the jitted step as arrays so that a change does
+      not recompile.
 
     Raises:
       ValueError: unknown ``name``, an epoch below 1 or not an integer, a negative weight.
@@ -260,6 +264,10 @@ def loss_weights(name: str, epoch: int, laban_weight: float = 1.0) -> dict[str, 
     w = float(laban_weight)
     if not w >= 0.0:  # also rejects NaN
         raise ValueError(f"laban_weight must be >= 0, got {laban_weight!r}")
+    if name == "nll":
+        return {"mse": 0.0, "laban": 0.0, "nll": 1.0}
+    if name == "nll+laban":
+        return {"mse": 0.0, "laban": w, "nll": 1.0}
     if name == "mse":
         return {"mse": 1.0, "laban": 0.0}
     if name == "laban":

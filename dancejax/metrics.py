@@ -13,6 +13,9 @@ The figures and where they come from:
   expenditure, ``(3 J,)``. :func:`fid` (Fréchet distance) and :func:`diversity` (mean
   pairwise distance) on them, after :func:`zscore` by the real windows, are FID_k and Div_k.
 * :func:`joint_speed`, :func:`jerk`, :func:`hip_flips`, :func:`frozen_windows`.
+* :func:`laban_efforts`: Laban's four Effort factors, measured (Weight, Time, Space,
+  Flow; after Larboulette & Gibet 2015, "A review of computable expressive descriptors of
+  human motion", the thesis's future work).
 * :func:`canonical_windows` + :func:`novelty`: is a generated window a near-copy of a
   training window?
 * :func:`motion_beats` + :func:`beat_align_score`: Bailando's Beat Align Score.
@@ -45,7 +48,8 @@ __all__ = [
     "heading_angle", "hip_flips", "jerk", "joint_speed", "kinetic_features",
     "leave_one_clip_out_accuracy", "leave_one_out_predictions", "motion_beats", "novelty",
     "positions", "predict", "predict_proba", "typical_distance", "windows", "zscore",
-    "zscore_stats", "travel_speed", "max_distance", "foot_figures",
+    "zscore_stats", "travel_speed", "max_distance", "foot_figures", "laban_efforts",
+    "EFFORTS", "end_effectors", "dance_efforts", "weighted_efforts",
 ]
 
 
@@ -91,6 +95,71 @@ def jerk(pos, fps: float) -> np.ndarray:
     """
     pos = _check_pos(pos, 1)
     return np.linalg.norm(np.diff(pos, n=3, axis=0), axis=-1).mean(axis=-1) * fps ** 3
+
+
+EFFORTS = ("weight", "time", "space", "flow")
+"""Laban's Effort factors, in the order :func:`laban_efforts` returns them."""
+
+_END_NAMES = ("hand", "wrist", "foot", "ankle")
+
+
+def end_effectors(names) -> list[int]:
+    """Indices of the hands and feet (wrist and ankle joints where there are no hand or
+    foot joints), by name in any letter case; every joint if none is found."""
+    found = [i for i, n in enumerate(names) if any(k in n.lower() for k in _END_NAMES[::2])]
+    if len(found) < 4:
+        found = [i for i, n in enumerate(names) if any(k in n.lower() for k in _END_NAMES)]
+    return found if found else list(range(len(names)))
+
+
+def laban_efforts(pos, fps: float, ends, window_s: float = 1.0) -> dict[str, float]:
+    """Laban's four Effort factors of a dance, ``pos (T, J, 3)``, per frame means:
+
+    * ``weight``: kinetic energy, ``mean_t sum_j |v_j|^2 / J`` (units²/s², unit masses);
+    * ``time``: suddenness, the mean acceleration magnitude over joints (units/s²);
+    * ``space``: directness of the hands' and feet's paths (joints ``ends``): per
+      ``window_s`` window, straight-line distance over path length, in [0, 1] (1 = a
+      straight line; windows where a joint barely moves are left out, NaN if all are);
+    * ``flow``: the mean jerk magnitude over joints (units/s³), :func:`jerk` (bound flow
+      is smooth, free flow jerky).
+    """
+    pos = _check_pos(pos, 4)
+    vel = np.diff(pos, axis=0) * fps
+    acc = np.diff(pos, n=2, axis=0) * fps ** 2
+    out = {"weight": float(np.mean(np.sum(vel ** 2, -1))),
+           "time": float(np.mean(np.linalg.norm(acc, axis=-1))),
+           "flow": float(jerk(pos, fps).mean())}
+    size = max(2, int(round(window_s * fps)))
+    p = pos[:, list(ends)]
+    ratios = []
+    for start in range(0, len(p) - size + 1, size):
+        w = p[start:start + size]
+        path = np.linalg.norm(np.diff(w, axis=0), axis=-1).sum(axis=0)  # (E,)
+        chord = np.linalg.norm(w[-1] - w[0], axis=-1)
+        moving = path > 1.0  # units: a joint that moved at least this far in the window
+        ratios.append(chord[moving] / path[moving])
+    flat = np.concatenate(ratios) if ratios else np.zeros(0)
+    out["space"] = float(flat.mean()) if flat.size else float("nan")
+    return {k: out[k] for k in EFFORTS}
+
+
+def weighted_efforts(efforts: np.ndarray, frames: np.ndarray) -> np.ndarray:
+    """Frame-weighted mean of per-dance Effort factors ``(n, 4)`` -> ``(4,)``, NaN-aware."""
+    efforts = np.asarray(efforts, np.float64).reshape(-1, len(EFFORTS))
+    w = np.asarray(frames, np.float64)[:, None] * np.isfinite(efforts)
+    total = w.sum(0)
+    summed = (np.nan_to_num(efforts) * w).sum(0)
+    return np.where(total > 0, summed / np.where(total > 0, total, 1.0), np.nan)
+
+
+def dance_efforts(pos: list[np.ndarray], fps: float, ends: list[int]
+                  ) -> tuple[np.ndarray, np.ndarray]:
+    """``((n, 4) Effort factors, (n,) frames)`` of n dances; one under 4 frames is NaN
+    with weight 0 (no jerk to measure)."""
+    rows = [[laban_efforts(p, fps, ends)[k] for k in EFFORTS]
+            if len(p) >= 4 else [np.nan] * 4 for p in pos]
+    return (np.asarray(rows, np.float64).reshape(-1, 4),
+            np.asarray([len(p) if len(p) >= 4 else 0 for p in pos]))
 
 
 def hip_flips(root_quats, threshold_deg: float = 90.0) -> int:

@@ -10,6 +10,8 @@ Per frame ``t`` (thesis sizes in brackets)::
     h^A_t = dropout(h^A_t)                        training only, rate config.dropout
     h^B_t = LSTM_B(h^A_t)                         lstm_b_layers x lstm_b_size [2 x 500]
     pose_t = normalize(reshape(Dense(h^B_t)))     (J, 4) unit wxyz quaternions
+            (head "mixture": Dense(h^B_t) parametrises a mixture of Gaussians over the
+             frame, dancejax.mixture, and pose_t is a draw from it, keyed per frame)
 
 The audio MLP does not depend on the recurrence, so :meth:`DanceModel.encode` runs it
 over all frames at once, outside the scan. :meth:`DanceModel.step` is one step of the
@@ -36,7 +38,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import nnx
 
-from dancejax import quat
+from dancejax import mixture, quat
 from dancejax.config import Config
 
 Array = jax.Array
@@ -114,13 +116,13 @@ def _per_example(key: Array | None) -> bool:
     return key is not None and jnp.ndim(key) == 1
 
 
-def _split(key: Array) -> tuple[Array, Array]:
-    """Two keys from one, or two ``(B,)`` batches from a batch (each example's own split)."""
+def _split(key: Array, num: int = 2) -> tuple[Array, ...]:
+    """``num`` keys from one, or ``num`` ``(B,)`` batches from a batch (each example's own
+    split)."""
     if _per_example(key):
-        both = jax.vmap(jax.random.split)(key)
-        return both[:, 0], both[:, 1]
-    first, second = jax.random.split(key)
-    return first, second
+        parts = jax.vmap(lambda k: jax.random.split(k, num))(key)
+        return tuple(parts[:, i] for i in range(num))
+    return tuple(jax.random.split(key, num))
 
 
 def _fold_in(key: Array, t: Array) -> Array:
@@ -134,6 +136,18 @@ def _bernoulli(key: Array, p, shape: tuple[int, ...]) -> Array:
     if _per_example(key):
         return jax.vmap(lambda k: jax.random.bernoulli(k, p, (1, *shape[1:]))[0])(key)
     return jax.random.bernoulli(key, p, shape)
+
+
+def _fed(prev_pred: Array, prev_root, x: dict, training: bool, travels: bool):
+    """What one step of an unroll is fed: ``(pose (B, J, 4), root features (B, 3) or
+    ())``, the ground truth where the step's teacher-forcing mask says so (training), else
+    the model's own previous output."""
+    if not training:
+        return prev_pred, prev_root
+    fed = jnp.where(x["mask"][:, None, None], x["gt"], prev_pred)
+    if travels:
+        prev_root = jnp.where(x["mask"][:, None], x["gt_root"], prev_root)
+    return fed, prev_root
 
 
 class DanceModel(nnx.Module):
@@ -164,7 +178,12 @@ class DanceModel(nnx.Module):
         b_sizes = (config.lstm_a_size,) + (config.lstm_b_size,) * config.lstm_b_layers
         self.lstm_b = nnx.List([nnx.OptimizedLSTMCell(i + every, o, rngs=rngs)
                                 for i, o in zip(b_sizes[:-1], b_sizes[1:])])
-        self.head = nnx.Linear(config.lstm_b_size + every, pose_dim + self.root_out, rngs=rngs)
+        self.mixture = config.head == "mixture"
+        self.frame_dim = pose_dim + (3 if config.predict_root else 0)  # what a mixture spans
+        out = (mixture.raw_size(config.mixture_components, self.frame_dim)
+               + (self.root_out - 3 if self.root_out else 0) if self.mixture
+               else pose_dim + self.root_out)
+        self.head = nnx.Linear(config.lstm_b_size + every, out, rngs=rngs)
         if mode == "film":  # per layer: genre -> (scale, shift), zero at first: identity
             def film(size):
                 return nnx.Linear(g, 2 * size, kernel_init=nnx.initializers.zeros, rngs=rngs)
@@ -202,7 +221,8 @@ class DanceModel(nnx.Module):
                      b=tuple(zeros(c.lstm_b_size) for _ in range(c.lstm_b_layers)))
 
     def step(self, carry: Carry, emb_t: Array, prev_pose: Array, genre_emb: Array | None,
-             *, dropout_key: Array | None = None, prev_root: Array | None = None
+             *, dropout_key: Array | None = None, prev_root: Array | None = None,
+             sample_key: Array | None = None, temperature: float | Array = 1.0
              ) -> tuple[Carry, Array, Array | None]:
         """One frame of the recurrence.
 
@@ -215,11 +235,29 @@ class DanceModel(nnx.Module):
             None = no dropout.
           prev_root: ``(B, 3)`` the root features fed in, for a model that travels
             (``config.predict_root``).
+          sample_key, temperature: a mixture head's draw (:meth:`draw`); the key one or
+            ``(B,)``, needed unless temperature is 0.
 
         Returns:
           ``(new_carry, pose, root)``: ``pose (B, J, 4)`` unit quaternions; ``root (B, 5)``
           (:data:`ROOT_OUT`: root features and contact logits) or None.
         """
+        carry, x = self.hidden(carry, emb_t, prev_pose, genre_emb, dropout_key=dropout_key,
+                               prev_root=prev_root)
+        out = self.head(x)
+        if self.mixture:
+            pose, root, _ = self.draw(out, sample_key, temperature, prev_pose)
+            return carry, pose, root
+        b = prev_pose.shape[0]
+        pose_dim = self.num_joints * 4
+        pose = quat.normalize(out[:, :pose_dim].reshape(b, self.num_joints, 4))
+        root = out[:, pose_dim:] if self.root_out else None
+        return carry, pose, root
+
+    def hidden(self, carry: Carry, emb_t: Array, prev_pose: Array, genre_emb: Array | None,
+               *, dropout_key: Array | None = None, prev_root: Array | None = None
+               ) -> tuple[Carry, Array]:
+        """:meth:`step` up to the head: ``(new_carry, the head's input (B, H'))``."""
         b = prev_pose.shape[0]
         mode = self.conditioning
         parts = [emb_t, prev_pose.reshape(b, -1)]
@@ -236,11 +274,47 @@ class DanceModel(nnx.Module):
         x, new_b = self._stack(self.lstm_b, carry.b, x, genre_emb, "film_b", first=False)
         if mode == "every_layer":
             x = jnp.concatenate([x, genre_emb], axis=-1)
-        out = self.head(x)
-        pose_dim = self.num_joints * 4
-        pose = quat.normalize(out[:, :pose_dim].reshape(b, self.num_joints, 4))
-        root = out[:, pose_dim:] if self.root_out else None
-        return Carry(a=tuple(new_a), b=tuple(new_b)), pose, root
+        return Carry(a=tuple(new_a), b=tuple(new_b)), x
+
+    def draw(self, out: Array, key: Array | None, temperature: float | Array = 1.0,
+             fed_pose: Array | None = None
+             ) -> tuple[Array, Array | None, tuple[Array, Array, Array]]:
+        """A mixture head's output ``(B, raw)`` -> ``(pose (B, J, 4), root (B, 5) or None,
+        (logits, loc, scale))``: one draw (:func:`dancejax.mixture.sample`) from ``key``
+        (or row b from key b of ``(B,)`` keys: what that example draws alone), the
+        quaternions normalised; for a model that travels, the drawn root features and the
+        contact logits. With ``config.mixture_residual`` the pose centres are
+        ``fed_pose (B, J, 4)`` (the pose fed into the step) plus the output."""
+        k, d = self.config.mixture_components, self.frame_dim
+        raw = mixture.raw_size(k, d)
+        logits, loc, scale = mixture.unpack(out[:, :raw], k, d)
+        if self.config.mixture_residual:
+            b, pose_dim = out.shape[0], self.num_joints * 4
+            fed = jnp.pad(fed_pose.reshape(b, 1, pose_dim), ((0, 0), (0, 0), (0, d - pose_dim)))
+            loc = loc + fed.astype(loc.dtype)
+        if key is None:  # only the mode needs no randomness
+            key = jax.random.key(0)
+        if _per_example(key):
+            x = jax.vmap(lambda kk, lg, lc, sc: mixture.sample(kk, lg, lc, sc, temperature))(
+                key, logits, loc, scale)
+        else:
+            x = mixture.sample(key, logits, loc, scale, temperature)
+        b, pose_dim = out.shape[0], self.num_joints * 4
+        pose = quat.normalize(x[:, :pose_dim].reshape(b, self.num_joints, 4))
+        root = jnp.concatenate([x[:, pose_dim:], out[:, raw:]], -1) if self.root_out else None
+        return pose, root, (logits, loc, scale)
+
+    def frame_nll(self, params: tuple[Array, Array, Array], fed_pose: Array,
+                  target_pose: Array, target_root: Array | None = None) -> Array:
+        """Negative log-likelihood per frame value of the true frame, ``(B,)``: the pose
+        ``(B, J, 4)`` turned to the signs nearest the pose fed in (``fed_pose``,
+        :func:`dancejax.mixture.align_sign`), with its root features ``(B, 3)`` for a model
+        that travels; divided by the frame's size D, so that it reads per value."""
+        b = target_pose.shape[0]
+        x = mixture.align_sign(target_pose, fed_pose).reshape(b, -1)
+        if self.root_out:
+            x = jnp.concatenate([x, target_root], axis=-1)
+        return -mixture.log_prob(*params, x) / self.frame_dim
 
     def _stack(self, cells, states, x: Array, genre_emb: Array | None, film: str,
                first: bool) -> tuple[Array, list]:
@@ -277,7 +351,8 @@ class DanceModel(nnx.Module):
                teacher_forcing: float | Array | None = None,
                condition_length: int | None = None, deterministic: bool = False,
                carry: Carry | None = None, seed_root: Array | None = None,
-               target_root: Array | None = None, backward: str = "autodiff"
+               target_root: Array | None = None, backward: str = "autodiff",
+               temperature: float | Array = 1.0, start: int | Array = 0
                ) -> tuple[Array, Array | None, FinalState]:
         """Unroll over T frames with ``jax.lax.scan``; step t predicts frame t.
 
@@ -306,6 +381,12 @@ class DanceModel(nnx.Module):
             gradients as one product each after the backward scan). Same values and,
             within float rounding, the same gradients; only the speed differs
             (BENCHMARKS.md).
+          temperature: a mixture head's sampling temperature (:func:`dancejax.mixture.sample`;
+            training draws at 1). start: the index of the first frame (a chunk's offset in
+            its song): frame ``t`` draws from ``fold_in(sample_key, t)``, so a song danced
+            in chunks draws the noise it draws in one piece. A mixture head's key is split
+            into three (teacher forcing, dropout, sampling) in training and is the sampling
+            key in generation (default ``jax.random.key(0)``).
 
         Teacher forcing: the thesis says the ground truth "replaces the hidden state" of
         the second LSTM, which cannot be meant literally (that state has 500 units, a pose
@@ -317,11 +398,39 @@ class DanceModel(nnx.Module):
           at once equals unrolling them in chunks that each start from the previous
           FinalState.
         """
+        poses, roots, _, final = self._unroll(
+            audio, seed_pose, target_poses, key=key, genre=genre, teacher_forcing=teacher_forcing,
+            condition_length=condition_length, deterministic=deterministic, carry=carry,
+            seed_root=seed_root, target_root=target_root, backward=backward,
+            temperature=temperature, start=start, want_nll=False)
+        return poses, roots, final
+
+    def unroll_likelihood(self, audio: Array, seed_pose: Array, target_poses: Array, *,
+                          key: Array, genre: Array | None = None,
+                          seed_root: Array | None = None, target_root: Array | None = None
+                          ) -> tuple[Array, Array | None, Array]:
+        """A mixture head in training: :meth:`unroll` fed as in training (teacher forcing,
+        dropout, its own draws fed back) that also scores every true frame:
+        ``(poses (B, T, J, 4) drawn, root (B, T, 5) or None, nll (B, T))``, ``nll`` from
+        :meth:`frame_nll` under the mixture of the step that predicts the frame."""
+        if not self.mixture:
+            raise ValueError("unroll_likelihood needs a model with head 'mixture'")
+        poses, roots, nll, _ = self._unroll(
+            audio, seed_pose, target_poses, key=key, genre=genre, teacher_forcing=None,
+            condition_length=None, deterministic=False, carry=None, seed_root=seed_root,
+            target_root=target_root, backward="autodiff", temperature=1.0, start=0,
+            want_nll=True)
+        return poses, roots, nll
+
+    def _unroll(self, audio, seed_pose, target_poses, *, key, genre, teacher_forcing,
+                condition_length, deterministic, carry, seed_root, target_root, backward,
+                temperature, start, want_nll):
+        """:meth:`unroll`, and the per-frame NLL ``(B, T)`` where ``want_nll`` (else None)."""
         bsz, num_steps = self._check_shapes(audio, seed_pose, target_poses)
         training = (not deterministic) and target_poses is not None
         use_dropout = training and self.config.dropout > 0.0
-        tf_key, dropout_key = self._split_key(key, training, use_dropout, teacher_forcing,
-                                              condition_length)
+        tf_key, dropout_key, sample_key, hide_key = self._split_key(
+            key, training, use_dropout, teacher_forcing, condition_length)
         emb = self.encode(audio)  # (B, T, E), all frames at once, outside the scan
         genre_emb = self.embed_genre(genre, bsz)
         if carry is None:
@@ -329,7 +438,8 @@ class DanceModel(nnx.Module):
         travels = bool(self.root_out)
         if travels and seed_root is None:
             seed_root = jnp.zeros((bsz, 3), self.head.kernel.dtype)
-        xs: dict[str, Any] = {"t": jnp.arange(num_steps), "emb": jnp.swapaxes(emb, 0, 1)}
+        xs: dict[str, Any] = {"t": jnp.arange(num_steps) + start,
+                              "emb": jnp.swapaxes(emb, 0, 1)}
         if training:
             xs["gt"], xs["mask"] = self._teacher_feed(tf_key, seed_pose, target_poses,
                                                       teacher_forcing, condition_length)
@@ -338,14 +448,60 @@ class DanceModel(nnx.Module):
                     raise ValueError("a model that travels needs target_root in training")
                 prev = jnp.concatenate([seed_root[:, None], target_root[:, :-1]], axis=1)
                 xs["gt_root"] = jnp.swapaxes(prev, 0, 1)  # (T, B, 3)
+        if hide_key is not None:  # pose dropout: which steps do not see the fed pose
+            xs["hide"] = (jax.vmap(lambda k: feed_mask(k, num_steps, 1,
+                                                       self.config.pose_dropout, 0)[:, 0],
+                                   out_axes=1)(hide_key) if _per_example(hide_key)
+                          else feed_mask(hide_key, num_steps, bsz, self.config.pose_dropout, 0))
+        if want_nll:  # the true frame each step predicts, to score it
+            xs["target"] = jnp.swapaxes(target_poses, 0, 1)
+            if travels:
+                xs["target_root"] = jnp.swapaxes(target_root, 0, 1)
 
         if backward not in ("custom", "autodiff"):
             raise ValueError(f"backward must be 'custom' or 'autodiff', got {backward!r}")
+        if self.mixture:
+            return self._unroll_mixture(xs, carry, seed_pose, seed_root, genre_emb,
+                                        dropout_key if use_dropout else None, training,
+                                        sample_key, temperature)
+        keep_key = dropout_key if use_dropout else None
         if training and backward == "custom":
-            return self._unroll_custom(xs, carry, seed_pose, seed_root, genre_emb,
-                                       dropout_key if use_dropout else None, bsz)
-        return self._unroll_autodiff(xs, carry, seed_pose, seed_root, genre_emb,
-                                     dropout_key if use_dropout else None, training)
+            poses, roots, final = self._unroll_custom(xs, carry, seed_pose, seed_root,
+                                                      genre_emb, keep_key, bsz)
+        else:
+            poses, roots, final = self._unroll_autodiff(xs, carry, seed_pose, seed_root,
+                                                        genre_emb, keep_key, training)
+        return poses, roots, None, final
+
+    def _unroll_mixture(self, xs, carry, seed_pose, seed_root, genre_emb, dropout_key,
+                        training, sample_key, temperature):
+        """:meth:`unroll` of a mixture head: each step's draw is its output and what the
+        next step is fed (without a gradient through the feedback); with ``xs["target"]``
+        each true frame is scored too."""
+        travels = bool(self.root_out)
+
+        def body(state, x):
+            lstm, prev_pred, prev_root = state
+            fed, fed_root = _fed(prev_pred, prev_root, x, training, travels)
+            dk = _fold_in(dropout_key, x["t"]) if dropout_key is not None else None
+            seen = jnp.where(x["hide"][:, None, None], 0.0, fed) if "hide" in x else fed
+            lstm, h = self.hidden(lstm, x["emb"], seen, genre_emb, dropout_key=dk,
+                                  prev_root=fed_root)
+            sk = _fold_in(sample_key, x["t"]) if sample_key is not None else None
+            pose, root, params = self.draw(self.head(h), sk, temperature, fed)
+            nll = (self.frame_nll(params, fed, x["target"], x.get("target_root"))
+                   if "target" in x else ())
+            fed_next = jax.lax.stop_gradient(pose)
+            fed_root_next = jax.lax.stop_gradient(root[:, :3]) if travels else prev_root
+            return (lstm, fed_next, fed_root_next), (pose, root if travels else (), nll)
+
+        dtype = self.head.kernel.dtype
+        init = (carry, seed_pose.astype(dtype), seed_root if travels else ())
+        (carry, last, last_root), (poses, roots, nll) = jax.lax.scan(body, init, xs)
+        final = FinalState(carry=carry, pose=last, root=last_root if travels else None)
+        roots = jnp.swapaxes(roots, 0, 1) if travels else None
+        nll = jnp.swapaxes(nll, 0, 1) if "target" in xs else None
+        return jnp.swapaxes(poses, 0, 1), roots, nll, final
 
     def _unroll_autodiff(self, xs, carry, seed_pose, seed_root, genre_emb, dropout_key,
                          training):
@@ -356,11 +512,7 @@ class DanceModel(nnx.Module):
         # inside the scan, so it works under nnx.jit / nnx.grad and jax.jit of nnx.merge.
         def body(state, x):
             lstm, prev_pred, prev_root = state
-            fed, fed_root = prev_pred, prev_root
-            if training:
-                fed = jnp.where(x["mask"][:, None, None], x["gt"], prev_pred)
-                if travels:
-                    fed_root = jnp.where(x["mask"][:, None], x["gt_root"], prev_root)
+            fed, fed_root = _fed(prev_pred, prev_root, x, training, travels)
             dk = _fold_in(dropout_key, x["t"]) if dropout_key is not None else None
             lstm, pose, root = self.step(lstm, x["emb"], fed, genre_emb, dropout_key=dk,
                                          prev_root=fed_root)
@@ -407,15 +559,24 @@ class DanceModel(nnx.Module):
         return tf, n, isinstance(tf, (int, float)) and tf in (0.0, 1.0)
 
     def _split_key(self, key, training, use_dropout, teacher_forcing, condition_length):
-        """``(tf_key, dropout_key)`` from ``key`` (split once); None where not needed."""
+        """``(tf_key, dropout_key, sample_key, hide_key)`` from ``key``; None where not
+        needed. A pose head splits it in two (no sample key); a mixture head in three in
+        training (four with ``config.pose_dropout``: the pose-dropout draws), and samples
+        from ``key`` itself in generation."""
         _, n, tf_is_const = self._schedule(teacher_forcing, condition_length)
         need_tf_key = training and n == 0 and not tf_is_const
-        if (use_dropout or need_tf_key) and key is None:
+        if (use_dropout or need_tf_key or (training and self.mixture)) and key is None:
             raise ValueError("training (target_poses given, deterministic=False) needs a key "
-                             "for dropout / teacher-forcing draws")
+                             "for dropout / teacher-forcing / sampling draws")
+        if self.mixture and not training:
+            return None, None, key, None
         if key is None:
-            return None, None
-        return _split(key)
+            return None, None, None, None
+        if self.mixture and self.config.pose_dropout > 0:
+            return _split(key, 4)
+        if self.mixture:
+            return (*_split(key, 3), None)
+        return (*_split(key), None, None)
 
     def _teacher_feed(self, tf_key, seed_pose, target_poses, teacher_forcing,
                       condition_length) -> tuple[Array, Array]:
@@ -479,20 +640,25 @@ class Dance(NamedTuple):
     root: np.ndarray | None = None
 
 
-def _unroll_chunk(graphdef, params, audio, audio_stats, pose, carry, genre, root=None):
+def _unroll_chunk(graphdef, params, audio, audio_stats, pose, carry, genre, root=None,
+                  draw=None):
     """One chunk ``(B, C, A)`` -> the poses and the final state (and, for a model that
     travels, its root output; ``root`` continues the previous chunk's). With
     ``audio_stats = (mean, std)`` the chunk is raw STFT magnitudes, normalised here as
     ``dancejax.data.normalize_audio`` does (in the compiled program: one fused pass on
-    every core instead of three single-threaded NumPy ones)."""
+    every core instead of three single-threaded NumPy ones). ``draw = (keys (B,), start,
+    temperature)`` for a mixture head: each song's key, the chunk's first frame."""
     if audio_stats is not None:
         mean, std = audio_stats
         audio = (jnp.log1p(audio.astype(jnp.float32)) - mean) / std
     net = merge(graphdef, params)
+    keys, start, temperature = (None, 0, 1.0) if draw is None else draw
     if not net.root_out:
-        return net(audio, pose, genre=genre, deterministic=True, carry=carry)
+        return net.unroll(audio, pose, genre=genre, deterministic=True, carry=carry, key=keys,
+                          start=start, temperature=temperature)[::2]
     poses, roots, final = net.unroll(audio, pose, genre=genre, deterministic=True,
-                                     carry=carry, seed_root=root)
+                                     carry=carry, seed_root=root, key=keys, start=start,
+                                     temperature=temperature)
     return (poses, roots), final
 
 
@@ -501,7 +667,8 @@ _unroll_chunk_jit = jax.jit(_unroll_chunk, static_argnums=0)
 
 def generate(graphdef: nnx.GraphDef, params: dict, audio, seed_pose, *,
              genre: Array | None = None, chunk_size: int | None = None,
-             audio_stats: tuple[Any, Any] | None = None) -> list:
+             audio_stats: tuple[Any, Any] | None = None, key: Array | None = None,
+             temperature: float = 1.0) -> list:
     """Dance for B songs at once: always the model's own previous output, no dropout.
 
     Args:
@@ -516,6 +683,10 @@ def generate(graphdef: nnx.GraphDef, params: dict, audio, seed_pose, *,
         carry from chunk to chunk: the result equals one unrolled scan (up to float
         rounding), and only one chunk of features is on the device at a time.
       audio_stats: ``(mean (A,), std (A,))`` to normalise raw features chunk by chunk.
+      key, temperature: a mixture head's sampling (:func:`dancejax.mixture.sample`): every
+        song draws from ``key`` (default ``jax.random.key(0)``), frame ``t`` from
+        ``fold_in(key, t)``, so the chunking and the batch change nothing; temperature 0
+        is the mode (no randomness). A pose head ignores both.
 
     Returns:
       per song a :class:`Dance`: ``(T_i, J, 4)`` float32 NumPy unit quaternions and, for a
@@ -542,7 +713,16 @@ def generate(graphdef: nnx.GraphDef, params: dict, audio, seed_pose, *,
     buf = np.zeros((bsz, chunk, np.shape(feats[0])[1]), dtype)
     out = np.empty((bsz, total, num_joints, 4), np.float32)
     out_root = np.empty((bsz, total, ROOT_OUT), np.float32) if travels else None
+    draws = None
+    if net.mixture:
+        if not (isinstance(temperature, (int, float)) and math.isfinite(temperature)
+                and temperature >= 0):
+            raise ValueError(f"temperature must be a number >= 0, got {temperature!r}")
+        keys = jnp.broadcast_to(jax.random.key(0) if key is None else key, (bsz,))
+        temp = jnp.asarray(temperature, jnp.float32)
     for start in range(0, total, chunk):
+        if net.mixture:
+            draws = (keys, jnp.asarray(start, jnp.int32), temp)
         buf[:] = 0.0  # past a song's end: padding, never kept (the model is causal)
         for b, f in enumerate(feats):
             piece = np.asarray(f[start:start + chunk])
@@ -550,11 +730,11 @@ def generate(graphdef: nnx.GraphDef, params: dict, audio, seed_pose, *,
         kept = min(chunk, total - start)
         if travels:
             (poses, roots), (carry, pose, root) = _unroll_chunk_jit(
-                graphdef, params, buf, audio_stats, pose, carry, genre, root)
+                graphdef, params, buf, audio_stats, pose, carry, genre, root, draws)
             out_root[:, start:start + kept] = np.asarray(roots[:, :kept])
         else:
             poses, (carry, pose, _) = _unroll_chunk_jit(graphdef, params, buf, audio_stats,
-                                                        pose, carry, genre)
+                                                        pose, carry, genre, None, draws)
         out[:, start:start + kept] = np.asarray(poses[:, :kept])
     if bsz == 1:  # the one song is the whole buffer: no copy (a 1-hour dance is 74 MB)
         return [Dance(out[0], None if out_root is None else out_root[0])]

@@ -190,6 +190,7 @@ def predict_clip(graphdef: nnx.GraphDef, params: dict, stats: model.Stats,
 
 def generate_dances(loaded: checkpoint.Bundle, features_list: Sequence[np.ndarray], *,
                    genre_ids: Sequence[int] | None = None, seed: int = 0,
+                   temperature: float = 1.0,
                    chunk_size: int = DEFAULT_CHUNK, graphdef: nnx.GraphDef | None = None,
                    seed_genre_ids: Sequence[int] | None = None) -> list[model.Dance]:
     """Dance for several songs at once: one batch of B = ``len(features_list)``
@@ -204,7 +205,9 @@ def generate_dances(loaded: checkpoint.Bundle, features_list: Sequence[np.ndarra
         "unknown genre" of a model trained with genre dropout.
       seed_genre_ids: per song the genre whose seed pose starts the dance (default
         ``genre_ids``; needed with the unknown genre).
-      seed: see :func:`seed_pose`.
+      seed: see :func:`seed_pose`; also, for a sampling model (``config.head`` "mixture"),
+        every song's draws come from ``jax.random.key(seed)``.
+      temperature: a sampling model's noise (:func:`dancejax.mixture.sample`).
       chunk_size: frames per compiled scan; every song is padded to a multiple of it.
       graphdef: another structure to run the parameters in (default the bundle's own).
 
@@ -237,7 +240,8 @@ def generate_dances(loaded: checkpoint.Bundle, features_list: Sequence[np.ndarra
              jnp.asarray(loaded.stats.audio_std, jnp.float32))
     return model.generate(graphdef or loaded.graphdef, loaded.params, feats, pose,
                           genre=jnp.asarray(genres) if loaded.has_genre_embedding else None,
-                          chunk_size=chunk_size, audio_stats=stats)
+                          chunk_size=chunk_size, audio_stats=stats,
+                          key=jax.random.key(seed), temperature=temperature)
 
 
 # ----------------------------------------------------------------------------------------
@@ -513,6 +517,7 @@ def _check_writable(paths: Sequence[Path], overwrite: bool) -> None:
 
 def sample(checkpoint_path: str | os.PathLike, audio_paths: Sequence[str | os.PathLike],
            out_paths: Sequence[str | os.PathLike], *, overwrite: bool = False, seed: int = 0,
+           temperature: float = 1.0,
            genre: str | None = None, fps: float | None = None,
            filter_order: int = DEFAULT_FILTER_ORDER, cutoff: float = DEFAULT_CUTOFF_HZ,
            plot: bool = False, video: bool = False, view: bool = False,
@@ -539,6 +544,9 @@ def sample(checkpoint_path: str | os.PathLike, audio_paths: Sequence[str | os.Pa
     out_paths = [Path(p) for p in out_paths]
     extras = _check_request(audio_paths, out_paths, seed, fps, filter_order, cutoff,
                             Extras(plot, video, view), overwrite)
+    if not (isinstance(temperature, (int, float)) and math.isfinite(temperature)
+            and temperature >= 0):
+        raise SampleError(f"temperature must be a number >= 0, got {temperature!r}")
     try:
         chosen, _ = precision_lib.resolve(precision)
     except ValueError as e:
@@ -557,7 +565,7 @@ def sample(checkpoint_path: str | os.PathLike, audio_paths: Sequence[str | os.Pa
     feats = [music_features.feature_stream(p, loaded.fps, np.float16, kind)
              for p in audio_paths]
     dances = generate_dances(loaded, feats, genre_ids=[c.genre for c in choices], seed=seed,
-                             chunk_size=chunk_size,
+                             temperature=float(temperature), chunk_size=chunk_size,
                              seed_genre_ids=[c.seed_genre for c in choices],
                              graphdef=precision_lib.graphdef_for(loaded.graphdef,
                                                                  loaded.params, chosen))
@@ -569,8 +577,12 @@ def sample(checkpoint_path: str | os.PathLike, audio_paths: Sequence[str | os.Pa
         name = loaded.genres[c.genre] if c.genre < len(loaded.genres) else "no genre"
         motion = to_motion(loaded, dance.poses, fps_out=fps_out, filter_order=filter_order,
                            cutoff=cutoff, root=dance.root, in_place=in_place)
+        meta = {"song": song.name, "genre": name, "seed": seed,
+                "temperature": float(temperature) if loaded.config.head == "mixture" else None,
+                "model": str(checkpoint_path)}
         written += _write_dance(loaded, song, out, motion, dance.poses, extra, fps_out=fps_out,
-                                title=f"{song.name}: {name}", overwrite=overwrite, log=log)
+                                title=f"{song.name}: {name}", overwrite=overwrite, log=log,
+                                meta=meta)
     return written
 
 
@@ -601,11 +613,13 @@ def _check_request(audio_paths: list[Path], out_paths: list[Path], seed: int,
 
 def _write_dance(loaded: checkpoint.Bundle, song: Path, out: Path, motion: bvh.Motion,
                  q: np.ndarray, extra: Extras, *, fps_out: float, title: str,
-                 overwrite: bool, log: Callable[[str], None]) -> list[Path]:
+                 overwrite: bool, log: Callable[[str], None], meta: dict | None = None
+                 ) -> list[Path]:
     """One song's dance file (and its plot, video and page) of ``motion`` (from the
-    model's poses ``q``); returns the paths written."""
+    model's poses ``q``); returns the paths written. ``meta``: how it was made (song,
+    genre, seed, temperature, model), kept in a glb's ``asset.extras["dancejax"]``."""
     out.parent.mkdir(parents=True, exist_ok=True)
-    written = [gltf.write_dance(motion, out, overwrite=overwrite)]
+    written = [gltf.write_dance(motion, out, overwrite=overwrite, meta=meta)]
     log(f"wrote {out} ({motion.num_frames} frames at {fps_out:g} fps, "
         f"{len(q) / loaded.fps:.2f} s)")
     still = frozen_after(q, loaded.fps)

@@ -105,20 +105,52 @@ def _split_window(batch: dict) -> tuple[jax.Array, jax.Array, jax.Array, jax.Arr
 
 
 def _unroll(config: Config, net, window: dict, audio, seed, target, genre, key,
-            deterministic: bool) -> tuple[jax.Array, tuple | None]:
-    """The model on one (batch of) window(s): ``(poses, root)`` where ``root`` is what
-    :func:`losses.total_loss` takes for a model that travels, else None."""
+            deterministic: bool) -> tuple[jax.Array, tuple | None, jax.Array | None]:
+    """The model on one (batch of) window(s): ``(poses, root, nll)`` where ``root`` is what
+    :func:`losses.total_loss` takes for a model that travels, else None, and ``nll (B, T)``
+    a mixture head's score of each true frame in training (else None). In evaluation a
+    mixture head dances its mode (temperature 0)."""
+    if config.head == "mixture" and not deterministic:
+        feat = window["root_feat"] if config.predict_root else None
+        pred, root_out, nll = net.unroll_likelihood(
+            audio, seed, target, key=key, genre=genre,
+            seed_root=None if feat is None else feat[:, 0],
+            target_root=None if feat is None else feat[:, 1:])
+        travel = (None if feat is None
+                  else (root_out, feat[:, 1:], window["contacts"][:, 1:]))
+        return pred, travel, nll
+    temperature = {"temperature": 0.0} if config.head == "mixture" else {}
     if not config.predict_root:
         pred, _, _ = net.unroll(audio, seed, None if deterministic else target, key=key,
                                 genre=genre, deterministic=deterministic,
-                                backward=config.backward)
-        return pred, None
+                                backward=config.backward, **temperature)
+        return pred, None, None
     feat = window["root_feat"]
     pred, root_out, _ = net.unroll(audio, seed, None if deterministic else target, key=key,
                                    genre=genre, deterministic=deterministic,
                                    seed_root=feat[:, 0], target_root=feat[:, 1:],
-                                   backward=config.backward)
-    return pred, (root_out, feat[:, 1:], window["contacts"][:, 1:])
+                                   backward=config.backward, **temperature)
+    return pred, (root_out, feat[:, 1:], window["contacts"][:, 1:]), None
+
+
+def _loss(config: Config, pred, target, travel, nll, weights, fk_skel, root_pos):
+    """:func:`losses.total_loss` of a window batch, with a mixture head's likelihood term
+    (``weights["nll"]`` times the mean NLL per frame value, reported as ``"nll"``; its root
+    features are inside the likelihood, so their squared error is reported, not weighted).
+    """
+    w = dict(weights)
+    w_nll = w.pop("nll", 0.0)
+    mixture = config.head == "mixture"
+    total, terms = losses.total_loss(pred, target, w, config.fps, skel=fk_skel,
+                                     root_pos=root_pos, fk_weight=config.fk_weight,
+                                     root=travel, root_weight=0.0 if mixture else
+                                     config.root_weight, contact_weight=config.contact_weight)
+    if nll is not None:
+        terms["nll"] = jnp.mean(nll)
+        total = total + w_nll * terms["nll"]
+    elif mixture:  # evaluation: the mode's free-running error, as a pose head's
+        total = total + terms["mse"]
+    return total, terms
 
 
 def make_mesh(devices: int | None = None) -> Mesh:
@@ -169,12 +201,9 @@ def make_steps(config: Config, graphdef: nnx.GraphDef, skel: skeleton.Skeleton |
             hide = jax.vmap(lambda k: jax.random.bernoulli(k, config.audio_dropout))(
                 audio_keys)
             audio = jnp.where(hide[:, None, None], jnp.zeros_like(audio), audio)
-        pred, travel = _unroll(config, model.merge(graphdef, params), windows, audio, seed,
-                               target, genre, keys, False)
-        total, terms = losses.total_loss(pred, target, weights, config.fps, skel=fk_skel,
-                                         root_pos=root, fk_weight=config.fk_weight,
-                                         root=travel, root_weight=config.root_weight,
-                                         contact_weight=config.contact_weight)
+        pred, travel, nll = _unroll(config, model.merge(graphdef, params), windows, audio,
+                                    seed, target, genre, keys, False)
+        total, terms = _loss(config, pred, target, travel, nll, weights, fk_skel, root)
         return total, dict(terms, loss=total)
 
     def shard_grads(params, windows, weights, keys):
@@ -199,13 +228,10 @@ def make_steps(config: Config, graphdef: nnx.GraphDef, skel: skeleton.Skeleton |
     @jax.jit
     def eval_step(params: dict, batch: dict) -> dict:
         audio, seed, target, root, genre = _split_window(batch)
-        pred, travel = _unroll(config, model.merge(graphdef, params), batch, audio, seed,
-                               target, genre, None, True)
-        total, terms = losses.total_loss(pred, target, batch["loss_weights"], config.fps,
-                                         skel=fk_skel, root_pos=root,
-                                         fk_weight=config.fk_weight, root=travel,
-                                         root_weight=config.root_weight,
-                                         contact_weight=config.contact_weight)
+        pred, travel, _ = _unroll(config, model.merge(graphdef, params), batch, audio, seed,
+                                  target, genre, None, True)
+        total, terms = _loss(config, pred, target, travel, None, batch["loss_weights"],
+                             fk_skel, root)
         return dict(terms, loss=total)
 
     return train_step, eval_step

@@ -260,3 +260,37 @@ def test_classifier_separates_fast_from_slow():
     np.testing.assert_allclose(p.sum(1), 1.0)
     with pytest.raises(ValueError, match="labels"):
         metrics.fit_classifier(x, y + 5, 2)
+
+
+def test_laban_efforts_on_motions_with_known_answers():
+    """Weight scales with speed squared, Time with acceleration, Flow with jerk; Space is
+    1 for straight-line paths and falls for circles."""
+    slow = dance(300, seed=1)
+    fast = dance(300, seed=1, speed=2.0)  # the same paths, twice as fast
+    a, b = (metrics.laban_efforts(p, FPS, [0, 1]) for p in (slow, fast))
+    assert b["weight"] == pytest.approx(4 * a["weight"], rel=0.05)
+    assert b["time"] == pytest.approx(4 * a["time"], rel=0.08)
+    assert b["flow"] == pytest.approx(8 * a["flow"], rel=0.15)
+    t = np.arange(120)[:, None] / FPS
+    line = np.concatenate([t * 50.0, np.zeros((120, 2))], axis=1)[:, None]  # 50 units/s
+    circle = 20 * np.stack([np.cos(2 * np.pi * t[:, 0]), np.sin(2 * np.pi * t[:, 0]),
+                            np.zeros(120)], -1)[:, None]
+    assert metrics.laban_efforts(line, FPS, [0])["space"] == pytest.approx(1.0)
+    assert metrics.laban_efforts(circle, FPS, [0])["space"] < 0.2  # one turn a second
+    still = np.zeros((40, 2, 3))
+    e = metrics.laban_efforts(still, FPS, [0, 1])
+    assert e["weight"] == e["time"] == e["flow"] == 0.0 and np.isnan(e["space"])
+    assert tuple(e) == metrics.EFFORTS
+
+
+def test_end_effectors_and_weighted_efforts():
+    assert metrics.end_effectors(["hip", "rHand", "lHand", "rFoot", "lFoot", "head"]) == \
+        [1, 2, 3, 4]
+    assert metrics.end_effectors(["hips", "l_wrist", "r_wrist", "l_ankle", "r_ankle"]) == \
+        [1, 2, 3, 4]
+    assert metrics.end_effectors(["a", "b"]) == [0, 1]
+    eff = np.array([[1.0, 2.0, np.nan, 4.0], [3.0, 4.0, 0.5, 8.0]])
+    np.testing.assert_allclose(metrics.weighted_efforts(eff, np.array([10, 30])),
+                               [2.5, 3.5, 0.5, 7.0])
+    rows, frames = metrics.dance_efforts([dance(50), dance(3)], FPS, [0])
+    assert rows.shape == (2, 4) and list(frames) == [50, 0] and np.isnan(rows[1]).all()

@@ -65,7 +65,8 @@ class _Dances:
                  cache: Path | None, songs_info: Songs,
                  seeds: dict[tuple[int, Path], int] | None = None, precision: str = "f32",
                  filt: tuple[int, float] = (sample_lib.DEFAULT_FILTER_ORDER,
-                                            sample_lib.DEFAULT_CUTOFF_HZ)):
+                                            sample_lib.DEFAULT_CUTOFF_HZ),
+                 sampling: tuple[int, float] = (0, 1.0)):
         fps = loaded.config.fps
         keys = [(gid, path, False) for gid, path in dict.fromkeys(jobs)]
         keys += [(gid, path, True) for gid, path in longs] if long_frames > 0 else []
@@ -81,6 +82,7 @@ class _Dances:
         out = sample_lib.generate_dances(
             loaded, feats, genre_ids=[k[0] for k in keys],
             seed_genre_ids=[seeds.get(k[:2], k[0]) for k in keys],
+            seed=sampling[0], temperature=sampling[1],
             graphdef=precision_lib.graphdef_for(loaded.graphdef, loaded.params, precision))
         self.segments: dict[tuple[int, Path], Segment] = {}
         self.long: dict[int, Segment] = {}
@@ -102,7 +104,8 @@ def _generate(loaded: checkpoint.Bundle, by_genre: dict[str, list[Path]],
               genres: Sequence[str], long_frames: int, raw: bool, cache: Path | None,
               songs_info: Songs, heard: dict[Path, sample_lib.Choice] | None = None,
               precision: str = "f32", filt: tuple[int, float] = (
-                  sample_lib.DEFAULT_FILTER_ORDER, sample_lib.DEFAULT_CUTOFF_HZ)) -> _Dances:
+                  sample_lib.DEFAULT_FILTER_ORDER, sample_lib.DEFAULT_CUTOFF_HZ),
+              sampling: tuple[int, float] = (0, 1.0)) -> _Dances:
     """Each genre danced to its songs (with the long test) and to every other genre's
     songs; and, given ``heard``, each song danced in the genre chosen for it."""
     every = [p for v in by_genre.values() for p in v]
@@ -113,7 +116,7 @@ def _generate(loaded: checkpoint.Bundle, by_genre: dict[str, list[Path]],
         seeds[(c.genre, p)] = c.seed_genre
     longs = [(genres.index(g), v[0]) for g, v in by_genre.items() if v]
     return _Dances(loaded, jobs, longs, long_frames, raw, cache, songs_info, seeds, precision,
-                   filt)
+                   filt, sampling)
 
 
 def _check_match(loaded, dataset: data.Dataset, where: str) -> None:
@@ -130,7 +133,8 @@ def evaluate(checkpoint_path: str | os.PathLike, data_root: str | os.PathLike = 
              long_frames: int = LONG_FRAMES, raw: bool = False,
              cache_dir: str | os.PathLike | None = None, progress: bool = False,
              precision: str = "f32", filter_order: int = sample_lib.DEFAULT_FILTER_ORDER,
-             cutoff: float = sample_lib.DEFAULT_CUTOFF_HZ,
+             cutoff: float = sample_lib.DEFAULT_CUTOFF_HZ, seed: int = 0,
+             temperature: float = 1.0,
              log: Callable[[str], None] = lambda s: None) -> dict[str, Any]:
     """Run the whole evaluation; returns the results (the JSON that is written).
 
@@ -142,6 +146,9 @@ def evaluate(checkpoint_path: str | os.PathLike, data_root: str | os.PathLike = 
     default, so that figures compare across machines; "auto" or "bf16" measure what
     ``sample.py`` makes on bf16 hardware. Recorded as ``results["precision"]``.
 
+    ``seed``, ``temperature``: as sample.py's (a sampling model's draws; recorded as
+    ``results["sampling"]`` unless 0 and 1).
+
     ``results["genres"][genre]["rows"]`` maps each dance (``model``, ``replica``,
     ``mean pose``, ``real clip``, ``other genre``) to :func:`figures`;
     ``results["genres"][genre]["real clips"]`` is :func:`yardstick`.
@@ -152,7 +159,7 @@ def evaluate(checkpoint_path: str | os.PathLike, data_root: str | os.PathLike = 
         precision, _ = precision_lib.resolve(precision)
     except ValueError as e:
         raise EvaluateError(str(e)) from None
-    filt = (filter_order, cutoff)
+    filt, sampling = (filter_order, cutoff), (int(seed), float(temperature))
     cache = Path(cache_dir) if cache_dir else data.default_cache_dir()
     loaded = checkpoint.Bundle.load(checkpoint_path)
     try:  # the dances are measured at the model's rate
@@ -179,7 +186,7 @@ def evaluate(checkpoint_path: str | os.PathLike, data_root: str | os.PathLike = 
     heard = (dict(zip(every, sample_lib.choose_genres(loaded, every, None)))
              if loaded.recognizer is not None else None)
     gen = _generate(loaded, by_genre, dataset.genres, long_frames, raw, cache, songs_info,
-                    heard, precision, filt)
+                    heard, precision, filt, sampling)
     rep = None
     if replica is not None:
         log("generating with the replica")
@@ -191,6 +198,8 @@ def evaluate(checkpoint_path: str | os.PathLike, data_root: str | os.PathLike = 
         results["precision"] = precision
     if not raw:
         results["filter"] = {"order": filter_order, "cutoff_hz": cutoff}
+    results.update({"sampling": dict(zip(("seed", "temperature"), sampling))}
+                   if sampling != (0, 1.0) else {})  # the defaults keep the layout
     results["recognizer"] = _recognizer_figures(loaded, dataset, cache, log)
     real = _RealClips(dataset, songs_info)
     for g, paths in by_genre.items():

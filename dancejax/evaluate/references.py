@@ -42,6 +42,9 @@ class GenreReference:
     speed_sums: np.ndarray  # (clips, 2): sum and count of joint speeds
     jerk_sums: np.ndarray  # (clips, 2)
     piece_frames: int  # median clip length: the FID_k piece of a long dance
+    # Laban's Effort factors per clip (clips, 4: metrics.EFFORTS) and each clip's frames.
+    efforts: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros((0, 4)))
+    effort_frames: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0))
     # On the floor (NaN without named feet): per clip its root speed, how fast its
     # planted feet move, its floor, and the mean of the clips' floors (a dance is measured
     # on it: a model predicts the genre's absolute height).
@@ -69,6 +72,12 @@ class GenreReference:
         """``(n, 3J)`` kinetic features of every window of clips not of ``take``
         (check :meth:`has_other_than` first)."""
         return np.concatenate([k for k, t in zip(self.kin, self.takes) if t != take])
+
+    def efforts_without(self, take: str | None) -> np.ndarray:
+        """``(4,)`` Laban's Effort factors (:data:`dancejax.metrics.EFFORTS`) of the clips
+        not of ``take``, frame-weighted (NaN where no clip has the factor)."""
+        keep = np.array([t != take for t in self.takes])
+        return metrics.weighted_efforts(self.efforts[keep], self.effort_frames[keep])
 
     def speed_without(self, take: str | None) -> tuple[float, float]:
         """Mean joint speed and mean |jerk| of the clips not of ``take``."""
@@ -149,6 +158,7 @@ def _novelty_windows(pos: np.ndarray, quats: np.ndarray, fps: float, stride: int
 def _genre_reference(name: str, gi: int, examples: list[data.Example],
                      skel: skeleton.Skeleton, fps: float) -> GenreReference:
     pos = [pinned_positions(skel, ex.quats) for ex in examples]
+    efforts, effort_frames = metrics.dance_efforts(pos, fps, metrics.end_effectors(skel.names))
     kin = [_window_rows(p, fps, metrics.kinetic_features) for p in pos]
     speeds = [metrics.joint_speed(p, fps) for p in pos]
     jerks = [metrics.jerk(p, fps) for p in pos]
@@ -170,7 +180,8 @@ def _genre_reference(name: str, gi: int, examples: list[data.Example],
         kin_stats=metrics.zscore_stats(np.concatenate(kin)),
         speed_sums=np.array([[v.sum(), len(v)] for v in speeds]),
         jerk_sums=np.array([[v.sum(), len(v)] for v in jerks]),
-        piece_frames=int(np.median([len(p) for p in pos])),
+        piece_frames=int(np.median([len(p) for p in pos])), efforts=efforts,
+        effort_frames=effort_frames,
         travel=np.asarray(travel), skating=np.asarray(skating), floors=np.asarray(floors))
 
 

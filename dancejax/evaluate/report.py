@@ -11,7 +11,9 @@ import numpy as np
 # The table
 
 COLUMNS = ("genre", "dance", "acc", "FID_k", "Div_k", "speed", "jerk", "flips", "frozen",
-           "novelty", "BA", "BA-gain", "travel", "skate", "air", "reach")
+           "novelty", "BA", "BA-gain", "travel", "skate", "air", "reach", "weight", "time",
+           "space", "flow")
+EFFORT_KEYS = ("weight_ratio", "time_ratio", "space_ratio", "flow_ratio")
 
 
 def _num(x: Any, fmt: str = ".2f") -> str:
@@ -61,14 +63,16 @@ def table_rows(results: dict[str, Any]) -> list[list[str]]:
                         _num(row["novelty"]), _num(row["beat_align"]),
                         _num(row.get("beat_align_gain"), "+.2f"),
                         _num(row.get("travel_ratio")), _num(row.get("skating_ratio")),
-                        _num(row.get("airborne"), ".1%"), _num(row.get("max_distance"), ".0f")])
+                        _num(row.get("airborne"), ".1%"), _num(row.get("max_distance"), ".0f")]
+                       + [_num(row.get(k)) for k in EFFORT_KEYS])
         y = res["real clips"]
         out.append([g, f"real clips ({y['clips']}): median (range)",
                     _num(y["genre_accuracy_loto"]) + " loto", _spread(y["fid_k"], ".1f"),
                     _num(y["div_k"]), _spread(y["speed_ratio"], ".2f"),
                     _spread(y["jerk_ratio"], ".2f"), str(y["hip_flips"]), str(y["frozen"]),
                     "", "", "", _spread(y["travel_ratio"], ".2f") if "travel_ratio" in y else "",
-                    _spread(y["skating_ratio"], ".2f") if "skating_ratio" in y else "", "", ""])
+                    _spread(y["skating_ratio"], ".2f") if "skating_ratio" in y else "", "", ""]
+                   + [""] * len(EFFORT_KEYS))
     return out
 
 

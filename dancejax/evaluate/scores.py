@@ -59,6 +59,16 @@ def _pieces(pos: np.ndarray, size: int) -> list[np.ndarray]:
     return [pos[i * size:(i + 1) * size] for i in range(n)]
 
 
+def effort_ratios(pos: Sequence[np.ndarray], genre, refs, take: str | None
+                  ) -> dict[str, float]:
+    """Laban's Effort factors of a dance (its pieces ``pos``, each ``(T, J, 3)``) over the
+    genre's real clips' (not of ``take``): ``{"weight_ratio", ..., "flow_ratio"}``."""
+    mine = metrics.weighted_efforts(*metrics.dance_efforts(
+        list(pos), refs.fps, metrics.end_effectors(refs.skeleton.names)))
+    return {f"{name}_ratio": float(m / r) if np.isfinite(r) and r > 0 else float("nan")
+            for name, m, r in zip(metrics.EFFORTS, mine, genre.efforts_without(take))}
+
+
 def figures(segments: Sequence[Segment], genre, refs, *,
             long: Segment | None = None, take: str | None = None) -> dict[str, Any]:
     """Every figure of one dance (one or more segments, e.g. one per song) against the
@@ -90,6 +100,7 @@ def figures(segments: Sequence[Segment], genre, refs, *,
     jerk = np.concatenate([metrics.jerk(p, fps) for p in pos if len(p) > 3] or [np.zeros(1)])
     out["speed_ratio"] = float(speed / ref_speed)
     out["jerk_ratio"] = float(jerk.mean() / ref_jerk)
+    out.update(effort_ratios(pos, genre, refs, take))
 
     flips_raw = sum(metrics.hip_flips(s.raw_root, FLIP_DEG) for s in segments)
     flips = sum(metrics.hip_flips(s.quats[:, 0], FLIP_DEG) for s in segments)
