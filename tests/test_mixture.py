@@ -232,11 +232,16 @@ def test_a_tiny_sampled_dancer_trains_and_samples(tmp_path, tiny_corpus):
     from dancejax import gltf, train_lib
     import sample
 
-    cfg = get_config("tiny", head="mixture", loss="nll+laban", laban_weight=0.01, lr=1e-2,
+    # The Laban term on untrained draws is about 1,500: weighted small, so that 24 steps
+    # with gradient clipping move the likelihood (0.71 -> 0.44 here).
+    cfg = get_config("tiny", head="mixture", loss="nll+laban", laban_weight=1e-5, lr=1e-2,
                      epochs=6, steps_per_epoch=4, save_every=6, export_every=6)
     history = train_lib.train(cfg, tmp_path / "run", tiny_corpus, cache_dir=tmp_path / "c",
                               progress=False, log=lambda s: None)
-    assert history[-1]["train_nll"] < history[0]["train_nll"]
+    assert history[-1]["train_nll"] < 0.9 * history[0]["train_nll"]
+    for h in history:  # the schedule weighs both terms
+        assert h["train_loss"] == pytest.approx(h["train_nll"] + 1e-5 * h["train_laban"],
+                                                rel=1e-4)
     song = next((tiny_corpus / "salsa" / "music").iterdir())
     outs = {}
     for name, extra in (("a", []), ("b", []), ("c", ["--seed", "1"]),
