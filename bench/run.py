@@ -55,6 +55,8 @@ import time
 from pathlib import Path
 from typing import Callable, Iterator
 
+import numpy as np
+
 REPO = Path(__file__).resolve().parents[1]
 PEER = REPO / "bench" / "torch_peer.py"
 SONG = REPO / "data" / "salsa" / "music" / "kmacleod_Cuban_Sandwich.ogg"  # 195 s
@@ -625,6 +627,92 @@ class Job:
     needs: tuple[str, ...] = ()  # figures (of other jobs) it reads
 
 
+# ----------------------------------------------------------------------------------------
+# The live Dancer (batch 1, the bundled model, the song at its own 44.1 kHz stereo)
+
+
+def _live_feed(d, y: np.ndarray, sr: int, block: int, paced: bool = False) -> dict:
+    """Feed ``y`` in blocks (at the song's speed when ``paced``): the real-time factor and
+    the per-frame latency (the audio each frame waited for plus its feed's compute)."""
+    lat, start, c0 = [], time.monotonic(), d.compute_s
+    for i in range(0, len(y), block):
+        before = d.compute_s
+        frames = d.feed(y[i:i + block], sr)
+        lat.extend(frames.lookahead + (d.compute_s - before))
+        if paced:
+            time.sleep(max(0.0, start + (i + block) / sr - time.monotonic()))
+    d.flush()
+    lat = np.asarray(lat[:-30])  # the song's last second waits for its end, not for audio
+    return {"rtf": (len(y) / sr) / (d.compute_s - c0), "mean_ms": float(1000 * lat.mean()),
+            "max_ms": float(1000 * lat.max()), "p99_ms": float(1000 * np.percentile(lat, 99))}
+
+
+def job_live(opt: Options) -> Iterator[dict]:
+    import soundfile as sf
+
+    from dancejax import audio, dancer
+
+    d = dancer.Dancer.load(BUNDLED_MODEL, genre="salsa").warm_up()
+    y, sr = sf.read(SONG, dtype="float32", always_2d=True)
+    y = y[:sr * 60]
+    y16 = audio.load(SONG)[:audio.SAMPLE_RATE * 60]
+    note = f"Dancer.feed, bundled model, {d.precision}, 60 s of a song"
+    for block in (441, 4096):
+        r = _live_feed(d, y, sr, block)
+        yield figure(f"live_rtf_b{block}", r["rtf"], "x", goal=">= 10", met=r["rtf"] >= 10,
+                     note=f"{note} at {sr} Hz stereo, blocks of {block} samples, fed as "
+                          f"fast as it goes")
+        if block == 441:
+            yield figure("live_latency_44k_ms", r["mean_ms"], "ms", max_ms=round(r["max_ms"], 1),
+                         p99_ms=round(r["p99_ms"], 1),
+                         note=f"{note} at {sr} Hz in 10-ms blocks: per frame the audio it "
+                              f"waited for (its chunk, the STFT look-ahead, soxr's bursts, "
+                              f"the block) plus its feed's compute")
+    r = _live_feed(d, y16, audio.SAMPLE_RATE, 160)
+    yield figure("live_latency_ms", r["mean_ms"], "ms", goal="<= 150", met=r["max_ms"] <= 150,
+                 max_ms=round(r["max_ms"], 1), p99_ms=round(r["p99_ms"], 1),
+                 rtf=round(r["rtf"], 2),
+                 note=f"{note} at 16 kHz (the rate the model hears: no resampler) in 10-ms "
+                      f"blocks: per frame the audio it waited for plus its feed's compute")
+    r = _live_feed(d, y[:sr * 20], sr, 441, paced=True)
+    yield figure("live_paced_rtf", r["rtf"], "x", max_ms=round(r["max_ms"], 1),
+                 note=f"{note} at {sr} Hz, 20 s fed at the song's own speed in 10-ms blocks "
+                      f"(the cores idle between frames: colder caches than back to back)")
+
+
+def _rss_mb() -> float:
+    with open("/proc/self/status") as f:
+        return next(int(line.split()[1]) for line in f if line.startswith("VmRSS")) / 1024
+
+
+def job_live_memory(opt: Options, minutes: int = 30) -> Iterator[dict]:
+    import soundfile as sf
+
+    from dancejax import audio, dancer
+
+    d = dancer.Dancer.load(BUNDLED_MODEL, genre="salsa").warm_up()
+    y, sr = sf.read(SONG, dtype="float32", always_2d=True)
+    frames, mem, fed = 0, [], 0
+    while fed < minutes * 60 * sr:
+        for i in range(0, sr * 60, 4096):  # a minute of the song (looped), 4096 at a time
+            piece = y[(fed + i) % len(y):][:min(4096, sr * 60 - i)]
+            if len(piece) < min(4096, sr * 60 - i):
+                piece = np.concatenate([piece, y[:min(4096, sr * 60 - i) - len(piece)]])
+            frames += len(d.feed(piece, sr).index)
+        fed += sr * 60
+        mem.append(_rss_mb())
+    frames += len(d.flush().index)
+    want = audio.num_frames(fed, sr, d.fps)
+    growth = float(max(mem[1:]) - mem[0])
+    yield figure("live_memory_30min_growth_mb", growth, "MB", goal="<= 20",
+                 met=growth <= 20 and frames == want, drop_mb=round(mem[0] - min(mem), 1),
+                 frames=int(frames), frames_expected=int(want), dropped=int(want - frames),
+                 rss_mb=[round(m) for m in mem],
+                 note=f"Dancer.feed, bundled model, {minutes} min of {sr} Hz stereo in "
+                      f"4096-sample blocks: the RSS's largest rise over its value after "
+                      f"minute 1 (drop_mb: its largest fall, memory the allocator gave back)")
+
+
 def _gen(preset: str, b: int) -> Job:
     return Job((f"gen_fps_{preset}_b{b}", f"compile_gen_{preset}_b{b}_s"), job_gen(preset, b))
 
@@ -691,6 +779,9 @@ JOBS: tuple[Job, ...] = (
     Job(("sample_peak_mb",), job_sample_peak),
     Job(("sample_peak_hour_mb",), job_sample_peak_hour),
     Job(("prep_first_s", "prep_cached_s"), job_prep),
+    Job(("live_rtf_b441", "live_latency_44k_ms", "live_rtf_b4096", "live_latency_ms",
+         "live_paced_rtf"), job_live),
+    Job(("live_memory_30min_growth_mb",), job_live_memory),
 )
 NAMES = tuple(n for job in JOBS for n in job.makes)
 

@@ -11,3 +11,15 @@ Conventions, stated once for the whole package:
 """
 
 __version__ = "0.1.0"
+
+__all__ = ["Dancer"]
+
+
+def __getattr__(name: str):
+    """``dancejax.Dancer`` (:class:`dancejax.dancer.Dancer`), imported when first asked
+    for, so that ``import dancejax`` alone stays light (no JAX)."""
+    if name == "Dancer":
+        from dancejax.dancer import Dancer
+
+        return Dancer
+    raise AttributeError(f"module 'dancejax' has no attribute {name!r}")

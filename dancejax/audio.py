@@ -505,18 +505,94 @@ class SongFeatures(BlockFeatures):
 
     def _block(self, t0: int, t1: int) -> np.ndarray:
         """Frames ``[t0, t1)`` as float32 ``(t1 - t0, 6150)``."""
-        half = N_FFT // 2
-        centres = self._centres[t0:t1].reshape(-1)
-        # The frame with centre c covers y[c - 1024 : c + 1024]; zeros outside the signal.
-        lo, hi = int(centres[0]) - half, int(centres[-1]) + half
-        seg = np.zeros(hi - lo, dtype=np.float32)
-        a, b = max(lo, 0), min(hi, len(self._y))
-        seg[a - lo:b - lo] = self._y[a:b]
-        windows = np.lib.stride_tricks.sliding_window_view(seg, N_FFT)  # a view, no copy
-        frames = windows[centres - half - lo]  # (B * 6, 2048) copy
-        frames *= _WINDOW
-        spectrum = scipy.fft.rfft(frames, axis=-1, overwrite_x=True)  # (B * 6, 1025) c64
-        return np.abs(spectrum).reshape(t1 - t0, FEATURE_DIM)
+        return _spectra(self._y, 0, self._centres[t0:t1])
+
+
+def _spectra(y: np.ndarray, y_start: int, centres: np.ndarray) -> np.ndarray:
+    """``(n, 6)`` STFT centres (absolute sample positions) -> ``(n, 6150)`` float32 rows,
+    from ``y``, the signal's samples from position ``y_start`` on; zeros outside ``y``.
+    The one STFT of :class:`SongFeatures` and :class:`StreamFeatures`."""
+    half = N_FFT // 2
+    flat = centres.reshape(-1)
+    # The frame with centre c covers y[c - 1024 : c + 1024]; zeros outside the signal.
+    lo, hi = int(flat[0]) - half, int(flat[-1]) + half
+    seg = np.zeros(hi - lo, dtype=np.float32)
+    a, b = max(lo, y_start), min(hi, y_start + len(y))
+    if b > a:
+        seg[a - lo:b - lo] = y[a - y_start:b - y_start]
+    windows = np.lib.stride_tricks.sliding_window_view(seg, N_FFT)  # a view, no copy
+    frames = windows[flat - half - lo]  # (n * 6, 2048) copy
+    frames *= _WINDOW
+    spectrum = scipy.fft.rfft(frames, axis=-1, overwrite_x=True)  # (n * 6, 1025) c64
+    return np.abs(spectrum).reshape(len(centres), FEATURE_DIM)
+
+
+class StreamFeatures:
+    """The STFT features of a 16 kHz signal that arrives a block at a time: the same rows
+    as :class:`SongFeatures` of the whole signal.
+
+    :meth:`push` takes the next samples and returns the frames now complete: frame ``t``
+    needs the samples up to its last STFT frame's centre + 1024 (its chunk's end + ~980
+    samples, 61 ms at 30 fps: the look-ahead). :meth:`finish` ends the signal and returns
+    the rest, of the ``T = num_frames(N)`` frames the whole signal has (zeros past its
+    end, as offline). It holds the samples from the oldest window still needed: ~2,100,
+    whatever the length.
+    """
+
+    def __init__(self, fps: float = 30.0):
+        self.fps = _check_fps(fps)
+        self._y = np.zeros(0, np.float32)
+        self._pending: list[np.ndarray] = []  # pushed, not yet joined to self._y
+        self._y_start = 0  # absolute position of self._y[0]
+        self.received = 0  # samples pushed so far
+        self.frames = 0  # frames returned so far
+        self._need = self.needs(0)
+
+    def _centres(self, t0: int, t1: int) -> np.ndarray:
+        """``(t1 - t0, 6)`` centres of frames ``[t0, t1)`` (:func:`frame_bounds`' rule)."""
+        t = np.arange(t0, t1 + 1, dtype=np.float64)
+        bounds = np.floor(t * SAMPLE_RATE / self.fps + 0.5).astype(np.int64)
+        return _stft_centres(bounds)
+
+    def needs(self, t: int) -> int:
+        """Samples that must have arrived before frame ``t`` is complete: its last STFT
+        frame's centre + 1024 (:func:`_stft_centres`' rule, in Python integers)."""
+        s0, s1 = (math.floor(k * SAMPLE_RATE / self.fps + 0.5) for k in (t, t + 1))
+        den = 2 * STFT_PER_FRAME
+        return (den * s0 + (den - 1) * (s1 - s0) + den // 2) // den + N_FFT // 2
+
+    def push(self, y16) -> np.ndarray:
+        """The next samples ``(n,)`` float32 at 16 kHz -> the frames now complete
+        ``(k, 6150)`` float32 (``k`` may be 0)."""
+        y16 = np.asarray(y16, np.float32).reshape(-1)
+        self._pending.append(y16)
+        self.received += len(y16)
+        if self.received < self._need:
+            return np.zeros((0, FEATURE_DIM), np.float32)
+        per = SAMPLE_RATE / self.fps
+        t1 = max(self.frames + 1, int((self.received - N_FFT // 2) / per) - 1)  # all ready
+        while self.needs(t1) <= self.received:
+            t1 += 1
+        return self._emit(t1)
+    def finish(self) -> np.ndarray:
+        """The signal has ended: its remaining frames ``(k, 6150)`` (zeros past its end)."""
+        return self._emit(num_frames(self.received, SAMPLE_RATE, self.fps))
+
+    def _emit(self, t1: int) -> np.ndarray:
+        t0 = self.frames
+        if self._pending:
+            self._y = np.concatenate([self._y, *self._pending])
+            self._pending = []
+        if t1 <= t0:
+            return np.zeros((0, FEATURE_DIM), np.float32)
+        rows = np.concatenate([_spectra(self._y, self._y_start, self._centres(b, min(b + 64, t1)))
+                               for b in range(t0, t1, 64)])
+        self.frames = t1
+        keep = int(self._centres(t1, t1 + 1)[0, 0]) - N_FFT // 2  # the next window's start
+        drop = min(max(keep - self._y_start, 0), len(self._y))
+        self._y, self._y_start = self._y[drop:].copy(), self._y_start + drop
+        self._need = self.needs(t1)
+        return rows
 
 
 def _stft_features(y: np.ndarray, fps: float, name: str) -> np.ndarray:

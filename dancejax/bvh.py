@@ -26,10 +26,11 @@ from __future__ import annotations
 
 import dataclasses
 import gzip
+import itertools
 import os
 import re
 import zlib
-from collections.abc import Iterator, Sequence
+from collections.abc import Iterable, Iterator, Sequence
 from pathlib import Path
 from typing import NamedTuple
 
@@ -657,6 +658,12 @@ def _check_text_args(motion: Motion, precision: int | None) -> None:
 def _text_blocks(motion: Motion, precision: int | None) -> Iterator[str]:
     """:func:`format`'s text: the hierarchy, then the frames a block at a time (a
     generator: its caller checks the arguments first, :func:`_check_text_args`)."""
+    yield _header(motion, motion.num_frames, precision)
+    yield from _frame_lines(motion.values, precision)
+
+
+def _header(motion: Motion, num_frames: int, precision: int | None) -> str:
+    """The text before the frames: HIERARCHY, MOTION, ``Frames: num_frames``, Frame Time."""
     sites: dict[int, list[tuple[float, float, float]]] = {}
     for j, off in motion.end_sites:
         sites.setdefault(j, []).append(off)
@@ -684,10 +691,8 @@ def _text_blocks(motion: Motion, precision: int | None) -> Iterator[str]:
     while stack:
         stack.pop()
         out.append("\t" * len(stack) + "}")
-    out += ["MOTION", f"Frames: {motion.num_frames}",
-            f"Frame Time: {_fmt(motion.frame_time, None)}"]
-    yield "\n".join(out) + "\n"
-    yield from _frame_lines(motion.values, precision)
+    out += ["MOTION", f"Frames: {num_frames}", f"Frame Time: {_fmt(motion.frame_time, None)}"]
+    return "\n".join(out) + "\n"
 
 
 _ROWS_PER_BLOCK = 2048  # frames formatted at a time by _frame_lines
@@ -703,6 +708,30 @@ def _frame_lines(values: np.ndarray, precision: int | None) -> Iterator[str]:
         rows = values[start:start + _ROWS_PER_BLOCK].tolist()
         block = "".join(" ".join(map(f, r)) + "\n" for r in rows)
         yield _TRAILING_ZERO_RE.sub("", block)  # '20.0' -> '20': same float, shorter file
+
+
+def frame_lines(values, precision: int | None = None) -> str:
+    """The MOTION lines of ``values (F, C)`` as :func:`write` writes them (each line ends in
+    LF; none for F = 0): what :func:`write_frames` joins."""
+    values = np.asarray(values, np.float64)
+    return "".join(_frame_lines(values, precision)) if len(values) else ""
+
+
+def write_frames(path: str | os.PathLike[str], hierarchy: Motion, num_frames: int,
+                 lines: Iterable[bytes], *, overwrite: bool = False) -> Path:
+    """Write a BVH whose frames come as text: the hierarchy and frame time of
+    ``hierarchy`` (its own frames ignored), ``Frames: num_frames``, then ``lines``
+    (UTF-8 chunks of :func:`frame_lines`, ``num_frames`` lines in all), so that a recording
+    of any length is written from a spool without holding its frames. Whole or not at
+    all, as :func:`write`."""
+    if not isinstance(hierarchy, Motion):
+        raise TypeError(f"expected a Motion, got {type(hierarchy).__name__}")
+    path = Path(os.fspath(path))
+    head = _header(hierarchy, int(num_frames), None).encode("utf-8")
+    body = lines if num_frames else iter([b"\n"])  # an empty body is one empty line
+    level = 6 if path.suffix.lower() == ".gz" else None
+    return io.write_chunks(path, itertools.chain([head], body), overwrite=overwrite,
+                           gzip_level=level)
 
 
 # --------------------------------------------------------------------------------------

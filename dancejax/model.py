@@ -203,12 +203,20 @@ class DanceModel(nnx.Module):
 
     def embed_genre(self, genre: Array | None, batch_size: int) -> Array | None:
         """``genre (B,) int`` -> ``(B, genre_embedding)``; None when the model has none.
-        With genre dropout, id ``num_genres`` is the learned "unknown genre"."""
+        With genre dropout, id ``num_genres`` is the learned "unknown genre". A float
+        ``genre (B, rows)`` is per song a blend of the rows (weights summing to 1: a
+        one-hot row gives that genre exactly; the live dancer's gradual change)."""
         if self.genre_embed is None:
             return None
         if genre is None:
             raise ValueError("this model has a genre embedding: pass genre (B,) int")
         genre = jnp.asarray(genre)
+        rows = self.genre_embed.num_embeddings
+        if jnp.issubdtype(genre.dtype, jnp.floating):
+            if genre.shape != (batch_size, rows):
+                raise ValueError(f"genre weights must have shape ({batch_size}, {rows}), "
+                                 f"got {genre.shape}")
+            return genre @ self.genre_embed.embedding[...]
         if genre.shape != (batch_size,):
             raise ValueError(f"genre must have shape ({batch_size},), got {genre.shape}")
         return self.genre_embed(genre)

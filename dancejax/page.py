@@ -215,9 +215,15 @@ html, body { margin: 0; height: 100%; background: #e9edf2; overflow: hidden;
 
 
 def page_html(motion: bvh.Motion, *, title: str = "dance", audio: bytes | None = None,
-              audio_mime: str | None = None, max_fps: float = MAX_FPS) -> str:
+              audio_mime: str | None = None, max_fps: float = MAX_FPS,
+              live: str | None = None) -> str:
     """The whole page for ``motion`` (and ``audio``, a song file's bytes of type
-    ``audio_mime``) as text. See the module docstring."""
+    ``audio_mime``) as text. See the module docstring.
+
+    ``live``: a WebSocket path on the page's own host (``"/ws"``): the page then shows
+    ``motion``'s first frame until frames arrive there, and draws each as it comes
+    (:mod:`dancejax.live`: JSON ``{"frame", "time", "root": [3], "quats": [4 J] wxyz}``),
+    with no time slider; it reconnects when the stream closes."""
     if not isinstance(motion, bvh.Motion):
         raise TypeError(f"expected a bvh.Motion, got {type(motion).__name__}")
     if not (isinstance(max_fps, (int, float)) and math.isfinite(max_fps) and max_fps > 0):
@@ -225,6 +231,10 @@ def page_html(motion: bvh.Motion, *, title: str = "dance", audio: bytes | None =
     if (audio is None) != (audio_mime is None):
         raise ValueError("give audio and audio_mime together")
     meta, data = _scene(motion, float(max_fps))
+    if live is not None:
+        if not (isinstance(live, str) and live.startswith("/")):
+            raise ValueError(f"live must be a path such as '/ws', got {live!r}")
+        meta["live"] = live
     imports = {"three": _data_url(_vendor("three.module.min.js")),
                "three/addons/controls/OrbitControls.js": _data_url(_vendor("OrbitControls.js"))}
     player = (resources.files("dancejax") / "player.js").read_text("utf-8")

@@ -4,9 +4,13 @@
 // base64 frames (layout: dancejax/view.py, encode_pose), and the song from
 // <script id="dance-audio">.
 //
-// Test hooks on <body>: data-state ("loading", "playing", "paused", "error"),
-// data-time (s), data-frame, and while paused data-joints (JSON, every joint's world
-// position in the file's units).
+// Test hooks on <body>: data-state ("loading", "playing", "paused", "error"; live:
+// "waiting", "live"), data-time (s), data-frame, and while paused data-joints (JSON,
+// every joint's world position in the file's units); live: data-received (frames).
+//
+// Live mode (meta.live, a WebSocket path on this page's host: dancejax.live --serve):
+// the one frame in the page stands until frames arrive as JSON {frame, time, root [3],
+// quats [4 J] wxyz}; each replaces it and is drawn. No slider; it reconnects.
 import * as THREE from 'three';
 import { OrbitControls } from 'three/addons/controls/OrbitControls.js';
 
@@ -312,11 +316,51 @@ function frame() {
   requestAnimationFrame(frame);
 }
 
-const start = fromHash();
-if (start !== null) {
-  seek(start);
-  pause();
-} else {
-  play();
+// ------------------------------------------------------------------------ live
+
+let received = 0;
+function liveFrame(msg) {
+  for (let a = 0; a < 3; a++) root[a] = msg.root[a];
+  const toThree = [3, 0, 1, 2];
+  for (let j = 0; j < J; j++) {
+    for (let i = 0; i < 4; i++) quats[4 * j + toThree[i]] = msg.quats[4 * j + i];
+  }
+  received += 1;
+  clock.textContent = fmt(msg.time);
+  body.dataset.time = Number(msg.time).toFixed(4);
+  body.dataset.frame = String(msg.frame);
+  body.dataset.received = String(received);
+  body.dataset.state = 'live';
+  dirty = true;
 }
-frame();
+function connect() {
+  const ws = new WebSocket(`${location.protocol === 'https:' ? 'wss' : 'ws'}://${location.host}${meta.live}`);
+  ws.onmessage = (e) => { try { liveFrame(JSON.parse(e.data)); } catch (err) { fail(`a bad frame: ${err}`); } };
+  ws.onclose = () => { body.dataset.state = received ? 'waiting' : body.dataset.state; setTimeout(connect, 1000); };
+}
+function liveLoop() {
+  if (dirty) {
+    pose(0);
+    renderer.render(scene, camera);
+    dirty = false;
+  }
+  requestAnimationFrame(liveLoop);
+}
+
+if (meta.live) {
+  button.hidden = true;
+  slider.hidden = true;
+  body.dataset.state = 'waiting';
+  body.dataset.received = '0';
+  connect();
+  liveLoop();
+} else {
+  const start = fromHash();
+  if (start !== null) {
+    seek(start);
+    pause();
+  } else {
+    play();
+  }
+  frame();
+}
