@@ -8,14 +8,11 @@ exit code 2 and no traceback; ``--debug`` shows the traceback (:func:`dancejax.e
 from __future__ import annotations
 
 import argparse
-import faulthandler
 import json
-import os
-from collections.abc import Callable
-from pathlib import Path
 from typing import Any
 
 from dancejax import config as config_lib
+from dancejax.entry import enable_compilation_cache, program  # where they always were
 from dancejax.errors import DancejaxError, run
 
 __all__ = ["UsageError", "enable_compilation_cache", "parse_set", "program", "run",
@@ -32,44 +29,6 @@ _TRAIN_FLAGS = {
 
 class UsageError(DancejaxError, ValueError):
     """A flag combination or value that cannot be used."""
-
-
-def enable_compilation_cache(cache_dir: str | os.PathLike | None = None) -> Path | None:
-    """Keep compiled XLA programs on disk, so that the next process skips compiling them.
-
-    Every entry point calls this at start-up through :func:`program` (never at import: a
-    library must not change a program's JAX settings). The folder is ``cache_dir``, else ``<feature cache>/jax``
-    (``$DANCEJAX_CACHE``, else ``~/.cache/dancejax``: :func:`dancejax.data.default_cache_dir`).
-    Every compilation is kept, however short (the chunk scan takes seconds; the many
-    small ones add up too). A cache the user set up (``JAX_COMPILATION_CACHE_DIR``) is
-    kept as it is. Returns the folder, or None when it cannot be created (then nothing
-    is cached and nothing fails).
-    """
-    import jax
-
-    from dancejax import data
-
-    if jax.config.jax_compilation_cache_dir:
-        return Path(jax.config.jax_compilation_cache_dir)
-    path = Path(cache_dir) if cache_dir is not None else data.default_cache_dir() / "jax"
-    try:
-        path.mkdir(parents=True, exist_ok=True)
-    except OSError:  # a read-only home, say: run without the cache
-        return None
-    jax.config.update("jax_compilation_cache_dir", str(path))
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
-    return path
-
-
-def program(main: Callable[[], int]) -> int:
-    """How every entry point runs as a program: ``sys.exit(cli.program(main))``. Compiled
-    programs persist on disk (:func:`enable_compilation_cache`), so the next run loads
-    them instead of compiling; ``main()`` itself (what the tests call) changes nothing. A
-    crash inside native code (a segmentation fault) prints where it happened
-    (``faulthandler``) instead of ending the program silently."""
-    faulthandler.enable()
-    enable_compilation_cache()
-    return main()
 
 
 def parse_set(items: list[str]) -> dict[str, Any]:

@@ -49,6 +49,6 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    from dancejax import cli
+    from dancejax import entry
 
-    sys.exit(cli.program(main))
+    sys.exit(entry.program(main))

@@ -38,11 +38,11 @@ import jax.numpy as jnp
 import numpy as np
 from flax import nnx
 
-from dancejax import mixture, quat
+from dancejax import mixture, quat, recurrence
+from dancejax.recurrence import Carry  # model.Carry, as always
 from dancejax.config import Config
 
 Array = jax.Array
-LSTMState = tuple[tuple[Array, Array], ...]  # one (c, h) pair per layer, each (B, H)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -60,13 +60,6 @@ class Stats:
     root_mean: np.ndarray
     root_std: np.ndarray
     seed_poses: np.ndarray
-
-
-class Carry(NamedTuple):
-    """LSTM states of both stacks: one ``(c, h)`` pair per layer, each ``(B, H)``."""
-
-    a: LSTMState  # stack A, H = lstm_a_size
-    b: LSTMState  # stack B, H = lstm_b_size
 
 
 class FinalState(NamedTuple):
@@ -537,8 +530,6 @@ class DanceModel(nnx.Module):
 
     def _unroll_custom(self, xs, carry, seed_pose, seed_root, genre_emb, dropout_key, bsz):
         """:meth:`unroll` in training through :func:`dancejax.recurrence.unroll`."""
-        from dancejax import recurrence
-
         travels = bool(self.root_out)
         static = recurrence.Static(conditioning=self.conditioning, num_joints=self.num_joints,
                                    travels=travels, dropout=float(self.config.dropout),

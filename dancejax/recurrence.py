@@ -33,6 +33,15 @@ import jax.numpy as jnp
 from dancejax import quat
 
 Array = jax.Array
+LSTMState = tuple[tuple[Array, Array], ...]  # one (c, h) pair per layer, each (B, H)
+
+
+class Carry(NamedTuple):
+    """LSTM states of both stacks: one ``(c, h)`` pair per layer, each ``(B, H)``. Here,
+    below :mod:`dancejax.model` (which names it too), so that both can use it."""
+
+    a: LSTMState  # stack A, H = lstm_a_size
+    b: LSTMState  # stack B, H = lstm_b_size
 
 # Per-step inputs that carry a gradient; the rest (masks) are booleans.
 _DIFF_KEYS = ("emb", "gt", "gt_root")
@@ -140,7 +149,6 @@ def step(s: Static, w: dict, g: Array | None, state, x: dict, eps: dict | None,
     ``products``: see :class:`_Products` (default: computed).
     """
     products = _Products() if products is None else products
-    from dancejax.model import Carry
 
     lstm, prev_pred, prev_root = state
     fed, fed_root = prev_pred, prev_root

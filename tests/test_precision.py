@@ -98,8 +98,8 @@ def test_sample_precision_flag(tmp_path):
 
 
 def test_every_entry_point_keeps_compiled_programs(tmp_path):
-    """``cli.program`` (the ``__main__`` of train.py, sample.py and every ``python -m
-    dancejax.*`` command) turns the persistent compilation cache on, in
+    """``entry.program`` (``cli.program``: the ``__main__`` of train.py, sample.py and
+    every ``python -m dancejax.*`` command) turns the persistent compilation cache on, in
     ``$DANCEJAX_CACHE/jax``, before running; ``main()`` alone does not."""
     code = ("import jax, sys; from dancejax import cli; "
             "print(jax.config.jax_compilation_cache_dir); "
@@ -113,5 +113,5 @@ def test_every_entry_point_keeps_compiled_programs(tmp_path):
     assert before == "None" and after == str(tmp_path / "jax")
     for script in (REPO / "train.py", REPO / "sample.py"):
         assert "cli.program(main)" in script.read_text()
-    for module in ("data", "convert", "export", "view", "evaluate/__main__"):
-        assert "cli.program(main)" in (REPO / "dancejax" / f"{module}.py").read_text()
+    for module in ("data", "convert", "export", "view", "live", "evaluate/__main__"):
+        assert "entry.program(main)" in (REPO / "dancejax" / f"{module}.py").read_text()
