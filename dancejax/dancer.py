@@ -43,7 +43,7 @@ import numpy as np
 import scipy.signal
 import soxr
 
-from dancejax import audio, bvh, checkpoint, model, quat, sample_lib, skeleton
+from dancejax import audio, bvh, checkpoint, model, post, quat, sample_lib, skeleton
 from dancejax import precision as precision_lib
 from dancejax.errors import DancejaxError
 
@@ -126,7 +126,7 @@ def smooth_frame(lay: Layout, sos, zi, template, q, state: Smoothing
     ``template (C,)`` (the row with the position channels); then every triple turned to the
     Euler solution (a, b, c) or (a + 180, 180 - b, c + 180) nearest the last row (a tie
     keeps the branch), and every rotation channel unwrapped against the last row, as
-    :func:`dancejax.sample_lib.continuous_euler` does offline.
+    :func:`dancejax.post.continuous_euler` does offline.
     """
     last_raw = jnp.where(state.first, q, state.last_raw)
     q = jnp.where(jnp.sum(q * last_raw, -1, keepdims=True) < 0, -q, q)
@@ -184,8 +184,8 @@ class Dancer:
 
     def __init__(self, bundle: checkpoint.Bundle, *, genre: str | None = None, seed: int = 0,
                  temperature: float = 1.0, precision: str = "auto",
-                 cutoff: float = sample_lib.DEFAULT_CUTOFF_HZ,
-                 filter_order: int = sample_lib.DEFAULT_FILTER_ORDER,
+                 cutoff: float = post.DEFAULT_CUTOFF_HZ,
+                 filter_order: int = post.DEFAULT_FILTER_ORDER,
                  genre_ramp: float = GENRE_RAMP_S, name: str = "model"):
         cfg = bundle.config
         if cfg.audio_features != "stft":
@@ -202,7 +202,7 @@ class Dancer:
             raise DancerError(f"genre_ramp must be a number of seconds >= 0, got "
                               f"{genre_ramp!r}")
         try:
-            sample_lib.check_filter(bundle.fps, filter_order, cutoff)
+            post.check_filter(bundle.fps, filter_order, cutoff)
             chosen, self.precision_why = precision_lib.resolve(precision)
         except ValueError as e:
             raise DancerError(str(e)) from None

@@ -17,7 +17,7 @@ What is measured, and on what:
   the root *pinned at the origin*: the model predicts joint rotations only (no root
   translation), so real clips are measured without their root translation too. The root's
   rotation (turning, spinning) is kept.
-* **The dance** is what ``sample.py`` writes (:func:`dancejax.sample_lib.to_motion`: the
+* **The dance** is what ``sample.py`` writes (:func:`dancejax.post.to_motion`: the
   low-pass filtered BVH), unless ``--raw``. Hip flips are always counted on the raw model
   output as well as on the dance (the filter smears a flip over a few frames, below the
   threshold, but it is still there).

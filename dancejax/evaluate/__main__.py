@@ -13,7 +13,7 @@ from dancejax import errors, io
 from dancejax.evaluate.pipeline import DEFAULT_CHECKPOINT, LONG_FRAMES, evaluate
 from dancejax.evaluate.references import EvaluateError
 from dancejax.evaluate.report import format_table, json_ready
-from dancejax.sample_lib import DEFAULT_CUTOFF_HZ, DEFAULT_FILTER_ORDER
+from dancejax.post import DEFAULT_CUTOFF_HZ, DEFAULT_FILTER_ORDER
 
 
 def _out_path(args: argparse.Namespace, default: str) -> Path:

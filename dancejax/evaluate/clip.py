@@ -12,7 +12,7 @@ import os
 from collections.abc import Callable
 from pathlib import Path
 
-from dancejax import checkpoint, data, sample_lib, viz
+from dancejax import checkpoint, data, post, sample_lib, viz
 from dancejax import precision as precision_lib
 from dancejax.evaluate.pipeline import _check_match, measured
 from dancejax.evaluate.references import EvaluateError
@@ -37,8 +37,8 @@ def plot_clip(checkpoint_path: str | os.PathLike, data_root: str | os.PathLike, 
               out: str | os.PathLike, *, raw: bool = False,
               cache_dir: str | os.PathLike | None = None, precision: str = "f32",
               max_frames: int | None = None, overwrite: bool = False,
-              filter_order: int = sample_lib.DEFAULT_FILTER_ORDER,
-              cutoff: float = sample_lib.DEFAULT_CUTOFF_HZ,
+              filter_order: int = post.DEFAULT_FILTER_ORDER,
+              cutoff: float = post.DEFAULT_CUTOFF_HZ,
               log: Callable[[str], None] = lambda s: None) -> Path:
     """Write the PNG of ``clip``'s prediction against the real clip
     (:func:`dancejax.viz.plot_prediction`: left forearm and abdomen, every 5th frame);

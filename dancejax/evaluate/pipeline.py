@@ -9,7 +9,8 @@ from typing import Any, Callable, Sequence
 
 import numpy as np
 
-from dancejax import audio, checkpoint, data, floor, metrics, recognizer, sample_lib, skeleton
+from dancejax import (audio, checkpoint, data, floor, metrics, post, recognizer, sample_lib,
+                      skeleton)
 from dancejax import precision as precision_lib
 from dancejax.evaluate.references import EvaluateError, build_references
 from dancejax.evaluate.scores import (NOVELTY_FRAC, Segment, Songs, figures, loudness,
@@ -34,25 +35,25 @@ def _genre_of_song(path: Path, given: str | None, genres: Sequence[str]) -> str:
 
 
 def measured_dance(loaded, quats: np.ndarray, raw: bool, root: np.ndarray | None = None,
-                   filter_order: int = sample_lib.DEFAULT_FILTER_ORDER,
-                   cutoff: float = sample_lib.DEFAULT_CUTOFF_HZ) -> np.ndarray:
+                   filter_order: int = post.DEFAULT_FILTER_ORDER,
+                   cutoff: float = post.DEFAULT_CUTOFF_HZ) -> np.ndarray:
     """The dance's rotations as measured: what sample.py writes (filtered BVH) unless
     ``raw``. ``root``: a travelling model's root output (its feet are locked)."""
     return measured(loaded, quats, raw, root, filter_order, cutoff)[1]
 
 
 def measured(loaded, quats: np.ndarray, raw: bool, root: np.ndarray | None = None,
-             filter_order: int = sample_lib.DEFAULT_FILTER_ORDER,
-             cutoff: float = sample_lib.DEFAULT_CUTOFF_HZ) -> tuple[np.ndarray, np.ndarray]:
+             filter_order: int = post.DEFAULT_FILTER_ORDER,
+             cutoff: float = post.DEFAULT_CUTOFF_HZ) -> tuple[np.ndarray, np.ndarray]:
     """``(root path (T, 3), rotations (T, J, 4))`` of a dance as measured: what sample.py
     writes (the BVH low-pass filtered with ``filter_order`` and ``cutoff``, as sample.py's
     flags, travelling and with planted feet held where the model travels) unless ``raw``
     (the model's own output, its root path integrated)."""
     if raw:
-        path = (sample_lib.root_path(loaded, root, quats) if root is not None else
+        path = (post.root_path(loaded, root, quats) if root is not None else
                 np.repeat(np.asarray(loaded.stats.root_mean, np.float32)[None], len(quats), 0))
         return path, quats
-    return skeleton.motion_to_pose(sample_lib.to_motion(
+    return skeleton.motion_to_pose(post.to_motion(
         loaded, quats, root=root, filter_order=filter_order, cutoff=cutoff))
 
 
@@ -64,8 +65,8 @@ class _Dances:
                  longs: Sequence[tuple[int, Path]], long_frames: int, raw: bool,
                  cache: Path | None, songs_info: Songs,
                  seeds: dict[tuple[int, Path], int] | None = None, precision: str = "f32",
-                 filt: tuple[int, float] = (sample_lib.DEFAULT_FILTER_ORDER,
-                                            sample_lib.DEFAULT_CUTOFF_HZ),
+                 filt: tuple[int, float] = (post.DEFAULT_FILTER_ORDER,
+                                            post.DEFAULT_CUTOFF_HZ),
                  sampling: tuple[int, float] = (0, 1.0)):
         fps = loaded.config.fps
         keys = [(gid, path, False) for gid, path in dict.fromkeys(jobs)]
@@ -104,7 +105,7 @@ def _generate(loaded: checkpoint.Bundle, by_genre: dict[str, list[Path]],
               genres: Sequence[str], long_frames: int, raw: bool, cache: Path | None,
               songs_info: Songs, heard: dict[Path, sample_lib.Choice] | None = None,
               precision: str = "f32", filt: tuple[int, float] = (
-                  sample_lib.DEFAULT_FILTER_ORDER, sample_lib.DEFAULT_CUTOFF_HZ),
+                  post.DEFAULT_FILTER_ORDER, post.DEFAULT_CUTOFF_HZ),
               sampling: tuple[int, float] = (0, 1.0)) -> _Dances:
     """Each genre danced to its songs (with the long test) and to every other genre's
     songs; and, given ``heard``, each song danced in the genre chosen for it."""
@@ -132,8 +133,8 @@ def evaluate(checkpoint_path: str | os.PathLike, data_root: str | os.PathLike = 
              baseline_checkpoint: str | os.PathLike | None = None,
              long_frames: int = LONG_FRAMES, raw: bool = False,
              cache_dir: str | os.PathLike | None = None, progress: bool = False,
-             precision: str = "f32", filter_order: int = sample_lib.DEFAULT_FILTER_ORDER,
-             cutoff: float = sample_lib.DEFAULT_CUTOFF_HZ, seed: int = 0,
+             precision: str = "f32", filter_order: int = post.DEFAULT_FILTER_ORDER,
+             cutoff: float = post.DEFAULT_CUTOFF_HZ, seed: int = 0,
              temperature: float = 1.0,
              log: Callable[[str], None] = lambda s: None) -> dict[str, Any]:
     """Run the whole evaluation; returns the results (the JSON that is written).
@@ -163,7 +164,7 @@ def evaluate(checkpoint_path: str | os.PathLike, data_root: str | os.PathLike = 
     cache = Path(cache_dir) if cache_dir else data.default_cache_dir()
     loaded = checkpoint.Bundle.load(checkpoint_path)
     try:  # the dances are measured at the model's rate
-        sample_lib.check_filter(loaded.config.fps, filter_order, cutoff)
+        post.check_filter(loaded.config.fps, filter_order, cutoff)
     except sample_lib.SampleError as e:
         raise EvaluateError(str(e)) from None
     replica = checkpoint.Bundle.load(baseline_checkpoint) if baseline_checkpoint else None
