@@ -25,7 +25,7 @@ import scipy.signal
 import soundfile as sf
 
 from conftest import make_bvh_text, make_song
-from dancejax import audio, bvh, checkpoint, data, quat, sample_lib, skeleton, train_lib
+from dancejax import audio, bvh, checkpoint, data, post, quat, sample_lib, skeleton, train_lib
 from dancejax import model as model_lib
 from dancejax.checkpoint import Bundle
 from dancejax.config import get_config
@@ -300,7 +300,7 @@ def test_no_jumps_in_euler_after_filtering(loaded, case):
     angle = np.degrees(np.asarray(quat.geodesic_angle(back, q[:, joint])))
     assert angle.max() < 0.05
     # and the values are the ramp itself (up to whole turns)
-    np.testing.assert_allclose(sample_lib._wrap(got - angles), 0.0, atol=0.05)
+    np.testing.assert_allclose(post._wrap(got - angles), 0.0, atol=0.05)
 
 
 def test_to_motion_frames_root_and_fps(loaded):
