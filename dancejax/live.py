@@ -42,7 +42,7 @@ from pathlib import Path
 
 import numpy as np
 
-from dancejax import audio, bvh, errors, gltf
+from dancejax import audio, bvh, errors, gltf, post, precision
 from dancejax.errors import DancejaxError
 
 __all__ = ["LiveError", "OscSender", "Recorder", "WebServer", "main", "osc_frame"]
@@ -457,9 +457,10 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--temperature", type=float, default=1.0,
                    help="a sampling model's noise (0 = its most likely dance)")
-    p.add_argument("--cutoff", type=float, default=6.0, help="low-pass cutoff, Hz (0 = off)")
-    p.add_argument("--filter-order", type=int, default=2)
-    p.add_argument("--precision", default="auto", choices=["auto", "f32", "bf16"])
+    p.add_argument("--cutoff", type=float, default=post.DEFAULT_CUTOFF_HZ,
+                   help="low-pass cutoff, Hz, as sample.py's (0 = off; default %(default)s)")
+    p.add_argument("--filter-order", type=int, default=post.DEFAULT_FILTER_ORDER)
+    p.add_argument("--precision", default="auto", choices=precision.PRECISIONS)
     p.add_argument("--osc", metavar="HOST:PORT", help="send each frame as OSC over UDP")
     p.add_argument("--serve", type=int, metavar="PORT", help="the live page and WebSocket")
     p.add_argument("--host", default="127.0.0.1", help="--serve: the address to listen on")
