@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from dancejax import checkpoint, data, evaluate, metrics, sample_lib
+from dancejax import checkpoint, data, evaluate, generate, metrics
 
 
 def main() -> None:
@@ -42,8 +42,8 @@ def main() -> None:
         feats = data.song_features(path, fps, data.default_cache_dir(),
                                    loaded.config.audio_features)[:frames]
         asked = list(dataset.genres)
-        ids = [sample_lib.genre_id(loaded, g) for g in asked]
-        dances = sample_lib.generate_poses(loaded, [feats] * len(ids), genre_ids=ids)
+        ids = [generate.genre_id(loaded, g) for g in asked]
+        dances = generate.generate_poses(loaded, [feats] * len(ids), genre_ids=ids)
         for genre, gid, quats in zip(asked, ids, dances):
             pos = refs.pinned(evaluate.measured_dance(loaded, quats, raw=False))
             pred = metrics.predict(refs.classifier, refs.classifier_inputs(pos))

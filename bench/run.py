@@ -12,7 +12,7 @@ explains each figure, the machine it was measured on and the limits it runs into
 
 What is timed:
 
-* ``gen_fps_<preset>_b<B>``: ``sample_lib.generate_poses`` (what ``sample.py`` runs: raw
+* ``gen_fps_<preset>_b<B>``: ``generate.generate_poses`` (what ``sample.py`` runs: raw
   float16 features in, 1024-frame compiled chunks, quaternions back in NumPy) for B songs
   of ``--frames`` frames, random parameters of the preset; generated frames (B x frames)
   per second, median of ``--repeats`` runs after a warm-up run. ``compile_gen_*_s`` is
@@ -64,7 +64,7 @@ BUNDLED_MODEL = REPO / "models" / "default"
 NUM_JOINTS = 43
 AUDIO_DIM = 6150
 GENRES = ("indian", "salsa")
-CHUNK = 1024  # sample_lib.DEFAULT_CHUNK
+CHUNK = 1024  # generate.DEFAULT_CHUNK
 
 
 def cpu_threads() -> int:
@@ -169,7 +169,7 @@ def job_gen(preset: str, batch: int, bf16: bool = False, f32: bool = False
     suffix = "_f32" if f32 else ""
 
     def run(opt: Options) -> Iterator[dict]:
-        from dancejax import precision, sample_lib
+        from dancejax import generate, precision
 
         loaded = _random_model(preset)
         chosen, why = precision.resolve("bf16" if bf16 else "f32" if f32 else "auto")
@@ -177,11 +177,11 @@ def job_gen(preset: str, batch: int, bf16: bool = False, f32: bool = False
         feats = _raw_features(opt.frames)
         songs = [feats] * batch  # the same song B times: the work does not depend on it
         first, times = _time_runs(
-            lambda: sample_lib.generate_poses(loaded, songs, chunk_size=CHUNK,
+            lambda: generate.generate_poses(loaded, songs, chunk_size=CHUNK,
                                               graphdef=graphdef), opt.repeats)
         med = statistics.median(times)
         fps = batch * opt.frames / med
-        note = (f"sample_lib.generate_poses, {batch} x {opt.frames} frames, chunks of "
+        note = (f"generate.generate_poses, {batch} x {opt.frames} frames, chunks of "
                 f"{CHUNK}, random {preset} parameters, median of {opt.repeats}; precision "
                 f"{chosen} ({why})")
         yield figure(f"{prefix}gen_fps_{preset}_b{batch}{suffix}", fps, "frames/s", note=note,
@@ -300,15 +300,15 @@ def job_bf16_quality(opt: Options) -> Iterator[dict]:
     3-minute song, the angle between each joint's f32 and bf16 rotation, per frame."""
     import numpy as np
 
-    from dancejax import checkpoint, data, sample_lib
+    from dancejax import checkpoint, data, generate
 
     if not BUNDLED_MODEL.is_dir():
         yield figure("bf16_angle_diff_deg", None, "deg", note="needs models/default")
         return
     loaded = checkpoint.Bundle.load(BUNDLED_MODEL)
     feats = data.song_features(SONG, loaded.fps, None)[:180 * 30]  # 3 minutes, as the test
-    ref = sample_lib.generate_poses(loaded, [feats])[0]
-    got = sample_lib.generate_poses(loaded, [feats],
+    ref = generate.generate_poses(loaded, [feats])[0]
+    got = generate.generate_poses(loaded, [feats],
                                     graphdef=bf16_graphdef(loaded.graphdef, loaded.params))[0]
     dot = np.abs(np.sum(ref.astype(np.float64) * got, axis=-1)).clip(0.0, 1.0)
     angle = np.degrees(2.0 * np.arccos(dot))  # (T, J)
@@ -362,7 +362,7 @@ def job_profile(preset: str, batch: int) -> Callable[[Options], Iterator[dict]]:
         pose = jnp.asarray(loaded.stats.seed_poses[np.zeros(batch, int)])
 
         def whole():
-            out = model_lib._unroll_chunk_jit(loaded.graphdef, loaded.params, raw, (mean, std),
+            out = model_lib.unroll_chunk_jit(loaded.graphdef, loaded.params, raw, (mean, std),
                                               pose, carry, None)
             jax.block_until_ready(out)
 

@@ -19,7 +19,7 @@ import argparse
 
 import numpy as np
 
-from dancejax import checkpoint, data, evaluate, metrics, quat, sample_lib
+from dancejax import checkpoint, data, evaluate, metrics, generate, quat
 
 
 def _deg(a, b) -> np.ndarray:
@@ -47,15 +47,15 @@ def main() -> None:
         for path in dataset.val_songs[genre]:
             feats = data.song_features(path, fps, data.default_cache_dir(),
                                        loaded.config.audio_features)[:frames]
-            gid = sample_lib.genre_id(loaded, genre)
+            gid = generate.genre_id(loaded, genre)
             print(f"  {genre} song {path.name}")
             for t in args.temperatures:
-                a, b = sample_lib.generate_poses(loaded, [feats, feats], genre_ids=[0, 1],
+                a, b = generate.generate_poses(loaded, [feats, feats], genre_ids=[0, 1],
                                                  seed_genre_ids=[gid, gid], temperature=t)
                 step = _deg(a[1:], a[:-1]).mean(axis=1)
                 print(f"    temperature {t:g}: per-frame change {step.mean():.2f} deg (last "
                       f"5 s {step[-tail:].mean():.2f}), genre effect {_deg(a, b).mean():.2f} deg")
-            dances = [evaluate.measured_dance(loaded, sample_lib.generate_poses(
+            dances = [evaluate.measured_dance(loaded, generate.generate_poses(
                 loaded, [feats], genre_ids=[gid], seed=s, temperature=args.temperature)[0],
                 raw=False) for s in args.seeds]
             speeds = [float(metrics.joint_speed(refs.pinned(q), fps).mean()) for q in dances]

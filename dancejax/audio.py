@@ -188,7 +188,7 @@ def _ffmpeg_error(path: str) -> AudioError:
     )
 
 
-def _downmix(y: np.ndarray) -> np.ndarray:
+def downmix(y: np.ndarray) -> np.ndarray:
     """``(N, C)`` -> ``(N,)`` float32 mean of the channels (a loop: no (N, C) temporaries)."""
     out = np.array(y[:, 0], dtype=np.float32)
     for c in range(1, y.shape[1]):
@@ -212,7 +212,7 @@ def _audioread_decode(path: str) -> tuple[np.ndarray, int]:
                 blocks.append(np.frombuffer(buf, "<i2"))
     y = np.concatenate(blocks) if blocks else np.zeros(0, "<i2")
     y = y[: len(y) - len(y) % max(channels, 1)].reshape(-1, max(channels, 1))
-    return _downmix(y.astype(np.float32) * np.float32(1.0 / 32768.0)), native_sr
+    return downmix(y.astype(np.float32) * np.float32(1.0 / 32768.0)), native_sr
 
 
 def _decode(path: str, first: str | None = None) -> tuple[np.ndarray, int]:
@@ -226,7 +226,7 @@ def _decode(path: str, first: str | None = None) -> tuple[np.ndarray, int]:
         except Exception as exc:  # noqa: BLE001 - soundfile raises several types
             first = _one_line(exc)
         else:
-            return _downmix(y), int(native_sr)
+            return downmix(y), int(native_sr)
     if _needs_ffmpeg(path):
         raise _ffmpeg_error(path)
     # libsndfile could not read it; audioread (ffmpeg, gstreamer, or the stdlib readers:
@@ -270,7 +270,7 @@ def _prepare(samples, sr, name: str) -> np.ndarray:
                 f"{name}: expected (N,) or channels-last (N, C) samples, got shape {y.shape}; "
                 "librosa's (C, N) needs a .T"
             )
-        y = _downmix(y) if y.shape[0] else np.zeros(0, np.float32)
+        y = downmix(y) if y.shape[0] else np.zeros(0, np.float32)
     elif y.ndim != 1:
         raise ValueError(f"{name}: expected (N,) or (N, C) samples, got shape {y.shape}")
     if y.size == 0:
@@ -371,7 +371,7 @@ def _stream_decode(path: str, sr: int) -> np.ndarray:
                 break
             if not np.isfinite(block).all():
                 raise AudioError(f"{path}: audio contains NaN or infinite samples")
-            mono = _downmix(block) if channels > 1 else np.ascontiguousarray(block[:, 0])
+            mono = downmix(block) if channels > 1 else np.ascontiguousarray(block[:, 0])
             n_native += len(mono)
             put(mono if stream is None else stream.resample_chunk(mono, last=False))
         if stream is not None:

@@ -22,7 +22,7 @@ What it does with each block, in order:
   continuous in time.
 
 Streaming equals offline: ``Frames.raw`` of a whole song, in blocks of any size, equals
-``dancejax.sample_lib.generate_dances`` of the file (same genre and seed) to float
+``dancejax.generate.generate_dances`` of the file (same genre and seed) to float
 rounding (``tests/test_dancer.py``). What differs is the filter: offline runs the
 zero-phase ``sosfiltfilt`` on Euler angles, which looks into the future; live runs
 causally, so the smoothed pose lags the raw one by the filter's group delay (about 40 ms
@@ -43,7 +43,7 @@ import numpy as np
 import scipy.signal
 import soxr
 
-from dancejax import audio, bvh, checkpoint, model, post, quat, sample_lib, skeleton
+from dancejax import audio, bvh, checkpoint, generate, model, post, quat, skeleton
 from dancejax import precision as precision_lib
 from dancejax.errors import DancejaxError
 
@@ -91,7 +91,7 @@ class Layout(NamedTuple):
 def layout(skel: skeleton.Skeleton) -> Layout:
     """The :class:`Layout` of ``skel``."""
     groups = tuple((order, tuple(joints), tuple(tuple(c) for c in cols))
-                   for order, (joints, cols) in skeleton._rotation_groups(skel).items())
+                   for order, (joints, cols) in skeleton.rotation_groups(skel).items())
     triples, singles = [], []
     for chans, sl in zip(skel.channels, skel.channel_slices):
         cols = [sl.start + i for i, c in enumerate(chans) if c.endswith("rotation")]
@@ -166,9 +166,9 @@ def _frame(graphdef, lay, params, feats, stats, carry, pose, root, smoothing, ge
            sos, zi, template):
     """One live frame: ``feats (1, 1, A)`` raw -> ``(row, (carry, pose, root,
     smoothing))``, ``row (8 J + C,)`` the raw pose, the smoothed one and the channel row
-    flattened: :func:`dancejax.model._unroll_chunk` of one frame, then
+    flattened: :func:`dancejax.model.unroll_chunk` of one frame, then
     :func:`smooth_frame`."""
-    out, (carry, pose, root) = model._unroll_chunk(graphdef, params, feats, stats, pose,
+    out, (carry, pose, root) = model.unroll_chunk(graphdef, params, feats, stats, pose,
                                                    carry, genre, root, draws)
     raw = (out[0] if isinstance(out, tuple) else out)[0, 0]
     quats, values, smoothing = smooth_frame(lay, sos, zi, template, raw, smoothing)
@@ -215,7 +215,7 @@ class Dancer:
         # on every call would cost more than the frame.
         self._stats = (jnp.asarray(bundle.stats.audio_mean, jnp.float32),
                        jnp.asarray(bundle.stats.audio_std, jnp.float32))
-        self._rows = (len(bundle.genres) + (1 if sample_lib.has_unknown_genre(bundle) else 0)
+        self._rows = (len(bundle.genres) + (1 if generate.has_unknown_genre(bundle) else 0)
                       if bundle.has_genre_embedding else 0)
         self._genre_name = genre
         self._target = self._weights(genre)
@@ -264,12 +264,12 @@ class Dancer:
         """The embedding's row weights ``(rows,)`` of a genre name (None: see :meth:`load`)."""
         if genre is not None:
             try:
-                gid = sample_lib.genre_id(self.bundle, genre)
-            except sample_lib.SampleError as e:
+                gid = generate.genre_id(self.bundle, genre)
+            except post.SampleError as e:
                 raise DancerError(str(e)) from None
             return np.eye(max(self._rows, 1), dtype=np.float32)[min(gid, max(self._rows - 1, 0))]
         w = np.zeros(max(self._rows, 1), np.float32)
-        if sample_lib.has_unknown_genre(self.bundle):
+        if generate.has_unknown_genre(self.bundle):
             w[-1] = 1.0
         else:
             w[:len(self.bundle.genres)] = 1.0 / len(self.bundle.genres)
@@ -299,7 +299,7 @@ class Dancer:
         b = self.bundle
         net = model.merge(self._graphdef, b.params)
         seed_genre = int(np.argmax(self._target[:len(b.genres)])) if self._rows else 0
-        self._pose = jnp.asarray(sample_lib.seed_pose(b, seed_genre, self.seed))[None]
+        self._pose = jnp.asarray(generate.seed_pose(b, seed_genre, self.seed))[None]
         self._carry = net.init_carry(1)
         self._root = jnp.zeros((1, 3), jnp.float32) if net.root_out else None
         self._mixture = net.mixture
@@ -379,7 +379,7 @@ class Dancer:
                               f"flush() or reset() first")
         y = np.asarray(samples)
         if y.ndim == 2:
-            y = np.ascontiguousarray(y[:, 0]) if y.shape[1] == 1 else audio._downmix(y)
+            y = np.ascontiguousarray(y[:, 0]) if y.shape[1] == 1 else audio.downmix(y)
         if y.ndim != 1 or not np.issubdtype(y.dtype, np.number):
             raise DancerError(f"samples must be numbers of shape (n,) or (n, C), got "
                               f"{np.shape(samples)} {y.dtype}")

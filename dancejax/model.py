@@ -639,7 +639,7 @@ class Dance(NamedTuple):
     root: np.ndarray | None = None
 
 
-def _unroll_chunk(graphdef, params, audio, audio_stats, pose, carry, genre, root=None,
+def unroll_chunk(graphdef, params, audio, audio_stats, pose, carry, genre, root=None,
                   draw=None):
     """One chunk ``(B, C, A)`` -> the poses and the final state (and, for a model that
     travels, its root output; ``root`` continues the previous chunk's). With
@@ -661,7 +661,7 @@ def _unroll_chunk(graphdef, params, audio, audio_stats, pose, carry, genre, root
     return (poses, roots), final
 
 
-_unroll_chunk_jit = jax.jit(_unroll_chunk, static_argnums=0)
+unroll_chunk_jit = jax.jit(unroll_chunk, static_argnums=0)
 
 
 def generate(graphdef: nnx.GraphDef, params: dict, audio, seed_pose, *,
@@ -728,11 +728,11 @@ def generate(graphdef: nnx.GraphDef, params: dict, audio, seed_pose, *,
             buf[b, :len(piece)] = piece
         kept = min(chunk, total - start)
         if travels:
-            (poses, roots), (carry, pose, root) = _unroll_chunk_jit(
+            (poses, roots), (carry, pose, root) = unroll_chunk_jit(
                 graphdef, params, buf, audio_stats, pose, carry, genre, root, draws)
             out_root[:, start:start + kept] = np.asarray(roots[:, :kept])
         else:
-            poses, (carry, pose, _) = _unroll_chunk_jit(graphdef, params, buf, audio_stats,
+            poses, (carry, pose, _) = unroll_chunk_jit(graphdef, params, buf, audio_stats,
                                                         pose, carry, genre, None, draws)
         out[:, start:start + kept] = np.asarray(poses[:, :kept])
     if bsz == 1:  # the one song is the whole buffer: no copy (a 1-hour dance is 74 MB)

@@ -36,6 +36,7 @@ __all__ = [
     "foot_points",
     "resample",
     "make_continuous",
+    "rotation_groups",
 ]
 
 _POSITION = ("Xposition", "Yposition", "Zposition")
@@ -172,7 +173,7 @@ def _full_order(axes: str) -> str:
     return axes + "".join(a for a in "XYZ" if a not in axes)
 
 
-def _rotation_groups(skel: Skeleton) -> dict[str, tuple[list[int], list[list[int]]]]:
+def rotation_groups(skel: Skeleton) -> dict[str, tuple[list[int], list[list[int]]]]:
     """Euler order -> (joints, their value columns per axis in that order).
 
     Joints without rotation channels are in no group. A joint with fewer than 3 rotation
@@ -217,7 +218,7 @@ def motion_to_pose(motion: bvh.Motion) -> tuple[np.ndarray, np.ndarray]:
     quats = np.zeros((num_frames, num, 4), np.float32)
     quats[..., 0] = 1.0
     padded = np.concatenate([values, np.zeros((num_frames, 1))], axis=1)  # column -1 -> 0
-    for order, (joints, cols) in _rotation_groups(skel).items():
+    for order, (joints, cols) in rotation_groups(skel).items():
         angles = padded[:, np.asarray(cols)]  # (F, n, 3), float64
         # Reduce to [-180, 180) in float64 before float32 (CMU roots reach ±2800°): the
         # rotation is the same, and float32 keeps ~1e-5° instead of ~2e-4°.
@@ -254,7 +255,7 @@ def pose_to_motion(skeleton: Skeleton, root_pos, quats, frame_time: float) -> bv
     for axis, col in enumerate(_root_position_columns(skeleton)):
         if col >= 0:
             values[:, col] = root_pos[:, axis]
-    for order, (joints, cols) in _rotation_groups(skeleton).items():
+    for order, (joints, cols) in rotation_groups(skeleton).items():
         cols = np.asarray(cols)
         keep = cols >= 0  # drop the angles of axes the joint has no channel for
         # Frames a block at a time (MAX_ROWS rotations: 24,385 frames at 43 joints), so a

@@ -27,7 +27,7 @@ import optax
 from flax import nnx
 from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
 
-from dancejax import bvh, checkpoint, data, losses, model, recognizer, skeleton
+from dancejax import bvh, checkpoint, data, generate, losses, model, recognizer, skeleton
 from dancejax import workdir as wd
 from dancejax.config import Config
 from dancejax.workdir import TrainError
@@ -507,10 +507,9 @@ def evaluate(eval_step: Callable, params: dict, val_batches: list[dict],
 def export_sample(path: Path, config: Config, graphdef: nnx.GraphDef, params: dict,
                   dataset: data.Dataset, example: data.Example, max_frames: int = 600) -> None:
     """Write the model's prediction for (the start of) a clip (validation or training) as
-    BVH (:func:`dancejax.sample_lib.predict_clip`), on the spot."""
-    from dancejax import sample_lib
+    BVH (:func:`dancejax.generate.predict_clip`), on the spot."""
 
-    quats = sample_lib.predict_clip(graphdef, params, dataset.stats, example, max_frames).poses
+    quats = generate.predict_clip(graphdef, params, dataset.stats, example, max_frames).poses
     root = np.repeat(dataset.stats.root_mean[None], len(quats), axis=0)
     motion = skeleton.pose_to_motion(dataset.skeleton, root, quats, 1.0 / config.fps)
     path.parent.mkdir(parents=True, exist_ok=True)

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from dancejax import audio, bvh, checkpoint, config as config_lib, quat, sample_lib
+from dancejax import audio, bvh, checkpoint, config as config_lib, generate, quat, sample_lib
 
 REPO = Path(__file__).resolve().parents[1]
 MODEL = REPO / "models" / "default"
@@ -43,8 +43,8 @@ def test_bundled_model_is_the_default_preset(loaded):
 
 
 def test_bundled_model_dances_to_the_example_song(loaded, feats, tmp_path):
-    salsa = sample_lib.genre_id(loaded, "salsa")
-    (poses,) = sample_lib.generate_poses(loaded, [feats], genre_ids=[salsa])
+    salsa = generate.genre_id(loaded, "salsa")
+    (poses,) = generate.generate_poses(loaded, [feats], genre_ids=[salsa])
     assert poses.shape == (FRAMES, 43, 4)
     assert np.all(np.isfinite(poses))
     np.testing.assert_allclose(np.linalg.norm(poses, axis=-1), 1.0, atol=1e-3)
@@ -63,8 +63,8 @@ def test_bundled_model_genre_input_changes_the_dance(loaded, feats):
     only its first pose): the two genres' dances differ beyond their seed poses."""
     if not loaded.has_genre_embedding:
         pytest.skip("the bundled model has no genre input")
-    ids = [sample_lib.genre_id(loaded, g) for g in ("indian", "salsa")]
-    a, b = sample_lib.generate_poses(loaded, [feats, feats], genre_ids=ids)
+    ids = [generate.genre_id(loaded, g) for g in ("indian", "salsa")]
+    a, b = generate.generate_poses(loaded, [feats, feats], genre_ids=ids)
     late = slice(FRAMES // 2, None)
     angle = np.asarray(quat.geodesic_angle(a[late], b[late]))
     assert float(np.degrees(angle).mean()) > 2.0

@@ -12,7 +12,7 @@ import pytest
 import scipy.signal
 import soundfile as sf
 
-from dancejax import (audio, checkpoint, dancer, model, music_features, sample_lib,
+from dancejax import (audio, checkpoint, dancer, generate, model, music_features, sample_lib,
                       skeleton)
 from dancejax.config import get_config
 
@@ -40,8 +40,8 @@ def clip(tmp_path_factory) -> Path:
 def offline(bundle, path: Path, genre: str = "salsa", seed: int = 0) -> np.ndarray:
     """sample.py's poses of the whole file, hemisphere-continuous."""
     feats = music_features.feature_stream(path, bundle.fps, np.float16, "stft")
-    (dance,) = sample_lib.generate_dances(bundle, [feats], seed=seed,
-                                          genre_ids=[sample_lib.genre_id(bundle, genre)])
+    (dance,) = generate.generate_dances(bundle, [feats], seed=seed,
+                                          genre_ids=[generate.genre_id(bundle, genre)])
     return skeleton.make_continuous(dance.poses)
 
 
@@ -190,7 +190,7 @@ def test_a_sampling_model_streams_the_draws_it_makes_offline(bundle, clip):
         d = dancer.Dancer(mix, genre="salsa", seed=seed, temperature=temperature)
         frames = stream(d, y, sr, [3000])
         feats = music_features.feature_stream(clip, mix.fps, np.float16, "stft")
-        (want,) = sample_lib.generate_dances(mix, [feats], genre_ids=[1], seed=seed,
+        (want,) = generate.generate_dances(mix, [feats], genre_ids=[1], seed=seed,
                                              temperature=temperature)
         assert np.abs(frames.raw - skeleton.make_continuous(want.poses)).max() <= 1e-5
     assert np.abs(frames.raw[1:] - frames.raw[:-1]).max() > 0  # it moves

@@ -140,16 +140,16 @@ def test_plot_clip_of_a_validation_clip(workdir, corpus, cache, tmp_path, capsys
 
 
 def test_prediction_starts_from_the_clip_and_is_as_long(workdir, corpus, cache):
-    from dancejax import sample_lib
+    from dancejax import generate
 
     loaded = checkpoint.Bundle.load(workdir)
     dataset = data.load_dataset(corpus, loaded.config, cache_dir=cache, progress=False)
     ex = dataset.train[0]
-    dance = sample_lib.predict_clip(loaded.graphdef, loaded.params, loaded.stats, ex, 50)
+    dance = generate.predict_clip(loaded.graphdef, loaded.params, loaded.stats, ex, 50)
     assert dance.poses.shape == (50, ex.quats.shape[1], 4)
     np.testing.assert_array_equal(dance.poses[0], ex.quats[0])
     np.testing.assert_allclose(np.linalg.norm(dance.poses, axis=-1), 1.0, atol=1e-5)
-    whole = sample_lib.predict_clip(loaded.graphdef, loaded.params, loaded.stats, ex)
+    whole = generate.predict_clip(loaded.graphdef, loaded.params, loaded.stats, ex)
     assert whole.root is None and whole.poses.shape[0] == ex.num_frames
     np.testing.assert_allclose(whole.poses[:50], dance.poses, atol=1e-5)  # causal
 

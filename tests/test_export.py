@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from conftest import build_corpus
 
-from dancejax import checkpoint, export, sample_lib
+from dancejax import checkpoint, export, generate
 
 
 @pytest.fixture(scope="module")
@@ -97,7 +97,7 @@ def test_bfloat16_export_is_smaller_and_loads_as_float32(run, tmp_path, capsys):
             == checkpoint.params_digest(back.params))
 
     feats = np.random.default_rng(0).normal(size=(40, trained.config.audio_dim))
-    (a,), (b,) = (sample_lib.generate_poses(m, [feats.astype(np.float32)], genre_ids=[0])
+    (a,), (b,) = (generate.generate_poses(m, [feats.astype(np.float32)], genre_ids=[0])
                   for m in (trained, back))
     assert np.all(np.isfinite(b)) and np.abs(a - b).max() < 0.1
 

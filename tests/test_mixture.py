@@ -190,10 +190,10 @@ def test_chunks_and_batches_draw_what_one_piece_draws(net, data):
 def test_sampling_compiles_once_per_chunk_size(net, data):
     audio, seed, _ = data
     dances(net, audio, seed, key=jax.random.key(0), chunk_size=4)
-    before = model_lib._unroll_chunk_jit._cache_size()
+    before = model_lib.unroll_chunk_jit._cache_size()
     for k, t in ((1, 1.0), (2, 0.5), (3, 0.0)):
         dances(net, audio, seed, key=jax.random.key(k), temperature=t, chunk_size=4)
-    assert model_lib._unroll_chunk_jit._cache_size() == before
+    assert model_lib.unroll_chunk_jit._cache_size() == before
 
 
 def test_per_example_keys_draw_what_each_example_draws_alone(data):

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from test_sample import export_random_model, tiny_skeleton
 
-from dancejax import audio, checkpoint, precision, sample_lib
+from dancejax import audio, checkpoint, generate, precision
 
 REPO = Path(__file__).resolve().parents[1]
 MODEL = REPO / "models" / "default"
@@ -52,8 +52,8 @@ def test_bf16_products_keep_f32_parameters_and_a_close_dance(tmp_path):
     before = jax.tree.map(np.array, loaded.params)
     g16 = precision.graphdef_for(loaded.graphdef, loaded.params, "bf16")
     assert precision.graphdef_for(loaded.graphdef, loaded.params, "f32") is loaded.graphdef
-    ref = sample_lib.generate_poses(loaded, feats)[0]
-    got = sample_lib.generate_poses(loaded, feats, graphdef=g16)[0]
+    ref = generate.generate_poses(loaded, feats)[0]
+    got = generate.generate_poses(loaded, feats, graphdef=g16)[0]
     jax.tree.map(np.testing.assert_array_equal, before, jax.tree.map(np.array, loaded.params))
     assert all(x.dtype == np.float32 for x in jax.tree.leaves(loaded.params))
     assert got.dtype == np.float32 and not np.array_equal(got, ref)  # bf16 really ran
@@ -67,8 +67,8 @@ def test_bf16_guard_on_the_bundled_model():
     0.1 degrees mean and 1.5 degrees max of its f32 dance (every joint, every frame)."""
     loaded = checkpoint.Bundle.load(MODEL)
     feats = [audio.feature_stream(SONG, loaded.fps, np.float16)[0:180 * 30]]
-    ref = sample_lib.generate_poses(loaded, feats)[0]
-    got = sample_lib.generate_poses(
+    ref = generate.generate_poses(loaded, feats)[0]
+    got = generate.generate_poses(
         loaded, feats, graphdef=precision.graphdef_for(loaded.graphdef, loaded.params,
                                                        "bf16"))[0]
     dot = np.abs(np.sum(ref.astype(np.float64) * got, axis=-1)).clip(0.0, 1.0)

@@ -26,6 +26,7 @@ import soundfile as sf
 
 from conftest import make_bvh_text, make_song
 from dancejax import audio, bvh, checkpoint, data, post, quat, sample_lib, skeleton, train_lib
+from dancejax import generate as generation
 from dancejax import model as model_lib
 from dancejax.checkpoint import Bundle
 from dancejax.config import get_config
@@ -161,14 +162,14 @@ def test_batching_equals_each_song_alone(loaded, loaded_genre):
     rng = np.random.default_rng(0)
     feats = [random_features(rng, n) for n in (23, 40, 7)]
     for model, genres in ((loaded, [0, 0, 0]), (loaded_genre, [1, 0, 1])):
-        together = sample_lib.generate_poses(model, feats, genre_ids=genres, chunk_size=16)
+        together = generation.generate_poses(model, feats, genre_ids=genres, chunk_size=16)
         for f, g, q in zip(feats, genres, together):
-            alone = sample_lib.generate_poses(model, [f], genre_ids=[g], chunk_size=16)[0]
+            alone = generation.generate_poses(model, [f], genre_ids=[g], chunk_size=16)[0]
             assert q.shape == (len(f), 4, 4)
             np.testing.assert_allclose(q, alone, atol=2e-5)
             np.testing.assert_allclose(np.linalg.norm(q, axis=-1), 1.0, atol=1e-5)
     # the genre embedding changes the dance
-    a, b = (sample_lib.generate_poses(loaded_genre, feats[:1], genre_ids=[g])[0]
+    a, b = (generation.generate_poses(loaded_genre, feats[:1], genre_ids=[g])[0]
             for g in (0, 1))
     assert not np.allclose(a, b, atol=1e-3)
 
@@ -184,40 +185,40 @@ def test_chunked_generation_equals_one_scan(which, loaded, loaded_genre):
                          jnp.asarray(model.stats.seed_poses[genre][None]),
                          genre=jnp.asarray([genre], jnp.int32))[0].poses
     for chunk in ((1, 7, 1024) if which == "plain" else (7,)):
-        got = sample_lib.generate_poses(model, [feats], genre_ids=[genre], chunk_size=chunk)[0]
+        got = generation.generate_poses(model, [feats], genre_ids=[genre], chunk_size=chunk)[0]
         np.testing.assert_allclose(got, np.asarray(reference), atol=2e-5, err_msg=str(chunk))
 
 
 def test_one_compiled_chunk_shape_for_every_length(loaded):
     rng = np.random.default_rng(2)
-    sample_lib.generate_poses(loaded, [random_features(rng, 5)], chunk_size=32)
-    before = model_lib._unroll_chunk_jit._cache_size()
+    generation.generate_poses(loaded, [random_features(rng, 5)], chunk_size=32)
+    before = model_lib.unroll_chunk_jit._cache_size()
     for n in (1, 31, 33, 100):
-        out = sample_lib.generate_poses(loaded, [random_features(rng, n)], chunk_size=32)
+        out = generation.generate_poses(loaded, [random_features(rng, n)], chunk_size=32)
         assert out[0].shape == (n, 4, 4)
-    assert model_lib._unroll_chunk_jit._cache_size() == before
+    assert model_lib.unroll_chunk_jit._cache_size() == before
 
 
 def test_seed_picks_the_seed_pose(loaded):
     stored = loaded.stats.seed_poses[1]
-    np.testing.assert_array_equal(sample_lib.seed_pose(loaded, 1, 0), stored)
-    jittered = sample_lib.seed_pose(loaded, 1, 7)
-    np.testing.assert_array_equal(jittered, sample_lib.seed_pose(loaded, 1, 7))
+    np.testing.assert_array_equal(generation.seed_pose(loaded, 1, 0), stored)
+    jittered = generation.seed_pose(loaded, 1, 7)
+    np.testing.assert_array_equal(jittered, generation.seed_pose(loaded, 1, 7))
     angle = np.degrees(np.asarray(quat.geodesic_angle(jittered, stored)))
     assert np.all(angle > 0.01) and np.all(angle < 20)
     feats = [random_features(np.random.default_rng(3), 20)]
-    a, b = (sample_lib.generate_poses(loaded, feats, seed=s)[0] for s in (0, 7))
+    a, b = (generation.generate_poses(loaded, feats, seed=s)[0] for s in (0, 7))
     assert not np.allclose(a, b)
-    np.testing.assert_array_equal(a, sample_lib.generate_poses(loaded, feats, seed=0)[0])
+    np.testing.assert_array_equal(a, generation.generate_poses(loaded, feats, seed=0)[0])
 
 
 def test_generate_poses_bad_input(loaded):
     with pytest.raises(ValueError, match="expected"):
-        sample_lib.generate_poses(loaded, [np.zeros((4, 10))])
+        generation.generate_poses(loaded, [np.zeros((4, 10))])
     with pytest.raises(ValueError, match="genre_ids"):
-        sample_lib.generate_poses(loaded, [np.zeros((4, audio.FEATURE_DIM))], genre_ids=[2])
+        generation.generate_poses(loaded, [np.zeros((4, audio.FEATURE_DIM))], genre_ids=[2])
     with pytest.raises(ValueError, match="chunk_size"):
-        sample_lib.generate_poses(loaded, [np.zeros((4, audio.FEATURE_DIM))], chunk_size=0)
+        generation.generate_poses(loaded, [np.zeros((4, audio.FEATURE_DIM))], chunk_size=0)
 
 
 def test_frozen_after():
@@ -305,7 +306,7 @@ def test_no_jumps_in_euler_after_filtering(loaded, case):
 
 def test_to_motion_frames_root_and_fps(loaded):
     rng = np.random.default_rng(4)
-    q = sample_lib.generate_poses(loaded, [random_features(rng, 31)])[0]
+    q = generation.generate_poses(loaded, [random_features(rng, 31)])[0]
     m30 = sample_lib.to_motion(loaded, q)
     assert m30.num_frames == 31 and m30.frame_time == pytest.approx(1 / 30)
     assert m30.names == loaded.skeleton.names and m30.channels == loaded.skeleton.channels
@@ -534,7 +535,7 @@ def test_heard_line_and_genre_of_each_song(heard_model, tmp_path, capsys):
     assert re.search(r"^heard: indian \((0\.[6-9]\d|1\.00)\); dancing indian$", out, re.M), out
     # several songs: one line each, naming the song; each danced in its own genre
     loaded = Bundle.load(heard_model["path"])
-    choices = sample_lib.choose_genres(loaded, [songs["slow"], songs["fast"]], None)
+    choices = generation.choose_genres(loaded, [songs["slow"], songs["fast"]], None)
     assert [(loaded.genres[c.genre], c.how) for c in choices] == [("indian", "heard"),
                                                                 ("salsa", "heard")]
     assert main(["--checkpoint", str(heard_model["path"]), "--audio", str(songs["slow"]),
@@ -542,7 +543,7 @@ def test_heard_line_and_genre_of_each_song(heard_model, tmp_path, capsys):
     out = capsys.readouterr().out
     assert "dancing indian (slow.wav)" in out and "dancing salsa (fast.wav)" in out
     feats = [data.song_features(songs[k], 30, None) for k in ("slow", "fast")]
-    want = sample_lib.generate_poses(loaded, feats, genre_ids=[0, 1])
+    want = generation.generate_poses(loaded, feats, genre_ids=[0, 1])
     for name, q in zip(("slow", "fast"), want):
         got = skeleton.motion_to_pose(bvh.read(tmp_path / "d" / f"{name}.bvh"))[1]
         expect = skeleton.motion_to_pose(sample_lib.to_motion(loaded, q))[1]
@@ -559,7 +560,7 @@ def test_genre_flag_overrides_what_is_heard(heard_model, tmp_path, capsys):
     out = capsys.readouterr().out
     assert out.count("heard:") == 1  # asked: the recognizer is not consulted
     loaded = Bundle.load(heard_model["path"])
-    assert [c.how for c in sample_lib.choose_genres(loaded, [slow], "salsa")] == ["asked"]
+    assert [c.how for c in generation.choose_genres(loaded, [slow], "salsa")] == ["asked"]
     forced, heard = (bvh.read(tmp_path / f"{n}.bvh").values for n in ("forced", "heard"))
     assert not np.allclose(forced, heard, atol=1e-3)
 
@@ -579,7 +580,7 @@ def test_a_song_it_cannot_place_is_a_warning(heard_model, tmp_path, monkeypatch,
     assert f"warning: {slow}: cannot place its genre (indian 0.48, salsa 0.52); dancing " \
            f"salsa" in out and "heard:" not in out
     # a model with the unknown-genre input dances that, from the heard genre's seed pose
-    (choice,) = sample_lib.choose_genres(Bundle.load(heard_model["unknown"]), [slow], None)
+    (choice,) = generation.choose_genres(Bundle.load(heard_model["unknown"]), [slow], None)
     assert (choice.genre, choice.seed_genre, choice.how) == (2, 1, "unsure")
     assert main(["--checkpoint", str(heard_model["unknown"]), "--audio", str(slow), "--out",
                  str(tmp_path / "u.bvh")]) == 0
@@ -610,7 +611,7 @@ def test_a_travelling_model_moves_the_root_and_in_place_keeps_it(tmp_path, songs
     assert np.ptp(r_go[:, 0]) + np.ptp(r_go[:, 2]) > 1e-3  # it travels
     # the path is the model's root output integrated (then low-pass filtered)
     feats = data.song_features(song, 30, None)
-    (dance,) = sample_lib.generate_dances(loaded, [feats])
+    (dance,) = generation.generate_dances(loaded, [feats])
     want = sample_lib.root_path(loaded, dance.root, skeleton.make_continuous(dance.poses))
     np.testing.assert_allclose(r_go[:, [0, 2]], sample_lib.lowpass(want, 30.0)[:, [0, 2]],
                                atol=1e-2)

@@ -13,7 +13,7 @@ import soundfile as sf
 from conftest import make_bvh_text, make_song
 from test_sample import export_random_model, tiny_skeleton
 
-from dancejax import audio, bvh, checkpoint, numba_cache, recognizer, sample_lib
+from dancejax import audio, bvh, checkpoint, generate, numba_cache, recognizer
 
 
 def _stereo_song(path, seconds=4.0, sr=44100, seed=0):
@@ -67,8 +67,8 @@ def test_generation_from_streamed_features_equals_from_the_array(tmp_path):
     loaded = checkpoint.Bundle.load(export_random_model(tmp_path / "m", skel, pose, root_pos))
     path = _stereo_song(tmp_path / "g.wav", seconds=3.0)
     stream = audio.feature_stream(path, loaded.fps, np.float16)
-    got = sample_lib.generate_dances(loaded, [stream], chunk_size=32)[0]
-    want = sample_lib.generate_dances(loaded, [np.asarray(stream)], chunk_size=32)[0]
+    got = generate.generate_dances(loaded, [stream], chunk_size=32)[0]
+    want = generate.generate_dances(loaded, [np.asarray(stream)], chunk_size=32)[0]
     np.testing.assert_array_equal(got.poses, want.poses)
 
 

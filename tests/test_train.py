@@ -260,9 +260,9 @@ def test_a_run_that_travels_and_pairs_by_beat(corpus, cache, tmp_path):
     assert bundle.config.predict_root and bundle.config.beat_pairing
     assert bundle.params["head"]["kernel"].shape[1] == 4 * 4 + 5  # poses + root + contacts
     # a clip's prediction carries a root output for every frame, the seed frame's too
-    from dancejax import data, sample_lib
+    from dancejax import data, generate
 
     example = data.load_dataset(corpus, bundle.config, cache_dir=cache, progress=False).val[0]
-    dance = sample_lib.predict_clip(bundle.graphdef, bundle.params, bundle.stats, example, 40)
+    dance = generate.predict_clip(bundle.graphdef, bundle.params, bundle.stats, example, 40)
     assert dance.poses.shape[0] == 40 and dance.root.shape == (40, 5)
     np.testing.assert_array_equal(dance.root[0], dance.root[1])

@@ -2,7 +2,7 @@
 CLIP`` (the thesis's figures of angular velocity, acceleration and jerk, predicted and real).
 
 The model starts from the clip's first real pose and dances to the music the corpus pairs
-with the clip (:func:`dancejax.sample_lib.predict_clip`); the dance is measured as
+with the clip (:func:`dancejax.generate.predict_clip`); the dance is measured as
 everywhere in the evaluation (the filtered BVH unless ``raw``), and the real clip as it is.
 """
 
@@ -12,7 +12,7 @@ import os
 from collections.abc import Callable
 from pathlib import Path
 
-from dancejax import checkpoint, data, post, sample_lib, viz
+from dancejax import checkpoint, data, generate, post, viz
 from dancejax import precision as precision_lib
 from dancejax.evaluate.pipeline import _check_match, measured
 from dancejax.evaluate.references import EvaluateError
@@ -54,10 +54,10 @@ def plot_clip(checkpoint_path: str | os.PathLike, data_root: str | os.PathLike, 
     _check_match(loaded, dataset, str(loaded.path))
     example, split = find_clip(dataset, clip)
     graphdef = precision_lib.graphdef_for(loaded.graphdef, loaded.params, precision)
-    dance = sample_lib.predict_clip(graphdef, loaded.params, loaded.stats, example, max_frames)
+    dance = generate.predict_clip(graphdef, loaded.params, loaded.stats, example, max_frames)
     try:
         _, predicted = measured(loaded, dance.poses, raw, dance.root, filter_order, cutoff)
-    except sample_lib.SampleError as e:
+    except post.SampleError as e:
         raise EvaluateError(str(e)) from None
     epoch = loaded.info.get("epoch")
     title = (f"{example.clip} ({split} clip, {example.genre}, music {example.song}): "

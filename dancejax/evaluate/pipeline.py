@@ -9,7 +9,7 @@ from typing import Any, Callable, Sequence
 
 import numpy as np
 
-from dancejax import (audio, checkpoint, data, floor, metrics, post, recognizer, sample_lib,
+from dancejax import (audio, checkpoint, data, floor, generate, metrics, post, recognizer,
                       skeleton)
 from dancejax import precision as precision_lib
 from dancejax.evaluate.references import EvaluateError, build_references
@@ -80,7 +80,7 @@ class _Dances:
             f = song_feats[path]
             feats.append(f[np.arange(long_frames) % len(f)] if is_long else f)
         seeds = seeds or {}
-        out = sample_lib.generate_dances(
+        out = generate.generate_dances(
             loaded, feats, genre_ids=[k[0] for k in keys],
             seed_genre_ids=[seeds.get(k[:2], k[0]) for k in keys],
             seed=sampling[0], temperature=sampling[1],
@@ -103,7 +103,7 @@ class _Dances:
 
 def _generate(loaded: checkpoint.Bundle, by_genre: dict[str, list[Path]],
               genres: Sequence[str], long_frames: int, raw: bool, cache: Path | None,
-              songs_info: Songs, heard: dict[Path, sample_lib.Choice] | None = None,
+              songs_info: Songs, heard: dict[Path, generate.Choice] | None = None,
               precision: str = "f32", filt: tuple[int, float] = (
                   post.DEFAULT_FILTER_ORDER, post.DEFAULT_CUTOFF_HZ),
               sampling: tuple[int, float] = (0, 1.0)) -> _Dances:
@@ -165,7 +165,7 @@ def evaluate(checkpoint_path: str | os.PathLike, data_root: str | os.PathLike = 
     loaded = checkpoint.Bundle.load(checkpoint_path)
     try:  # the dances are measured at the model's rate
         post.check_filter(loaded.config.fps, filter_order, cutoff)
-    except sample_lib.SampleError as e:
+    except post.SampleError as e:
         raise EvaluateError(str(e)) from None
     replica = checkpoint.Bundle.load(baseline_checkpoint) if baseline_checkpoint else None
     given = [Path(s) for s in songs or []]
@@ -184,7 +184,7 @@ def evaluate(checkpoint_path: str | os.PathLike, data_root: str | os.PathLike = 
                                    for g, v in by_genre.items())
         + (f" (+ {long_frames} frames per genre)" if long_frames else ""))
     every = [p for v in by_genre.values() for p in v]
-    heard = (dict(zip(every, sample_lib.choose_genres(loaded, every, None)))
+    heard = (dict(zip(every, generate.choose_genres(loaded, every, None)))
              if loaded.recognizer is not None else None)
     gen = _generate(loaded, by_genre, dataset.genres, long_frames, raw, cache, songs_info,
                     heard, precision, filt, sampling)
@@ -330,7 +330,7 @@ def _mean_pose_segments(mean: np.ndarray, segs: list[Segment], long: Segment | N
 
 def _score_genre(g: str, paths: list[Path], refs, gen: _Dances, rep: _Dances | None,
                  real: _RealClips, long_frames: int, by_genre: dict[str, list[Path]],
-                 heard: dict[Path, sample_lib.Choice] | None) -> dict[str, Any]:
+                 heard: dict[Path, generate.Choice] | None) -> dict[str, Any]:
     """Every row of one genre, the genre effect, and the real clips' yardstick."""
     gi = real.genres.index(g)
     ref = refs.genres[gi]
