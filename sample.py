@@ -28,6 +28,12 @@ def main(argv=None) -> int:
     p.add_argument("--genre", help="dance in this genre (default: the genre heard in each song)")
     p.add_argument("--in-place", action="store_true",
                    help="keep the dancer on the spot (the root does not travel)")
+    p.add_argument("--rig", metavar="CHARACTER",
+                   help="dance on this character: a .bvh (first frame = rest pose) or a "
+                        "skinned .glb (with --out x.glb its mesh dances too)")
+    p.add_argument("--map", metavar="FILE.json",
+                   help='with --rig: bone map overrides, {"rig joint": "dance joint" or null}')
+    p.add_argument("--show-map", action="store_true", help="with --rig: print the bone map")
     p.add_argument("--seed", type=int, default=0,
                    help="another dance for each seed, the same for the same seed (a sampling "
                         "model's draws; the seed pose varied slightly unless 0)")

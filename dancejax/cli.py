@@ -95,6 +95,10 @@ def sample_command(args: argparse.Namespace) -> int:
     """``sample.py``: songs -> BVH files (+ plots, videos); see :func:`sample_lib.sample`."""
     from pathlib import Path
 
+    if (getattr(args, "map", None) or getattr(args, "show_map", False)) and not getattr(
+            args, "rig", None):
+        raise UsageError("--map and --show-map go with --rig CHARACTER")
+
     from dancejax import precision, sample_lib
 
     if args.out is not None:
@@ -114,5 +118,7 @@ def sample_command(args: argparse.Namespace) -> int:
                       seed=args.seed, temperature=args.temperature, genre=args.genre,
                       fps=args.fps,
                       filter_order=args.filter_order, cutoff=args.cutoff, plot=args.plot,
-                      video=args.video, view=args.view, in_place=args.in_place)
+                      video=args.video, view=args.view, in_place=args.in_place,
+                      rig=getattr(args, "rig", None), map_path=getattr(args, "map", None),
+                      show_map=getattr(args, "show_map", False))
     return 0

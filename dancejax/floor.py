@@ -246,8 +246,8 @@ def _segments(mask: np.ndarray) -> list[tuple[int, int]]:
 
 
 def lock_feet(parents: Sequence[int], quats, positions, chains: Sequence[tuple[int, int, int]],
-              contacts, *, blend: int = 4, min_frames: int = 3, floor: float | None = None
-              ) -> np.ndarray:
+              contacts, *, blend: int = 4, min_frames: int = 3, floor: float | None = None,
+              at=None) -> np.ndarray:
     """Keep planted feet where they were planted: ``contacts (T, F)`` bool per leg of
     ``chains``; returns new local rotations ``(T, J, 4)``.
 
@@ -256,7 +256,8 @@ def lock_feet(parents: Sequence[int], quats, positions, chains: Sequence[tuple[i
     was below it); over ``blend`` frames before and after a run the target eases from the
     foot's own path to the lock and back (smoothstep weights), so nothing jumps. The legs
     are moved by :func:`two_bone_ik`; ``positions (T, J, 3)`` are the world positions
-    under ``quats``.
+    under ``quats``. ``at (T, F, 3)``: where each leg's ankle goes instead, frame by frame
+    through each run and its blends (e.g. where another skeleton's dance plants it).
     """
     q = np.array(quats, np.float32)
     pos = np.asarray(positions, np.float64)
@@ -269,10 +270,11 @@ def lock_feet(parents: Sequence[int], quats, positions, chains: Sequence[tuple[i
         for s, e in _segments(con[:, leg]):
             if e - s < min_frames:
                 continue
-            lock = ankle[s].copy()
-            if floor is not None:
-                lock[UP] = max(lock[UP], floor)
             lo, hi = max(s - blend, 0), min(e + blend, n)
+            lock = np.array(np.broadcast_to(ankle[s], (hi - lo, 3)) if at is None
+                            else np.asarray(at, np.float64)[lo:hi, leg])
+            if floor is not None:
+                lock[:, UP] = np.maximum(lock[:, UP], floor)
             ramp = np.ones(hi - lo)
             for i, t in enumerate(range(lo, hi)):
                 x = (t - (s - blend)) / blend if t < s else ((e - 1 + blend - t) / blend

@@ -42,6 +42,7 @@ from __future__ import annotations
 
 import math
 import os
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -50,7 +51,8 @@ from dancejax import bvh, figure, io, skeleton
 from dancejax.errors import DancejaxError
 
 __all__ = ["READABLE", "UNIT_SCALE", "WRITABLE", "ConvertError", "GltfError", "check_suffix",
-           "read_dance", "read_motion", "read_positions", "write_dance", "write_glb"]
+           "read_dance", "read_motion", "read_positions", "read_rig", "write_dance", "write_glb",
+           "write_onto"]
 
 UNIT_SCALE = 0.01  # the top node's scale: file units (cm) -> glTF metres
 
@@ -276,9 +278,11 @@ def _body_primitives(g, packer, skel: skeleton.Skeleton) -> tuple[list, list]:
     return materials, primitives
 
 
-def _animation(g, packer, motion: bvh.Motion, skel: skeleton.Skeleton) -> tuple[list, list]:
+def _animation(g, packer, motion: bvh.Motion, skel: skeleton.Skeleton,
+               nodes: Sequence[int] | None = None) -> tuple[list, list]:
     """Every joint's rotation (xyzw) and the first root's translation, LINEAR, keyed at
-    ``frame * frame_time``."""
+    ``frame * frame_time``; joint ``j`` is node ``nodes[j]`` (default ``j``)."""
+    nodes = list(range(skel.num_joints)) if nodes is None else list(nodes)
     root_pos, quats = skeleton.motion_to_pose(motion)
     offsets = np.asarray(skel.offsets, np.float64).reshape(-1, 3)
     times = packer.add((np.arange(motion.num_frames) * motion.frame_time).astype(np.float32),
@@ -291,12 +295,14 @@ def _animation(g, packer, motion: bvh.Motion, skel: skeleton.Skeleton) -> tuple[
         samplers.append(g.AnimationSampler(input=times, output=packer.add(xyzw[:, j]),
                                            interpolation="LINEAR"))
         channels.append(g.AnimationChannel(
-            sampler=len(samplers) - 1, target=g.AnimationChannelTarget(node=j, path="rotation")))
+            sampler=len(samplers) - 1,
+            target=g.AnimationChannelTarget(node=nodes[j], path="rotation")))
     translation = (offsets[0] + np.asarray(root_pos, np.float64)).astype(np.float32)
     samplers.append(g.AnimationSampler(input=times, output=packer.add(translation),
                                        interpolation="LINEAR"))
     channels.append(g.AnimationChannel(
-        sampler=len(samplers) - 1, target=g.AnimationChannelTarget(node=0, path="translation")))
+        sampler=len(samplers) - 1,
+        target=g.AnimationChannelTarget(node=nodes[0], path="translation")))
     return samplers, channels
 
 
@@ -322,6 +328,43 @@ def write_glb(motion: bvh.Motion, path: str | os.PathLike, *, overwrite: bool = 
         raise GltfError(path, "a binary glTF file must end in .glb")
     data = _glb_bytes(motion, _stem(path), _check_scale(unit_scale), meta)
     return io.write_bytes(path, data, overwrite=overwrite)
+
+
+def write_onto(rig: str | os.PathLike, motion: bvh.Motion, path: str | os.PathLike, *,
+               overwrite: bool = False, meta: dict | None = None) -> Path:
+    """``motion`` as the animation of the character ``rig`` (a skinned ``.glb``): the
+    rig's nodes, meshes, skins, materials and images kept, its animations replaced by
+    this one. ``motion``'s joints are the rig's skin joints by name (as :func:`read_rig`
+    gives them). Whole or not at all, like :func:`write_glb`."""
+    import pygltflib as g
+
+    path = Path(os.fspath(path))
+    if path.suffix.lower() != ".glb":
+        raise GltfError(path, "a binary glTF file must end in .glb")
+    doc = _Doc(rig)
+    d = doc.doc
+    if len(d.buffers or []) != 1 or d.buffers[0].uri:
+        raise doc.error("expected one buffer, the binary chunk (a .glb that packs its data)")
+    by_name = {d.nodes[n].name: n for n in _skin_joints(doc)}
+    try:
+        nodes = [by_name[name] for name in motion.names]
+    except KeyError as e:
+        raise doc.error(f"the dance has a joint {e.args[0]!r} the rig's skin has not") from None
+    packer = _Packer(g)
+    blob = doc.blob + b"\0" * (-len(doc.blob) % 4)
+    packer.chunks, packer.size = [blob], len(blob)
+    packer.views, packer.accessors = list(d.bufferViews or []), list(d.accessors or [])
+    samplers, channels = _animation(g, packer, motion, skeleton.Skeleton.from_motion(motion),
+                                    nodes)
+    d.bufferViews, d.accessors = packer.views, packer.accessors
+    d.animations = [g.Animation(name=_stem(path), samplers=samplers, channels=channels,
+                                extras={"bvh_frame_time": float(motion.frame_time)})]
+    if meta:
+        d.asset.extras = {**(d.asset.extras or {}), "dancejax": meta}
+    out = packer.blob()
+    d.buffers[0].byteLength = len(out)
+    d.set_binary_blob(out)
+    return io.write_bytes(path, b"".join(d.save_to_bytes()), overwrite=overwrite)
 
 
 # ------------------------------------------------------------------------------ reading
@@ -553,7 +596,25 @@ def read_positions(path: str | os.PathLike) -> np.ndarray:
     return pos
 
 
-def read_motion(path: str | os.PathLike) -> bvh.Motion:
+def read_rig(path: str | os.PathLike) -> tuple[bvh.Motion, np.ndarray]:
+    """A character's skeleton at rest: its skin joints as a one-frame
+    :class:`dancejax.bvh.Motion` of the nodes' own TRS (animations ignored), and the
+    world's up ``(3,)`` in the joints' space (+Y turned back by the nodes above the root
+    joint, such as an armature that turns Z-up into Y-up)."""
+    motion = read_motion(path, animated=False)
+    doc = _Doc(path)
+    parent = doc.parents()
+    joints = set(_skin_joints(doc))
+    top = next(i for i in doc.order(parent) if i in joints)
+    up = np.array([0.0, 1.0, 0.0])
+    if parent[top] >= 0:
+        m = _world(doc, np.zeros(1), {})[0, parent[top], :3, :3]
+        up = np.linalg.solve(m, up)
+        up /= np.linalg.norm(up)
+    return motion, up
+
+
+def read_motion(path: str | os.PathLike, *, animated: bool = True) -> bvh.Motion:
     """A ``.glb`` as a BVH :class:`dancejax.bvh.Motion` (the inverse of :func:`write_glb`,
     to float32 precision; offsets in the joints' own units, without the top node's scale).
 
@@ -586,8 +647,8 @@ def read_motion(path: str | os.PathLike) -> bvh.Motion:
     if any(nodes[n].matrix for n in order):
         raise doc.error("a joint node has a matrix, not TRS (not supported)")
 
-    times, trs = doc.sampled()
-    anim = (doc.doc.animations or [None])[0]
+    times, trs = doc.sampled() if animated else (np.zeros(1), {})
+    anim = (doc.doc.animations or [None])[0] if animated else None
     extras = (anim.extras or {}) if anim is not None else {}
     frame_time = extras.get("bvh_frame_time")
     if not (isinstance(frame_time, (int, float)) and math.isfinite(frame_time)
@@ -595,7 +656,8 @@ def read_motion(path: str | os.PathLike) -> bvh.Motion:
         steps = np.diff(times)
         frame_time = float(np.median(steps)) if len(steps) else 1 / 30
     count = round((times[-1] - times[0]) / frame_time) + 1 if len(times) > 1 else 1
-    times, trs = doc.sampled(times[0] + np.arange(count) * frame_time)
+    if animated:
+        times, trs = doc.sampled(times[0] + np.arange(count) * frame_time)
 
     num = len(order)
     offsets = np.zeros((num, 3))

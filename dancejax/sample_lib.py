@@ -35,8 +35,8 @@ from typing import NamedTuple
 
 import numpy as np
 
-from dancejax import (audio, bvh, checkpoint, gltf, music_features, page, skeleton, video,
-                      viz)
+from dancejax import (audio, bvh, checkpoint, gltf, music_features, page, retarget, skeleton,
+                      video, viz)
 from dancejax import precision as precision_lib
 from dancejax.generate import DEFAULT_CHUNK, choose_genres, generate_dances
 # The post-processing lives in dancejax.post; its names stay here too, where callers of
@@ -124,7 +124,9 @@ def sample(checkpoint_path: str | os.PathLike, audio_paths: Sequence[str | os.Pa
            filter_order: int = DEFAULT_FILTER_ORDER, cutoff: float = DEFAULT_CUTOFF_HZ,
            plot: bool = False, video: bool = False, view: bool = False,
            chunk_size: int = DEFAULT_CHUNK, in_place: bool = False,
-           precision: str = "auto", log: Callable[[str], None] = print) -> list[Path]:
+           precision: str = "auto", rig: str | os.PathLike | None = None,
+           map_path: str | os.PathLike | None = None, show_map: bool = False,
+           log: Callable[[str], None] = print) -> list[Path]:
     """Dance to every song in ``audio_paths``, one file per song at ``out_paths``: BVH
     (``.bvh``, ``.bvh.gz``) or binary glTF (``.glb``, :func:`dancejax.gltf.write_glb`),
     as each name says.
@@ -137,7 +139,9 @@ def sample(checkpoint_path: str | os.PathLike, audio_paths: Sequence[str | os.Pa
     ``<name>.gif``, a stick figure without sound, where there is no ffmpeg), ``view`` adds
     ``<name>.html``, the dance in 3D in any browser with the song
     (:func:`dancejax.page.write_page`), beside each dance. ``precision``: of the matrix
-    products, "auto", "f32" or "bf16" (:mod:`dancejax.precision`).
+    products, "auto", "f32" or "bf16" (:mod:`dancejax.precision`). ``rig``: a character
+    (``.bvh`` or skinned ``.glb``) the dance is put on (:mod:`dancejax.retarget`; ``map_path``
+    its bone-map overrides, ``show_map`` logs the map).
     Everything that can be checked is checked before any computation (outputs, settings,
     checkpoint, genre, that each song opens); nothing is written if that fails. Returns
     every path written, in order.
@@ -154,6 +158,7 @@ def sample(checkpoint_path: str | os.PathLike, audio_paths: Sequence[str | os.Pa
     except ValueError as e:
         raise SampleError(str(e)) from None
     loaded = checkpoint.Bundle.load(checkpoint_path)
+    character = _character(loaded, rig, map_path, show_map, log)
     fps_out = float(fps or loaded.fps)
     check_filter(fps_out, filter_order, cutoff)
     kind = loaded.config.audio_features
@@ -179,13 +184,34 @@ def sample(checkpoint_path: str | os.PathLike, audio_paths: Sequence[str | os.Pa
         name = loaded.genres[c.genre] if c.genre < len(loaded.genres) else "no genre"
         motion = to_motion(loaded, dance.poses, fps_out=fps_out, filter_order=filter_order,
                            cutoff=cutoff, root=dance.root, in_place=in_place)
+        if character is not None:
+            motion = retarget.retarget_motion(motion, character, map_path=map_path,
+                                              dance_name=str(checkpoint_path)).motion
         meta = {"song": song.name, "genre": name, "seed": seed,
                 "temperature": float(temperature) if loaded.config.head == "mixture" else None,
                 "model": str(checkpoint_path)}
         written += _write_dance(loaded, song, out, motion, dance.poses, extra, fps_out=fps_out,
                                 title=f"{song.name}: {name}", overwrite=overwrite, log=log,
-                                meta=meta)
+                                meta=meta, rig=character)
     return written
+
+
+def _character(loaded: checkpoint.Bundle, rig, map_path, show_map: bool,
+               log: Callable[[str], None]) -> retarget.Rig | None:
+    """The rig to dance on, loaded and mapped before any computation (a rig that cannot be
+    mapped is an error now, not after the dance)."""
+    if rig is None:
+        return None
+    character = retarget.load_rig(rig)
+    skel = loaded.skeleton
+    rest = skeleton.pose_to_motion(skel, np.asarray(loaded.stats.root_mean, np.float32)[None],
+                                   np.tile(np.float32([1, 0, 0, 0]), (1, skel.num_joints, 1)),
+                                   1.0 / loaded.fps)
+    shown = retarget.retarget_motion(rest, character, map_path=map_path,
+                                     dance_name=str(rig)).shown
+    if show_map:
+        log(shown)
+    return character
 
 
 def _check_request(audio_paths: list[Path], out_paths: list[Path], seed: int,
@@ -215,13 +241,18 @@ def _check_request(audio_paths: list[Path], out_paths: list[Path], seed: int,
 
 def _write_dance(loaded: checkpoint.Bundle, song: Path, out: Path, motion: bvh.Motion,
                  q: np.ndarray, extra: Extras, *, fps_out: float, title: str,
-                 overwrite: bool, log: Callable[[str], None], meta: dict | None = None
-                 ) -> list[Path]:
+                 overwrite: bool, log: Callable[[str], None], meta: dict | None = None,
+                 rig: retarget.Rig | None = None) -> list[Path]:
     """One song's dance file (and its plot, video and page) of ``motion`` (from the
     model's poses ``q``); returns the paths written. ``meta``: how it was made (song,
     genre, seed, temperature, model), kept in a glb's ``asset.extras["dancejax"]``."""
     out.parent.mkdir(parents=True, exist_ok=True)
-    written = [gltf.write_dance(motion, out, overwrite=overwrite, meta=meta)]
+    if rig is None:
+        written = [gltf.write_dance(motion, out, overwrite=overwrite, meta=meta)]
+    else:  # onto the character's own glb (its mesh) where both are glb
+        written = [retarget.write(motion, rig, out, gltf.check_suffix(out, gltf.WRITABLE,
+                                                                      "output"),
+                                  overwrite=overwrite, meta=meta)]
     log(f"wrote {out} ({motion.num_frames} frames at {fps_out:g} fps, "
         f"{len(q) / loaded.fps:.2f} s)")
     still = frozen_after(q, loaded.fps)
@@ -236,7 +267,8 @@ def _write_dance(loaded: checkpoint.Bundle, song: Path, out: Path, motion: bvh.M
             written.append(video.render_video(motion, extra.video, audio_path=song,
                                               overwrite=overwrite))
         else:  # no ffmpeg: the stick figure as a gif, without sound
-            written.append(viz.render_video(loaded.skeleton, skeleton.motion_positions(motion),
+            written.append(viz.render_video(skeleton.Skeleton.from_motion(motion),
+                                            skeleton.motion_positions(motion),
                                             extra.video, fps_out, overwrite=overwrite))
         log(f"wrote {extra.video}")
     if extra.page is not None:

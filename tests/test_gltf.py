@@ -233,7 +233,8 @@ def test_bad_files_are_one_line_errors(clip, glb, tmp_path):
 
 # ------------------------------------------------------------------------------ Blender
 
-BLENDER_SCRIPT = r'''
+# What every Blender glTF import script starts with (tests/test_retarget.py's too).
+BLENDER_GLTF_PREAMBLE = r'''
 import json, sys
 try:
     import numpy
@@ -242,6 +243,9 @@ except ImportError:
     sys.exit(0)
 numpy.bool = bool  # Blender 3.4's glTF importer uses numpy.bool (gone from numpy 1.24)
 import bpy
+'''
+
+BLENDER_SCRIPT = BLENDER_GLTF_PREAMBLE + r'''
 
 path, fps, frame = sys.argv[sys.argv.index("--") + 1:]
 scene = bpy.context.scene
