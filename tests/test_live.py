@@ -129,10 +129,12 @@ def test_stdin_pcm_dances_as_the_same_samples_from_a_file(clip, tmp_path):
 
 class FakeSounddevice:
     """A stand-in for ``sounddevice`` (no sound card here): its input stream plays the
-    clip's samples into the callback from a thread, then presses Ctrl-C."""
+    clip's samples into the callback from a thread at the music's pace, as a sound card
+    does, then presses Ctrl-C (again every 2 s until the stream is closed: a Ctrl-C that
+    lands inside a compiled call can be lost, and the test must not hang on it)."""
 
     def __init__(self, y: np.ndarray, sr: int):
-        self.y, self.sr, self.opened = y, sr, []
+        self.y, self.sr, self.opened, self.closed = y, sr, [], False
 
     def query_devices(self, device, kind):
         assert kind == "input"
@@ -146,14 +148,20 @@ class FakeSounddevice:
                 fake.opened.append((device, channels, samplerate, blocksize, dtype))
 
                 def play():
+                    start = time.monotonic()
                     for i in range(0, len(fake.y), blocksize):
                         callback(fake.y[i:i + blocksize, None], blocksize, None, None)
+                        time.sleep(max(start + (i + blocksize) / samplerate
+                                       - time.monotonic(), 0.0))
                     time.sleep(1.0)  # let the dancer take the last blocks
-                    signal.raise_signal(signal.SIGINT)
+                    while not fake.closed:
+                        signal.raise_signal(signal.SIGINT)
+                        time.sleep(2.0)
                 threading.Thread(target=play, daemon=True).start()
                 return self
 
             def __exit__(self, *exc):
+                fake.closed = True
                 return False
         return Stream()
 

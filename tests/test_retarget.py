@@ -355,3 +355,42 @@ def test_sample_py_dances_on_a_rig(rest, tmp_path):
     with pytest.raises(retarget.RetargetError, match="no legs found"):
         sample_lib.sample(model, [song], [tmp_path / "other.bvh"], rig=bad, log=lines.append)
     assert not (tmp_path / "other.bvh").exists()
+
+
+def test_glb_rig_under_a_turned_armature(dance, rest, tmp_path):
+    """A Z-up character: its armature node turns it upright (as exported from tools that
+    author Z-up), its root joint's rest turned the other way; the world sees the same
+    figure, and the dance in the world is the same."""
+    import pygltflib
+
+    skel, start, zero = rest
+    sk, names = rigs.renamed(skel, "left_right")
+    path = tmp_path / "zup.glb"
+    gltf.write_glb(rigs.as_motion(sk, start, zero), path)
+    doc = pygltflib.GLTF2().load(str(path))
+    turn = quat.from_axis_angle(np.array([1.0, 0, 0]), -math.pi / 2)  # armature: Z-up -> Y-up
+    top = next(i for i, n in enumerate(doc.nodes) if n.scale)
+    xyzw = lambda q: [float(x) for x in np.asarray(q)[[1, 2, 3, 0]]]  # noqa: E731
+    doc.nodes[top].rotation = xyzw(turn)
+    doc.nodes[0].rotation = xyzw(quat.conj(turn))  # the hips: authored Z-up
+    t = np.asarray(doc.nodes[0].translation) + start  # standing on the dance's floor
+    doc.nodes[0].translation = [float(x) for x in np.asarray(quat.rotate(quat.conj(turn), t))]
+    doc.animations = []  # the rest is the nodes' own TRS
+    doc.save(str(path))
+    motion, up = gltf.read_rig(path)
+    np.testing.assert_allclose(up, [0.0, 0.0, 1.0], atol=1e-6)
+    out, _ = retarget.retarget_file(_dance_file(dance, tmp_path), path, tmp_path / "out.glb")
+    world = gltf.read_positions(out)  # (T, J, 3) in the scene, armature applied
+    src = _positions(dance)
+    for limb, (a, b) in rigs.limb_pairs().items():
+        ia, ib = sk.names.index(names[a]), sk.names.index(names[b])
+        d = world[:, ib] - world[:, ia]
+        s = src[:, dance.names.index(b)] - src[:, dance.names.index(a)]
+        cos = np.sum(d * s, -1) / np.linalg.norm(d, axis=-1) / np.linalg.norm(s, axis=-1)
+        assert np.degrees(np.arccos(np.clip(cos, -1, 1))).mean() <= 3.0, limb
+    # Its feet stand on the world's floor as the dance's do (scaled to metres).
+    feet = [sk.names.index(names[f"{s}Foot"]) for s in "lr"]
+    low = np.percentile(world[:, feet, 1].min(axis=1), 5)
+    want = np.percentile(src[:, [dance.names.index("lFoot"), dance.names.index("rFoot")], 1]
+                         .min(axis=1), 5) * gltf.UNIT_SCALE
+    assert abs(low - want) < 0.03, (low, want)
