@@ -385,12 +385,15 @@ def session(args: argparse.Namespace) -> int:
     Ctrl-C; then the recording is written whole."""
     out = _check(args)
     main = threading.current_thread() is threading.main_thread()
-    before = signal.signal(signal.SIGTERM, signal.default_int_handler) if main else None
-    try:  # SIGTERM stops it as Ctrl-C does
+    # SIGTERM stops it as Ctrl-C does; and Ctrl-C (SIGINT) stops it even where the shell
+    # started it with SIGINT ignored (a script's `cmd &`), where Python would not listen.
+    stops = (signal.SIGINT, signal.SIGTERM)
+    before = [signal.signal(s, signal.default_int_handler) for s in stops] if main else []
+    try:
         return _session(args, out)
     finally:
-        if main:
-            signal.signal(signal.SIGTERM, before)
+        for s, handler in zip(stops, before):
+            signal.signal(s, handler)
 
 
 def _session(args: argparse.Namespace, out: Path | None) -> int:
