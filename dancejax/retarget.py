@@ -329,8 +329,8 @@ def find_roles(rig: Rig, what: str = "rig") -> Roles:
     ends = _ends_by_name(skel.names)
     if not all(k in ends for k in ("hand.l", "hand.r", "foot.l", "foot.r")):
         ends = {**ends, **_ends_by_shape(skel, pos, rig.up)}
-    missing = [what for what, keys in (("legs", ("foot.l", "foot.r")),
-                                       ("arms", ("hand.l", "hand.r")))
+    missing = [limbs for limbs, keys in (("legs", ("foot.l", "foot.r")),
+                                         ("arms", ("hand.l", "hand.r")))
                if not all(k in ends for k in keys)]
     one: dict[str, int] = {}
     for side in "lr":
