@@ -50,8 +50,9 @@ import numpy as np
 from dancejax import bvh, floor, gltf, quat, skeleton
 from dancejax.errors import DancejaxError
 
-__all__ = ["RetargetError", "Rig", "Roles", "load_rig", "rig_of_motion", "find_roles",
-           "bone_map", "retarget", "retarget_file", "format_map"]
+__all__ = ["Plan", "RetargetError", "Retargeted", "Rig", "Roles", "bone_map", "find_roles",
+           "format_map", "load_rig", "plan", "retarget", "retarget_file", "rig_of_motion",
+           "write"]
 
 UP = np.array([0.0, 1.0, 0.0])  # BVH's and glTF's world up
 _SKIP = ("twist", "roll")  # helper bones that are not in a limb's chain
@@ -466,14 +467,8 @@ def format_map(roles: Roles, mapping: dict[int, int], rig: skeleton.Skeleton,
 # The retarget
 
 
-class _Frames(NamedTuple):
-    """Rest frames of the dance and the rig: body frame (3, 3) columns left, up, forward."""
-
-    dance: np.ndarray
-    rig: np.ndarray
-
-
 def _body_frame(roles: Roles, pos: np.ndarray, up: np.ndarray) -> np.ndarray:
+    """The body's frame at rest, ``(3, 3)``: columns left, up, forward."""
     o = roles.one
     left = (pos[o["upper_leg.l"]] - pos[o["upper_leg.r"]]) + (
         pos[o["upper_arm.l"]] - pos[o["upper_arm.r"]])
@@ -522,36 +517,56 @@ def _foot_points(rig: Rig, roles: Roles, side: str) -> list[int]:
     return js + [skel.num_joints + i for i, (j, _) in enumerate(skel.end_sites) if j in js]
 
 
+class Plan(NamedTuple):
+    """What a retarget needs before the frames: the dance's skeleton at rest (``dance``, a
+    :class:`Rig` with zero rotations), both skeletons' body parts, the bone map (rig joint
+    -> dance joint) and that map as :func:`format_map` prints it."""
+
+    dance: Rig
+    dance_roles: Roles
+    rig_roles: Roles
+    mapping: dict[int, int]
+    shown: str
+
+
+def plan(dance: skeleton.Skeleton, rig: Rig, *, map_path: str | os.PathLike | None = None,
+         dance_name: str = "<dance>") -> Plan:
+    """The bone map of ``dance``'s skeleton onto ``rig`` (:func:`find_roles` on both,
+    :func:`bone_map`, then ``--map``'s overrides from ``map_path``). RetargetError before
+    any frame is touched when either cannot be mapped."""
+    num = dance.num_joints
+    src = Rig(dance, np.tile([1.0, 0, 0, 0], (num, 1)), np.zeros(3), UP, dance_name)
+    src_roles, rig_roles = find_roles(src, "dance"), find_roles(rig)
+    mapping = bone_map(rig_roles, src_roles, rig.skeleton.names, dance.names)
+    if map_path is not None:
+        mapping = _override(mapping, map_path, rig.skeleton, dance)
+    return Plan(src, src_roles, rig_roles, mapping,
+                format_map(rig_roles, mapping, rig.skeleton, dance))
+
+
 class Retargeted(NamedTuple):
-    """The rig's dance: ``motion`` (the rig's skeleton and channels), ``mapping`` (rig
-    joint -> dance joint), the rig's ``roles``, and each foot's planted frames ``contacts
-    (T, 2)`` (left, right) as the dance plants them."""
+    """The rig's dance: ``motion`` (the rig's skeleton and channels), the ``plan`` it
+    followed, and each foot's planted frames ``contacts (T, 2)`` (left, right) as the
+    dance plants them."""
 
     motion: bvh.Motion
-    mapping: dict[int, int]
-    roles: Roles
+    plan: Plan
     contacts: np.ndarray
 
 
-def retarget(dance: bvh.Motion, rig: Rig, *, mapping: dict[int, int] | None = None,
+def retarget(dance: bvh.Motion, rig: Rig, *, how: Plan | None = None,
              lock_feet: bool = True, dance_name: str = "<dance>") -> Retargeted:
-    """``dance`` (any humanoid BVH motion; its rest is its zero pose) on ``rig``.
-
-    ``mapping`` (rig joint -> dance joint) replaces the found bone map (see
-    :func:`bone_map`); with ``lock_feet`` the planted feet are held by IK.
-    """
-    src = rig_of_motion(dance, dance_name)
-    src = src._replace(rest=np.tile([1.0, 0, 0, 0], (src.skeleton.num_joints, 1)))
-    src_roles, rig_roles = find_roles(src, "dance"), find_roles(rig)
-    if mapping is None:
-        mapping = bone_map(rig_roles, src_roles, rig.skeleton.names, src.skeleton.names)
+    """``dance`` (any humanoid BVH motion; its rest is its zero pose) on ``rig``, by
+    ``how`` (default :func:`plan` of the dance's skeleton); with ``lock_feet`` the planted
+    feet are held by IK."""
+    how = how or plan(skeleton.Skeleton.from_motion(dance), rig, dance_name=dance_name)
+    src, src_roles, rig_roles = how.dance, how.dance_roles, how.rig_roles
     root_s, quats_s = skeleton.motion_to_pose(dance)
     pos_s, pos_t = _rest_points(src), _rest_points(rig)
-    frames = _Frames(_body_frame(src_roles, pos_s, UP), _body_frame(rig_roles, pos_t, rig.up))
-    w = np.asarray(quat.from_matrix(frames.rig @ frames.dance.T), np.float64)
-    q = _carry_rotations(dance, src, rig, mapping, w, (_tips(src, src_roles, pos_s),
-                                                       _tips(rig, rig_roles, pos_t)),
-                         quats_s)
+    frame_s, frame_t = _body_frame(src_roles, pos_s, UP), _body_frame(rig_roles, pos_t, rig.up)
+    w = np.asarray(quat.from_matrix(frame_t @ frame_s.T), np.float64)
+    q = _carry_rotations(src, rig, how.mapping, w, (_tips(src, src_roles, pos_s),
+                                                    _tips(rig, rig_roles, pos_t)), quats_s)
     scale = _leg_length(rig_roles, pos_t) / max(_leg_length(src_roles, pos_s), 1e-9)
     fps = 1.0 / dance.frame_time
     dance_pts = skeleton.points(src.skeleton, root_s, quats_s).astype(np.float64)
@@ -569,10 +584,10 @@ def retarget(dance: bvh.Motion, rig: Rig, *, mapping: dict[int, int] | None = No
         q = _plant(rig, rig_roles, root_t, q, contacts, ankles, floor_t)
     motion = skeleton.pose_to_motion(rig.skeleton, root_t, q.astype(np.float32),
                                      dance.frame_time)
-    return Retargeted(motion, dict(mapping), rig_roles, contacts)
+    return Retargeted(motion, how, contacts)
 
 
-def _carry_rotations(dance: bvh.Motion, src: Rig, rig: Rig, mapping: dict[int, int],
+def _carry_rotations(src: Rig, rig: Rig, mapping: dict[int, int],
                      w: np.ndarray, tips: tuple[dict, dict], quats_s: np.ndarray) -> np.ndarray:
     """The rig's local rotations ``(T, J, 4)``: ``G_t = W D W^-1 A R_t`` per mapped joint,
     the rest rotation elsewhere."""
@@ -664,26 +679,9 @@ def retarget_file(dance_path: str | os.PathLike, rig_path: str | os.PathLike,
         raise FileExistsError(17, "file exists; pass --overwrite to replace it", os.fspath(out))
     rig = load_rig(rig_path)
     dance = gltf.read_dance(dance_path)
-    done = retarget_motion(dance, rig, map_path=map_path, dance_name=os.fspath(dance_path))
-    return write(done.motion, rig, out, suffix, overwrite=overwrite, meta=meta), done.shown
-
-
-class _Done(NamedTuple):
-    motion: bvh.Motion
-    shown: str
-
-
-def retarget_motion(dance: bvh.Motion, rig: Rig, *, map_path=None,
-                    dance_name: str = "<dance>") -> _Done:
-    """:func:`retarget` with an optional ``--map`` file; the motion and the map shown."""
-    src = rig_of_motion(dance, dance_name)
-    src = src._replace(rest=np.tile([1.0, 0, 0, 0], (src.skeleton.num_joints, 1)))
-    roles = find_roles(rig)
-    mapping = bone_map(roles, find_roles(src, "dance"), rig.skeleton.names, src.skeleton.names)
-    if map_path is not None:
-        mapping = _override(mapping, map_path, rig.skeleton, src.skeleton)
-    done = retarget(dance, rig, mapping=mapping, dance_name=dance_name)
-    return _Done(done.motion, format_map(roles, mapping, rig.skeleton, src.skeleton))
+    done = retarget(dance, rig, how=plan(skeleton.Skeleton.from_motion(dance), rig,
+                                         map_path=map_path, dance_name=os.fspath(dance_path)))
+    return write(done.motion, rig, out, suffix, overwrite=overwrite, meta=meta), done.plan.shown
 
 
 def write(motion: bvh.Motion, rig: Rig, out: str | os.PathLike, suffix: str, *,

@@ -158,7 +158,7 @@ def sample(checkpoint_path: str | os.PathLike, audio_paths: Sequence[str | os.Pa
     except ValueError as e:
         raise SampleError(str(e)) from None
     loaded = checkpoint.Bundle.load(checkpoint_path)
-    character = _character(loaded, rig, map_path, show_map, log)
+    character, how = _character(loaded, str(checkpoint_path), rig, map_path, show_map, log)
     fps_out = float(fps or loaded.fps)
     check_filter(fps_out, filter_order, cutoff)
     kind = loaded.config.audio_features
@@ -185,8 +185,7 @@ def sample(checkpoint_path: str | os.PathLike, audio_paths: Sequence[str | os.Pa
         motion = to_motion(loaded, dance.poses, fps_out=fps_out, filter_order=filter_order,
                            cutoff=cutoff, root=dance.root, in_place=in_place)
         if character is not None:
-            motion = retarget.retarget_motion(motion, character, map_path=map_path,
-                                              dance_name=str(checkpoint_path)).motion
+            motion = retarget.retarget(motion, character, how=how).motion
         meta = {"song": song.name, "genre": name, "seed": seed,
                 "temperature": float(temperature) if loaded.config.head == "mixture" else None,
                 "model": str(checkpoint_path)}
@@ -196,22 +195,17 @@ def sample(checkpoint_path: str | os.PathLike, audio_paths: Sequence[str | os.Pa
     return written
 
 
-def _character(loaded: checkpoint.Bundle, rig, map_path, show_map: bool,
-               log: Callable[[str], None]) -> retarget.Rig | None:
-    """The rig to dance on, loaded and mapped before any computation (a rig that cannot be
-    mapped is an error now, not after the dance)."""
+def _character(loaded: checkpoint.Bundle, name: str, rig, map_path, show_map: bool,
+               log: Callable[[str], None]) -> tuple[retarget.Rig | None, retarget.Plan | None]:
+    """The rig to dance on and its bone map (``(None, None)`` without ``rig``), found before
+    any computation: a rig that cannot be mapped is an error now, not after the dance."""
     if rig is None:
-        return None
+        return None, None
     character = retarget.load_rig(rig)
-    skel = loaded.skeleton
-    rest = skeleton.pose_to_motion(skel, np.asarray(loaded.stats.root_mean, np.float32)[None],
-                                   np.tile(np.float32([1, 0, 0, 0]), (1, skel.num_joints, 1)),
-                                   1.0 / loaded.fps)
-    shown = retarget.retarget_motion(rest, character, map_path=map_path,
-                                     dance_name=str(rig)).shown
+    how = retarget.plan(loaded.skeleton, character, map_path=map_path, dance_name=name)
     if show_map:
-        log(shown)
-    return character
+        log(how.shown)
+    return character, how
 
 
 def _check_request(audio_paths: list[Path], out_paths: list[Path], seed: int,

@@ -91,7 +91,7 @@ def test_every_naming_convention_maps_every_limb(dance, rest, convention):
     errors = limb_errors(dance, done.motion, names)
     assert max(errors.values()) <= 3.0, errors
     inverse = {v: k for k, v in names.items()}
-    mapped = {inverse[rig_skel.names[t]]: dance.names[s] for t, s in done.mapping.items()}
+    mapped = {inverse[rig_skel.names[t]]: dance.names[s] for t, s in done.plan.mapping.items()}
     for cmu in ("lHand", "rFoot", "lShldr", "rThigh", "head", "hip"):
         assert mapped.get(cmu) == cmu, (cmu, mapped.get(cmu))
 
