@@ -84,12 +84,14 @@ class _Packer:
     """The binary chunk: arrays appended at 4-byte boundaries, one buffer view and one
     accessor each."""
 
-    def __init__(self, gltf_module):
+    def __init__(self, gltf_module, blob: bytes = b"", views=(), accessors=()):
+        """Empty, or continuing a file's own ``blob`` and its ``views`` and ``accessors``."""
         self.g = gltf_module
-        self.chunks: list[bytes] = []
-        self.size = 0
-        self.views: list = []
-        self.accessors: list = []
+        blob = blob + b"\0" * (-len(blob) % 4)
+        self.chunks: list[bytes] = [blob] if blob else []
+        self.size = len(blob)
+        self.views: list = list(views)
+        self.accessors: list = list(accessors)
 
     def add(self, array: np.ndarray, *, target: int | None = None,
             bounds: bool = False) -> int:
@@ -350,10 +352,7 @@ def write_onto(rig: str | os.PathLike, motion: bvh.Motion, path: str | os.PathLi
         nodes = [by_name[name] for name in motion.names]
     except KeyError as e:
         raise doc.error(f"the dance has a joint {e.args[0]!r} the rig's skin has not") from None
-    packer = _Packer(g)
-    blob = doc.blob + b"\0" * (-len(doc.blob) % 4)
-    packer.chunks, packer.size = [blob], len(blob)
-    packer.views, packer.accessors = list(d.bufferViews or []), list(d.accessors or [])
+    packer = _Packer(g, doc.blob, d.bufferViews or [], d.accessors or [])
     samplers, channels = _animation(g, packer, motion, skeleton.Skeleton.from_motion(motion),
                                     nodes)
     d.bufferViews, d.accessors = packer.views, packer.accessors
