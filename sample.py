@@ -7,8 +7,9 @@ import argparse
 import sys
 from pathlib import Path
 
-from dancejax import cli
-from dancejax.sample_lib import DEFAULT_CUTOFF_HZ, DEFAULT_FILTER_ORDER
+from dancejax.core import entry, errors
+from dancejax.apps import cli
+from dancejax.dance.post import DEFAULT_CUTOFF_HZ, DEFAULT_FILTER_ORDER
 
 DEFAULT_CHECKPOINT = Path(__file__).resolve().parent / "models" / "default"
 
@@ -58,8 +59,8 @@ def main(argv=None) -> int:
     p.add_argument("--debug", action="store_true",
                    help="show tracebacks, and the precision chosen")
     args = p.parse_args(argv)
-    return cli.run(cli.sample_command, args)
+    return errors.run(cli.sample_command, args)
 
 
 if __name__ == "__main__":
-    sys.exit(cli.program(main))
+    sys.exit(entry.program(main))

@@ -6,7 +6,8 @@ Kept short on purpose: flags -> Config -> train_lib.train. See README.md, "Train
 import argparse
 import sys
 
-from dancejax import cli
+from dancejax.core import entry, errors
+from dancejax.apps import cli
 
 
 def main(argv=None) -> int:
@@ -43,8 +44,8 @@ def main(argv=None) -> int:
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     p.add_argument("--debug", action="store_true", help="show tracebacks")
     args = p.parse_args(argv)
-    return cli.run(cli.train_command, args)
+    return errors.run(cli.train_command, args)
 
 
 if __name__ == "__main__":
-    sys.exit(cli.program(main))
+    sys.exit(entry.program(main))

@@ -1,5 +1,5 @@
 """How well beat-aware pairing puts music beats on the motion's beats: the share of the
-training windows' kinematic beats (local minima of joint speed, ``dancejax.beats``) that
+training windows' kinematic beats (local minima of joint speed, ``dancejax.motion.beats``) that
 meet a beat of the music they are paired with, within one frame, for each clip's fixed
 song (the thesis's pairing) and for ``beat_pairing`` (``beats.align``: a song of the
 clip's genre played from the offset and at the rate, within +-10%, that line the beats up).
@@ -15,8 +15,10 @@ import argparse
 
 import numpy as np
 
-from dancejax import beats, data
-from dancejax.config import get_config
+from dancejax.core import io
+from dancejax.motion import beats
+from dancejax.corpus import dataset as dataset_lib
+from dancejax.core.config import get_config
 
 
 def main() -> None:
@@ -26,7 +28,7 @@ def main() -> None:
     args = p.parse_args()
 
     config = get_config("default", beat_pairing=True)
-    dataset = data.load_dataset(args.data, config, cache_dir=data.default_cache_dir(),
+    dataset = dataset_lib.load_dataset(args.data, config, cache_dir=io.default_cache_dir(),
                                 progress=False)
     songs = {dataset.genres.index(g): s for g, s in dataset.songs.items()}
     rng = np.random.default_rng(0)

@@ -15,7 +15,12 @@ from pathlib import Path
 
 import numpy as np
 
-from dancejax import checkpoint, data, evaluate, generate, metrics
+from dancejax import evaluate
+from dancejax.core import io, classify
+from dancejax.motion import beats
+from dancejax.nn import checkpoint
+from dancejax.corpus import dataset as dataset_lib
+from dancejax.dance import generate
 
 
 def main() -> None:
@@ -27,7 +32,7 @@ def main() -> None:
 
     loaded = checkpoint.Bundle.load(args.checkpoint)
     fps = loaded.config.fps
-    dataset = data.load_dataset(args.data, loaded.config, progress=False)
+    dataset = dataset_lib.load_dataset(args.data, loaded.config, progress=False)
     refs = evaluate.build_references(dataset, fps)
     songs = {}
     for genre in dataset.genres:
@@ -39,17 +44,17 @@ def main() -> None:
     print(f"{args.checkpoint}: genre input {'yes' if loaded.has_genre_embedding else 'no'}; "
           f"share of windows classified as the asked genre, per 20 s")
     for label, path in songs.items():
-        feats = data.song_features(path, fps, data.default_cache_dir(),
+        feats = dataset_lib.song_features(path, fps, io.default_cache_dir(),
                                    loaded.config.audio_features)[:frames]
         asked = list(dataset.genres)
         ids = [generate.genre_id(loaded, g) for g in asked]
         dances = generate.generate_poses(loaded, [feats] * len(ids), genre_ids=ids)
         for genre, gid, quats in zip(asked, ids, dances):
             pos = refs.pinned(evaluate.measured_dance(loaded, quats, raw=False))
-            pred = metrics.predict(refs.classifier, refs.classifier_inputs(pos))
+            pred = classify.predict(refs.classifier, refs.classifier_inputs(pos))
             shares = " ".join(f"{np.mean(pred[i:i + per] == gid):.2f}"
                               for i in range(0, len(pred), per))
-            speed = float(metrics.joint_speed(pos, fps).mean())
+            speed = float(beats.joint_speed(pos, fps).mean())
             print(f"  {label:14s} ({path.name[:32]:32s}) asked {genre:8s} {shares}   "
                   f"speed {speed:.1f}")
 

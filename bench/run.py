@@ -28,7 +28,7 @@ What is timed:
   cache). ``sample_peak_mb``: the peak resident memory of ``sample.py`` on a 10-minute
   song. Both use ``models/default`` when it is there, else a random ``default``-preset
   model exported to a temporary folder (the ``note`` says which).
-* ``prep_first_s`` / ``prep_cached_s``: ``python -m dancejax.data --prepare`` on the whole
+* ``prep_first_s`` / ``prep_cached_s``: ``python -m dancejax data --prepare`` on the whole
   corpus with an empty feature cache, then again.
 * ``profile_*``: where generation time goes (thesis preset): the audio encoder's share,
   the recurrence's time per step and the weight bandwidth and FLOP rate it reaches.
@@ -102,7 +102,7 @@ class Options:
 
 
 def _skeleton():
-    from dancejax import bvh, skeleton
+    from dancejax.motion import bvh, skeleton
 
     clip = REPO / "data" / "salsa" / "motion" / "cmu60_01.bvh.gz"
     motion = bvh.read(clip)
@@ -110,8 +110,8 @@ def _skeleton():
 
 
 def bf16_graphdef(graphdef, params):
-    """The model with bf16 products (:func:`dancejax.precision.graphdef_for`)."""
-    from dancejax import precision
+    """The model with bf16 products (:func:`dancejax.nn.precision.graphdef_for`)."""
+    from dancejax.nn import precision
 
     return precision.graphdef_for(graphdef, params, "bf16")
 
@@ -122,16 +122,17 @@ def _random_model(preset: str):
     import jax
     import numpy as np
 
-    from dancejax import checkpoint, data, model
-    from dancejax.config import get_config
+    from dancejax.nn import checkpoint, cell
+    from dancejax.corpus import dataset
+    from dancejax.core.config import get_config
 
     cfg = get_config(preset, num_joints=NUM_JOINTS, num_genres=len(GENRES),
                      audio_dim=AUDIO_DIM)
-    _, params = model.init(cfg, jax.random.key(0))
+    _, params = cell.init(cfg, jax.random.key(0))
     skel, _ = _skeleton()
     seed = np.zeros((len(GENRES), NUM_JOINTS, 4), np.float32)
     seed[..., 0] = 1.0
-    stats = data.Stats(audio_mean=np.full(AUDIO_DIM, 0.5, np.float32),
+    stats = dataset.Stats(audio_mean=np.full(AUDIO_DIM, 0.5, np.float32),
                        audio_std=np.full(AUDIO_DIM, 1.5, np.float32),
                        root_mean=np.zeros(3, np.float32), root_std=np.ones(3, np.float32),
                        seed_poses=seed)
@@ -163,13 +164,14 @@ def _time_runs(fn: Callable[[], object], repeats: int) -> tuple[float, list[floa
 def job_gen(preset: str, batch: int, bf16: bool = False, f32: bool = False
             ) -> Callable[[Options], Iterator[dict]]:
     """``gen_fps_<preset>_b<B>`` in the precision sample.py uses by default here (``auto``,
-    :mod:`dancejax.precision`); ``f32``: the same in f32 (``..._f32``); ``bf16``: bf16
+    :mod:`dancejax.nn.precision`); ``f32``: the same in f32 (``..._f32``); ``bf16``: bf16
     products whatever the hardware (``bf16_...``)."""
     prefix = "bf16_" if bf16 else ""
     suffix = "_f32" if f32 else ""
 
     def run(opt: Options) -> Iterator[dict]:
-        from dancejax import generate, precision
+        from dancejax.nn import precision
+        from dancejax.dance import generate
 
         loaded = _random_model(preset)
         chosen, why = precision.resolve("bf16" if bf16 else "f32" if f32 else "auto")
@@ -211,42 +213,43 @@ def job_train(preset: str, name: str, batched: bool = False, bf16: bool = False,
     with one key, instead of make_steps's vmap over per-example losses (whose keys come
     from each example's index). It shows what that vmap costs; it is not how dancejax
     trains. ``bf16``: the what-if of :func:`bf16_graphdef`. ``backward``: the config's
-    ``backward`` ("custom": :mod:`dancejax.recurrence`'s VJP). ``overrides``: config keys
+    ``backward`` ("custom": :mod:`dancejax.nn.recurrence`'s VJP). ``overrides``: config keys
     on top of the preset (``audio_features="compact"``: the audio size follows)."""
     def run(opt: Options) -> Iterator[dict]:
         import jax
         import optax
         from jax.sharding import NamedSharding, PartitionSpec as P
 
-        from dancejax import losses, train_lib
-        from dancejax import model as model_lib
-        from dancejax.config import get_config
+        from dancejax.nn import losses
+        from dancejax.training import loop
+        from dancejax.nn import cell
+        from dancejax.core.config import get_config
 
         cfg = get_config(preset, num_joints=NUM_JOINTS, num_genres=len(GENRES),
                          audio_dim=AUDIO_DIM)
         if "_b32" in name:
             cfg = cfg.replace(batch_size=32, seq_len=120)
         cfg = cfg.replace(backward=backward, **(overrides or {}))
-        from dancejax import music_features
+        from dancejax.audio import music_features
 
         cfg = cfg.replace(audio_dim=music_features.feature_dim(cfg.audio_features))
-        keys = train_lib.root_keys(cfg.seed)
-        mesh = train_lib.make_mesh(1)
-        graphdef, state = train_lib.create_state(cfg, keys["init"])
+        keys = loop.root_keys(cfg.seed)
+        mesh = loop.make_mesh(1)
+        graphdef, state = loop.create_state(cfg, keys["init"])
         if bf16:
             graphdef = bf16_graphdef(graphdef, state["params"])
         state = jax.device_put(state, NamedSharding(mesh, P()))
-        weights = train_lib.weights_for(cfg, 4)  # every loss term on (arrays: same program)
-        batch = train_lib.shard_batch(dict(_random_batch(cfg, cfg.batch_size, cfg.seq_len),
+        weights = loop.weights_for(cfg, 4)  # every loss term on (arrays: same program)
+        batch = loop.shard_batch(dict(_random_batch(cfg, cfg.batch_size, cfg.seq_len),
                                            loss_weights=weights), mesh)
         if not batched:
-            step, _ = train_lib.make_steps(cfg, graphdef, None, mesh)
+            step, _ = loop.make_steps(cfg, graphdef, None, mesh)
         else:
-            tx = train_lib.make_optimizer(cfg)
+            tx = loop.make_optimizer(cfg)
 
             def loss_fn(params, b, key):
-                audio, seed, target, root, genre = train_lib._split_window(b)
-                pred, _ = model_lib.merge(graphdef, params)(audio, seed, target, key=key,
+                audio, seed, target, root, genre = loop._split_window(b)
+                pred, _ = cell.merge(graphdef, params)(audio, seed, target, key=key,
                                                             genre=genre)
                 return losses.total_loss(pred, target, b["loss_weights"], cfg.fps)
 
@@ -261,7 +264,7 @@ def job_train(preset: str, name: str, batched: bool = False, bf16: bool = False,
 
         def one_step():
             box["state"], metrics = step(box["state"], batch,
-                                         train_lib.step_key(keys["train"], box["i"]))
+                                         loop.step_key(keys["train"], box["i"]))
             box["i"] += 1
             jax.block_until_ready(metrics)
 
@@ -300,13 +303,15 @@ def job_bf16_quality(opt: Options) -> Iterator[dict]:
     3-minute song, the angle between each joint's f32 and bf16 rotation, per frame."""
     import numpy as np
 
-    from dancejax import checkpoint, data, generate
+    from dancejax.nn import checkpoint
+    from dancejax.corpus import dataset
+    from dancejax.dance import generate
 
     if not BUNDLED_MODEL.is_dir():
         yield figure("bf16_angle_diff_deg", None, "deg", note="needs models/default")
         return
     loaded = checkpoint.Bundle.load(BUNDLED_MODEL)
-    feats = data.song_features(SONG, loaded.fps, None)[:180 * 30]  # 3 minutes, as the test
+    feats = dataset.song_features(SONG, loaded.fps, None)[:180 * 30]  # 3 minutes, as the test
     ref = generate.generate_poses(loaded, [feats])[0]
     got = generate.generate_poses(loaded, [feats],
                                     graphdef=bf16_graphdef(loaded.graphdef, loaded.params))[0]
@@ -352,7 +357,7 @@ def job_profile(preset: str, batch: int) -> Callable[[Options], Iterator[dict]]:
         import jax.numpy as jnp
         import numpy as np
 
-        from dancejax import model as model_lib
+        from dancejax.nn import cell
 
         loaded = _random_model(preset)
         raw = np.stack([_raw_features(CHUNK)] * batch)
@@ -362,14 +367,14 @@ def job_profile(preset: str, batch: int) -> Callable[[Options], Iterator[dict]]:
         pose = jnp.asarray(loaded.stats.seed_poses[np.zeros(batch, int)])
 
         def whole():
-            out = model_lib.unroll_chunk_jit(loaded.graphdef, loaded.params, raw, (mean, std),
+            out = cell.unroll_chunk_jit(loaded.graphdef, loaded.params, raw, (mean, std),
                                               pose, carry, None)
             jax.block_until_ready(out)
 
         @jax.jit
         def encode_only(params, raw):
             audio = (jnp.log1p(raw.astype(jnp.float32)) - mean) / std
-            return model_lib.merge(loaded.graphdef, params).encode(audio)
+            return cell.merge(loaded.graphdef, params).encode(audio)
 
         def encoder():
             encode_only(loaded.params, raw).block_until_ready()
@@ -474,16 +479,16 @@ def job_ratio(name: str, ours: str, peer: str, goal: float
 def job_roofline_share(opt: Options) -> Iterator[dict]:
     """The thesis training step's achieved GFLOP/s (6 FLOPs per weight per frame: forward
     2, backward 4) over the cores' own f32 GEMM rate."""
-    from dancejax import model as model_lib
-    from dancejax.config import get_config
+    from dancejax.nn import cell
+    from dancejax.core.config import get_config
     from flax import nnx
 
     fps, peak = opt.results.get("train_fps_thesis_b32"), opt.results.get(
         "roofline_gemm_f32_gflops")
     cfg = get_config("thesis", num_joints=NUM_JOINTS, num_genres=len(GENRES),
                      audio_dim=AUDIO_DIM)
-    weights = model_lib.count_params(nnx.eval_shape(
-        lambda: model_lib.DanceModel(cfg, rngs=nnx.Rngs(0))))
+    weights = cell.count_params(nnx.eval_shape(
+        lambda: cell.DanceModel(cfg, rngs=nnx.Rngs(0))))
     achieved = 6 * weights * fps / 1e9 if fps else None
     value = achieved / peak if achieved and peak else None
     yield figure("train_thesis_roofline_share", value, "x", goal=">= 0.8",
@@ -525,18 +530,20 @@ def _model_for_sample(tmp: Path) -> tuple[Path, str]:
         import jax
         import numpy as np
 
-        from dancejax import checkpoint, data, model, skeleton
-        from dancejax.config import get_config
+        from dancejax.motion import skeleton
+        from dancejax.nn import checkpoint, cell
+        from dancejax.corpus import dataset
+        from dancejax.core.config import get_config
 
         skel, motion = _skeleton()
         root, quats = skeleton.motion_to_pose(motion)
         cfg = get_config("default", num_joints=skel.num_joints, num_genres=len(GENRES),
                          audio_dim=AUDIO_DIM)
-        _, params = model.init(cfg, jax.random.key(0))
+        _, params = cell.init(cfg, jax.random.key(0))
         stats = {"audio_mean": [0.5] * AUDIO_DIM, "audio_std": [1.5] * AUDIO_DIM,
                  "root_mean": root.mean(axis=0), "root_std": [1.0, 1.0, 1.0],
                  "seed_poses": [quats[1]] * len(GENRES)}
-        stats = data.Stats(**{k: np.asarray(v, np.float32) for k, v in stats.items()})
+        stats = dataset.Stats(**{k: np.asarray(v, np.float32) for k, v in stats.items()})
         checkpoint.Bundle(config=cfg, skeleton=skel, stats=stats, genres=tuple(GENRES),
                           info={"note": "random parameters, for bench/run.py"},
                           params=params).save(path)
@@ -600,7 +607,7 @@ def job_sample_peak_hour(opt: Options) -> Iterator[dict]:
 
 def job_prep(opt: Options) -> Iterator[dict]:
     cache = opt.tmp / "prep-cache"
-    cmd = [sys.executable, "-m", "dancejax.data", "--data", str(REPO / "data"), "--prepare",
+    cmd = [sys.executable, "-m", "dancejax", "data", "--data", str(REPO / "data"), "--prepare",
            "--cache", str(cache)]
     times = []
     for _ in range(2):
@@ -608,9 +615,9 @@ def job_prep(opt: Options) -> Iterator[dict]:
         r = subprocess.run(cmd, capture_output=True, text=True, cwd=str(REPO))
         times.append(time.perf_counter() - t0)
         if r.returncode != 0:
-            raise RuntimeError(f"dancejax.data --prepare exited {r.returncode}: "
+            raise RuntimeError(f"dancejax.corpus.dataset --prepare exited {r.returncode}: "
                                f"{r.stderr[-500:]}")
-    note = "python -m dancejax.data --data data --prepare --cache <empty folder>"
+    note = "python -m dancejax data --data data --prepare --cache <empty folder>"
     yield figure("prep_first_s", times[0], "s", goal="<= 60", met=times[0] <= 60, note=note)
     yield figure("prep_cached_s", times[1], "s", goal="<= 3", met=times[1] <= 3,
                  note=note + ", run again")
@@ -650,12 +657,13 @@ def _live_feed(d, y: np.ndarray, sr: int, block: int, paced: bool = False) -> di
 def job_live(opt: Options) -> Iterator[dict]:
     import soundfile as sf
 
-    from dancejax import audio, dancer
+    from dancejax.audio import stft
+    from dancejax.dance import dancer
 
     d = dancer.Dancer.load(BUNDLED_MODEL, genre="salsa").warm_up()
     y, sr = sf.read(SONG, dtype="float32", always_2d=True)
     y = y[:sr * 60]
-    y16 = audio.load(SONG)[:audio.SAMPLE_RATE * 60]
+    y16 = stft.load(SONG)[:stft.SAMPLE_RATE * 60]
     note = f"Dancer.feed, bundled model, {d.precision}, 60 s of a song"
     for block in (441, 4096):
         r = _live_feed(d, y, sr, block)
@@ -668,7 +676,7 @@ def job_live(opt: Options) -> Iterator[dict]:
                          note=f"{note} at {sr} Hz in 10-ms blocks: per frame the audio it "
                               f"waited for (its chunk, the STFT look-ahead, soxr's bursts, "
                               f"the block) plus its feed's compute")
-    r = _live_feed(d, y16, audio.SAMPLE_RATE, 160)
+    r = _live_feed(d, y16, stft.SAMPLE_RATE, 160)
     yield figure("live_latency_ms", r["mean_ms"], "ms", goal="<= 150", met=r["max_ms"] <= 150,
                  max_ms=round(r["max_ms"], 1), p99_ms=round(r["p99_ms"], 1),
                  rtf=round(r["rtf"], 2),
@@ -688,7 +696,8 @@ def _rss_mb() -> float:
 def job_live_memory(opt: Options, minutes: int = 30) -> Iterator[dict]:
     import soundfile as sf
 
-    from dancejax import audio, dancer
+    from dancejax.audio import stft
+    from dancejax.dance import dancer
 
     d = dancer.Dancer.load(BUNDLED_MODEL, genre="salsa").warm_up()
     y, sr = sf.read(SONG, dtype="float32", always_2d=True)
@@ -702,7 +711,7 @@ def job_live_memory(opt: Options, minutes: int = 30) -> Iterator[dict]:
         fed += sr * 60
         mem.append(_rss_mb())
     frames += len(d.flush().index)
-    want = audio.num_frames(fed, sr, d.fps)
+    want = stft.num_frames(fed, sr, d.fps)
     growth = float(max(mem[1:]) - mem[0])
     yield figure("live_memory_30min_growth_mb", growth, "MB", goal="<= 20",
                  met=growth <= 20 and frames == want, drop_mb=round(mem[0] - min(mem), 1),

@@ -19,7 +19,12 @@ import argparse
 
 import numpy as np
 
-from dancejax import checkpoint, data, evaluate, metrics, generate, quat
+from dancejax import evaluate
+from dancejax.core import io
+from dancejax.motion import beats, quat
+from dancejax.nn import checkpoint
+from dancejax.corpus import dataset as dataset_lib
+from dancejax.dance import generate
 
 
 def _deg(a, b) -> np.ndarray:
@@ -38,14 +43,14 @@ def main() -> None:
 
     loaded = checkpoint.Bundle.load(args.checkpoint)
     fps = loaded.config.fps
-    dataset = data.load_dataset(args.data, loaded.config, progress=False)
+    dataset = dataset_lib.load_dataset(args.data, loaded.config, progress=False)
     refs = evaluate.build_references(dataset, fps)
     frames = int(args.seconds * fps)
     tail = int(5 * fps)
     print(f"{args.checkpoint} (head {loaded.config.head}), first {args.seconds:g} s")
     for genre in dataset.genres:
         for path in dataset.val_songs[genre]:
-            feats = data.song_features(path, fps, data.default_cache_dir(),
+            feats = dataset_lib.song_features(path, fps, io.default_cache_dir(),
                                        loaded.config.audio_features)[:frames]
             gid = generate.genre_id(loaded, genre)
             print(f"  {genre} song {path.name}")
@@ -58,7 +63,7 @@ def main() -> None:
             dances = [evaluate.measured_dance(loaded, generate.generate_poses(
                 loaded, [feats], genre_ids=[gid], seed=s, temperature=args.temperature)[0],
                 raw=False) for s in args.seeds]
-            speeds = [float(metrics.joint_speed(refs.pinned(q), fps).mean()) for q in dances]
+            speeds = [float(beats.joint_speed(refs.pinned(q), fps).mean()) for q in dances]
             print(f"    seeds {args.seeds[0]} and {args.seeds[1]} at temperature "
                   f"{args.temperature:g}: {_deg(*dances).mean():.1f} deg apart, speed "
                   f"{speeds[0]:.1f} / {speeds[1]:.1f}")

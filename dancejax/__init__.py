@@ -16,10 +16,10 @@ __all__ = ["Dancer"]
 
 
 def __getattr__(name: str):
-    """``dancejax.Dancer`` (:class:`dancejax.dancer.Dancer`), imported when first asked
+    """``dancejax.Dancer`` (:class:`dancejax.dance.dancer.Dancer`), imported when first asked
     for, so that ``import dancejax`` alone stays light (no JAX)."""
     if name == "Dancer":
-        from dancejax.dancer import Dancer
+        from dancejax.dance.dancer import Dancer
 
         return Dancer
     raise AttributeError(f"module 'dancejax' has no attribute {name!r}")

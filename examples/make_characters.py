@@ -16,7 +16,8 @@ sys.path.insert(0, str(HERE.parent / "tests"))
 
 import rigs  # noqa: E402  (tests/rigs.py: the rig builders the retarget tests use)
 
-from dancejax import bvh, gltf  # noqa: E402
+from dancejax.motion import bvh
+from dancejax.formats import gltf  # noqa: E402
 
 
 def main() -> None:

@@ -7,7 +7,7 @@ import tempfile
 from pathlib import Path
 from typing import NamedTuple
 
-# librosa's numba cache (dancejax.numba_cache): one folder for every test session on this
+# librosa's numba cache (dancejax.audio.numba_cache): one folder for every test session on this
 # machine, shared by each xdist worker and every subprocess a test starts, as a user's runs
 # share theirs (safe: one writer at a time). The controller makes it ready before the
 # workers start (pytest_configure), so that no test's output holds the compile message.
@@ -21,7 +21,7 @@ import soundfile as sf
 
 def pytest_configure(config):
     if not hasattr(config, "workerinput"):  # the controller (or a run without xdist)
-        from dancejax import numba_cache
+        from dancejax.audio import numba_cache
 
         numba_cache.ensure_ready(numba_cache.cache_folder())
 
@@ -157,14 +157,14 @@ def tiny_run(tmp_path_factory) -> TinyRun:
     per test process): a corpus of 10-s clips, 3 per genre, and 7- and 8-s songs (a few
     4-s windows each, for the evaluation), 4 epochs of the ``tiny`` preset saved and
     exported every 2. Tests copy the workdir before they change it."""
-    from dancejax import train_lib
-    from dancejax.config import get_config
+    from dancejax.training import loop
+    from dancejax.core.config import get_config
 
     root = tmp_path_factory.mktemp("tiny-run")
     # make_song fails on lengths that cut its last click short (e.g. 9 s at 80 bpm).
     corpus = build_corpus(root / "corpus", clips_per_genre=3, frames=1200, song_seconds=7.0)
     workdir = root / "run"
-    history = train_lib.train(get_config("tiny"), workdir, corpus, cache_dir=root / "cache",
+    history = loop.train(get_config("tiny"), workdir, corpus, cache_dir=root / "cache",
                               progress=False, log=lambda s: None)
     return TinyRun(corpus, root / "cache", workdir, history)
 

@@ -15,7 +15,7 @@ import re
 
 import numpy as np
 
-from dancejax import bvh, quat, skeleton
+from dancejax.motion import bvh, quat, skeleton
 
 # CMU (the corpus's Poser-style names) -> (side, part).
 _SIDED = re.compile(r"^(l|r|left|right)([A-Z].*)$")

@@ -21,8 +21,10 @@ import numpy as np
 import pytest
 
 from conftest import build_corpus, use_two_joint_skeleton
-from dancejax import audio, bvh, data
-from dancejax.config import get_config
+from dancejax.motion import bvh
+from dancejax.audio import stft
+from dancejax.corpus import dataset
+from dancejax.core.config import get_config
 
 REPO = Path(__file__).resolve().parents[1]
 BAD = Path(__file__).resolve().parent / "data" / "bad"
@@ -96,7 +98,7 @@ def assert_cache_clean(cache: Path) -> None:
         with np.load(p, allow_pickle=False) as z:
             assert set(z.files) == kinds[kind], (p.name, z.files)
             if kind == "features":
-                assert z["features"].shape[1] == audio.FEATURE_DIM
+                assert z["features"].shape[1] == stft.FEATURE_DIM
 
 
 # --------------------------------------------------------------------------------------
@@ -131,10 +133,10 @@ def test_bvh_reader_names_file_and_cause(name):
 
 @pytest.mark.parametrize("name", sorted(BAD_AUDIO))
 def test_audio_loader_names_file_and_cause(name, capfd):
-    for fn in (audio.load, audio.features, audio.duration):
-        if name == "ten_samples.wav" and fn is not audio.features:
+    for fn in (stft.load, stft.features, stft.duration):
+        if name == "ten_samples.wav" and fn is not stft.features:
             continue  # 10 samples are audio; they are only too short to make a frame of
-        with pytest.raises(audio.AudioError) as info:
+        with pytest.raises(stft.AudioError) as info:
             fn(BAD / name)
         msg = str(info.value)
         assert "\n" not in msg and name in msg and re.search(BAD_AUDIO[name], msg), msg
@@ -143,9 +145,9 @@ def test_audio_loader_names_file_and_cause(name, capfd):
 
 @pytest.mark.parametrize("name", ["fake.m4a", "fake.aac"])
 def test_m4a_aac_without_ffmpeg_say_so(name, monkeypatch):
-    monkeypatch.setattr(audio.shutil, "which", lambda _: None)
-    with pytest.raises(audio.AudioError, match=rf"{name}: .* needs ffmpeg.*convert it"):
-        audio.features(BAD / name)
+    monkeypatch.setattr(stft.shutil, "which", lambda _: None)
+    with pytest.raises(stft.AudioError, match=rf"{name}: .* needs ffmpeg.*convert it"):
+        stft.features(BAD / name)
 
 
 def test_missing_path_and_folder_as_file(tmp_path):
@@ -156,18 +158,18 @@ def test_missing_path_and_folder_as_file(tmp_path):
             bvh.read(path)
     for path, cause in ((tmp_path / "missing.wav", "no such file"),
                         (tmp_path, "is a directory")):
-        with pytest.raises(audio.AudioError, match=cause):
-            audio.features(path)
+        with pytest.raises(stft.AudioError, match=cause):
+            stft.features(path)
 
 
 def test_silent_song_warns_and_gives_finite_features():
-    with pytest.warns(audio.SilentAudioWarning, match=r"silent\.wav: audio is silent"):
-        x = audio.features(BAD / "silent.wav")
-    assert x.shape == (30, audio.FEATURE_DIM) and np.isfinite(x).all()
+    with pytest.warns(stft.SilentAudioWarning, match=r"silent\.wav: audio is silent"):
+        x = stft.features(BAD / "silent.wav")
+    assert x.shape == (30, stft.FEATURE_DIM) and np.isfinite(x).all()
 
 
 # --------------------------------------------------------------------------------------
-# The entry points, in this process: python -m dancejax.data (summary, --prepare), train.py
+# The entry points, in this process: python -m dancejax data (summary, --prepare), train.py
 # --------------------------------------------------------------------------------------
 
 ENTRY_POINTS = ("summary", "prepare", "train")
@@ -175,9 +177,9 @@ ENTRY_POINTS = ("summary", "prepare", "train")
 
 def run_entry(entry: str, corpus: Path, tmp_path: Path, cache: Path) -> int:
     if entry == "summary":
-        return data.main(["--data", str(corpus)])
+        return dataset.main(["--data", str(corpus)])
     if entry == "prepare":
-        return data.main(["--data", str(corpus), "--prepare", "--cache", str(cache)])
+        return dataset.main(["--data", str(corpus), "--prepare", "--cache", str(cache)])
     return load_script("train").main(["--data", str(corpus), "--workdir", str(tmp_path / "w"),
                                       "--config", "tiny", "--cache", str(cache)])
 
@@ -216,15 +218,15 @@ def test_silent_song_in_a_corpus_is_usable_with_one_warning(tmp_path, capfd):
     for song in ("song0.wav", "song1.wav"):  # the silent song is salsa's only one
         (corpus / "salsa" / "music" / song).unlink()
     cache = tmp_path / "cache"  # fresh: the warning comes when the features are computed
-    assert data.main(["--data", str(corpus), "--prepare", "--cache", str(cache)]) == 0
+    assert dataset.main(["--data", str(corpus), "--prepare", "--cache", str(cache)]) == 0
     err = capfd.readouterr().err.strip().splitlines()
     assert len(err) == 1 and re.fullmatch(r"warning: .*silent\.wav: audio is silent.*", err[0])
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        ds = data.load_dataset(corpus, get_config("tiny"), cache_dir=None, progress=False)
+        ds = dataset.load_dataset(corpus, get_config("tiny"), cache_dir=None, progress=False)
     silent = [ex for ex in ds.train + ds.val if ex.genre == "salsa"]
     assert silent and all(ex.song == "silent.wav" and not np.any(ex.audio) for ex in silent)
-    batch = next(data.batches(ds.train, ds.stats, batch_size=4, seq_len=13, seed=0, epoch=1,
+    batch = next(dataset.batches(ds.train, ds.stats, batch_size=4, seq_len=13, seed=0, epoch=1,
                               steps=1))
     assert all(np.isfinite(v).all() for v in batch.values())
 
@@ -236,11 +238,11 @@ def test_prepare_leaves_no_partial_cache_entry_when_a_write_fails(tmp_path, monk
         Path(path).write_bytes(b"PK\x03\x04 half an npz")
         raise OSError(28, "No space left on device")
 
-    monkeypatch.setattr(data.np, "savez", savez_then_fail)
+    monkeypatch.setattr(dataset.np, "savez", savez_then_fail)
     song = build_corpus(tmp_path / "c") / "salsa" / "music" / "song0.wav"
-    with pytest.raises(data.DataError, match=r"features-.*\.npz: cannot write the feature "
+    with pytest.raises(dataset.DataError, match=r"features-.*\.npz: cannot write the feature "
                                              r"cache \(No space left on device\)"):
-        data.song_features(song, 30.0, cache)
+        dataset.song_features(song, 30.0, cache)
     assert list(cache.iterdir()) == []
 
 
@@ -248,7 +250,7 @@ def test_cache_under_a_file_is_one_line(tmp_path, capfd):
     corpus = build_corpus(tmp_path / "corpus")
     blocker = tmp_path / "a_file"
     blocker.write_text("not a folder")
-    rc = data.main(["--data", str(corpus), "--prepare", "--cache", str(blocker / "cache")])
+    rc = dataset.main(["--data", str(corpus), "--prepare", "--cache", str(blocker / "cache")])
     assert_one_line_error(rc, capfd.readouterr().err, "a_file", "cannot write the feature cache")
 
 
@@ -264,7 +266,7 @@ def run_process(args: list[str], cwd: Path) -> subprocess.CompletedProcess:
 
 def test_data_cli_process_bad_bvh(tmp_path):
     corpus = corpus_with(tmp_path, "short_line.bvh")
-    r = run_process(["-m", "dancejax.data", "--data", str(corpus)], REPO)
+    r = run_process(["-m", "dancejax", "data", "--data", str(corpus)], REPO)
     assert_one_line_error(r.returncode, r.stderr, "short_line.bvh", BAD_BVH["short_line.bvh"])
     assert r.stdout == ""
 
@@ -272,16 +274,16 @@ def test_data_cli_process_bad_bvh(tmp_path):
 def test_debug_shows_the_traceback(tmp_path, cache):
     """--debug lets the error through: Python prints its traceback and exits with 1."""
     corpus = corpus_with(tmp_path, "text.mp3")
-    with pytest.raises(audio.AudioError, match="text.mp3"):
+    with pytest.raises(stft.AudioError, match="text.mp3"):
         load_script("train").main(["--data", str(corpus), "--workdir", str(tmp_path / "w"),
                                    "--config", "tiny", "--cache", str(cache), "--debug"])
-    with pytest.raises(audio.AudioError, match="text.mp3"):
-        data.main(["--data", str(corpus), "--debug"])
+    with pytest.raises(stft.AudioError, match="text.mp3"):
+        dataset.main(["--data", str(corpus), "--debug"])
     assert not (tmp_path / "w").exists()
 
 
 # --------------------------------------------------------------------------------------
-# sample.py and python -m dancejax.evaluate (in this process)
+# sample.py and python -m dancejax evaluate (in this process)
 # --------------------------------------------------------------------------------------
 
 needs_sample = pytest.mark.skipif(not (REPO / "sample.py").exists(),
@@ -297,19 +299,21 @@ def model(tmp_path_factory) -> Path:
     import jax
 
     from conftest import make_bvh_text
-    from dancejax import checkpoint, data, model, skeleton
+    from dancejax.motion import skeleton
+    from dancejax.nn import checkpoint, cell
+    from dancejax.corpus import dataset
 
     motion = bvh.parse(make_bvh_text(8, seed=3))
     skel = skeleton.Skeleton.from_motion(motion)
     _, quats = skeleton.motion_to_pose(motion)
     config = get_config("tiny", num_joints=skel.num_joints, num_genres=2,
-                        audio_dim=audio.FEATURE_DIM)
-    _, abstract = model.abstract(config)
+                        audio_dim=stft.FEATURE_DIM)
+    _, abstract = cell.abstract(config)
     rng = np.random.default_rng(0)
     params = jax.tree.map(lambda x: (0.1 * rng.standard_normal(x.shape)).astype(x.dtype),
                           abstract)
-    a = audio.FEATURE_DIM
-    stats = data.Stats(audio_mean=np.zeros(a, np.float32), audio_std=np.ones(a, np.float32),
+    a = stft.FEATURE_DIM
+    stats = dataset.Stats(audio_mean=np.zeros(a, np.float32), audio_std=np.ones(a, np.float32),
                        root_mean=np.zeros(3, np.float32), root_std=np.ones(3, np.float32),
                        seed_poses=np.stack([quats[1], quats[1]]).astype(np.float32))
     bundle = checkpoint.Bundle(config=config, skeleton=skel, stats=stats,

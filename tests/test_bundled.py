@@ -9,7 +9,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from dancejax import audio, bvh, checkpoint, config as config_lib, generate, quat, sample_lib
+from dancejax.core import config as config_lib
+from dancejax.motion import bvh, quat
+from dancejax.audio import stft
+from dancejax.nn import checkpoint
+from dancejax.dance import generate, post
 
 REPO = Path(__file__).resolve().parents[1]
 MODEL = REPO / "models" / "default"
@@ -26,7 +30,7 @@ def loaded():
 
 @pytest.fixture(scope="module")
 def feats():
-    return audio.features(SONG, fps=30.0)[:FRAMES]
+    return stft.features(SONG, fps=30.0)[:FRAMES]
 
 
 def test_bundled_model_is_the_default_preset(loaded):
@@ -51,7 +55,7 @@ def test_bundled_model_dances_to_the_example_song(loaded, feats, tmp_path):
     # it moves: the mean joint turn per frame is well above float noise
     step = np.asarray(quat.geodesic_angle(poses[1:], poses[:-1]))
     assert float(step.mean()) > 1e-3
-    motion = sample_lib.to_motion(loaded, poses)
+    motion = post.to_motion(loaded, poses)
     out = tmp_path / "dance.bvh"
     bvh.write(motion, out)
     again = bvh.read(out)

@@ -78,7 +78,7 @@ def circles(edges: dict[str, set[str]]) -> list[list[str]]:
 
 
 def readme_floors() -> dict[str, int]:
-    """The README's module table: module -> its floor (``| 3 | `dancejax/gltf.py`, ... |``)."""
+    """The README's module table: module -> its floor (``| 3 | `dancejax/formats/gltf.py`, ... |``)."""
     text = (REPO / "README.md").read_text("utf-8")
     table = text[text.index("| floor | module | what |"):].split("\n\n")[0]
     floors = {}

@@ -1,4 +1,4 @@
-"""Evaluate a model: ``python -m dancejax.evaluate --checkpoint CKPT --data data``.
+"""Evaluate a model: ``python -m dancejax evaluate --checkpoint CKPT --data data``.
 
 The package's rooms: :mod:`~dancejax.evaluate.references` (the real motion a dance is
 measured against), :mod:`~dancejax.evaluate.scores` (the figures of one dance),
@@ -17,7 +17,7 @@ What is measured, and on what:
   the root *pinned at the origin*: the model predicts joint rotations only (no root
   translation), so real clips are measured without their root translation too. The root's
   rotation (turning, spinning) is kept.
-* **The dance** is what ``sample.py`` writes (:func:`dancejax.post.to_motion`: the
+* **The dance** is what ``sample.py`` writes (:func:`dancejax.dance.post.to_motion`: the
   low-pass filtered BVH), unless ``--raw``. Hip flips are always counted on the raw model
   output as well as on the dance (the filter smears a flip over a few frames, below the
   threshold, but it is still there).
@@ -39,7 +39,7 @@ from dancejax.evaluate.references import (EvaluateError, GenreReference, Referen
 from dancejax.evaluate.report import COLUMNS, format_table, json_ready, table_rows
 from dancejax.evaluate.scores import Segment, Songs, figures, loudness, mean_pose, yardstick
 
-# The command line is dancejax/evaluate/__main__.py (``python -m dancejax.evaluate``); it is
+# The command line is dancejax/evaluate/__main__.py (``python -m dancejax evaluate``); it is
 # not imported here, so that running it as a program does not import it twice.
 
 __all__ = ["COLUMNS", "DEFAULT_CHECKPOINT", "EvaluateError", "GenreReference", "LONG_FRAMES",

@@ -1,4 +1,4 @@
-"""``python -m dancejax.evaluate``: flags -> :func:`dancejax.evaluate.evaluate` -> the
+"""``python -m dancejax evaluate``: flags -> :func:`dancejax.evaluate.evaluate` -> the
 table on stdout and the JSON file. Bad input is one line and exit code 2."""
 
 from __future__ import annotations
@@ -9,11 +9,11 @@ import sys
 from pathlib import Path
 from typing import Sequence
 
-from dancejax import errors, io
+from dancejax.core import errors, io
 from dancejax.evaluate.pipeline import DEFAULT_CHECKPOINT, LONG_FRAMES, evaluate
 from dancejax.evaluate.references import EvaluateError
 from dancejax.evaluate.report import format_table, json_ready
-from dancejax.post import DEFAULT_CUTOFF_HZ, DEFAULT_FILTER_ORDER
+from dancejax.dance.post import DEFAULT_CUTOFF_HZ, DEFAULT_FILTER_ORDER
 
 
 def _out_path(args: argparse.Namespace, default: str) -> Path:
@@ -71,7 +71,7 @@ def plot_clip_command(args: argparse.Namespace) -> int:
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
-        prog="python -m dancejax.evaluate",
+        prog="python -m dancejax evaluate",
         description="Score a model's dances on the validation songs against real motion.")
     p.add_argument("--checkpoint", default=str(DEFAULT_CHECKPOINT),
                    help="exported model, step folder, checkpoints folder or training workdir "
@@ -116,6 +116,6 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    from dancejax import entry
+    from dancejax.core import entry
 
     sys.exit(entry.program(main))

@@ -1,8 +1,8 @@
-"""One clip's prediction against its ground truth: ``python -m dancejax.evaluate --plot-clip
+"""One clip's prediction against its ground truth: ``python -m dancejax evaluate --plot-clip
 CLIP`` (the thesis's figures of angular velocity, acceleration and jerk, predicted and real).
 
 The model starts from the clip's first real pose and dances to the music the corpus pairs
-with the clip (:func:`dancejax.generate.predict_clip`); the dance is measured as
+with the clip (:func:`dancejax.dance.generate.predict_clip`); the dance is measured as
 everywhere in the evaluation (the filtered BVH unless ``raw``), and the real clip as it is.
 """
 
@@ -12,15 +12,19 @@ import os
 from collections.abc import Callable
 from pathlib import Path
 
-from dancejax import checkpoint, data, generate, post, viz
-from dancejax import precision as precision_lib
+from dancejax.core import io
+from dancejax.formats import viz
+from dancejax.nn import checkpoint
+from dancejax.corpus import dataset as dataset_lib
+from dancejax.dance import generate, post
+from dancejax.nn import precision as precision_lib
 from dancejax.evaluate.pipeline import _check_match, measured
 from dancejax.evaluate.references import EvaluateError
 
 __all__ = ["find_clip", "plot_clip"]
 
 
-def find_clip(dataset: data.Dataset, clip: str) -> tuple[data.Example, str]:
+def find_clip(dataset: dataset_lib.Dataset, clip: str) -> tuple[dataset_lib.Example, str]:
     """``(example, "validation" | "training")`` of the clip named ``clip`` (its file name
     without ``.bvh``/``.bvh.gz``). Raises EvaluateError naming the clips there are."""
     name = clip.removesuffix(".gz").removesuffix(".bvh")
@@ -41,16 +45,16 @@ def plot_clip(checkpoint_path: str | os.PathLike, data_root: str | os.PathLike, 
               cutoff: float = post.DEFAULT_CUTOFF_HZ,
               log: Callable[[str], None] = lambda s: None) -> Path:
     """Write the PNG of ``clip``'s prediction against the real clip
-    (:func:`dancejax.viz.plot_prediction`: left forearm and abdomen, every 5th frame);
+    (:func:`dancejax.formats.viz.plot_prediction`: left forearm and abdomen, every 5th frame);
     returns its path. ``max_frames`` cuts the clip (default: whole)."""
     try:
         precision, _ = precision_lib.resolve(precision)
     except ValueError as e:
         raise EvaluateError(str(e)) from None
     loaded = checkpoint.Bundle.load(checkpoint_path)
-    cache = Path(cache_dir) if cache_dir else data.default_cache_dir()
+    cache = Path(cache_dir) if cache_dir else io.default_cache_dir()
     log(f"loading the corpus {data_root} (split of seed {loaded.config.seed})")
-    dataset = data.load_dataset(data_root, loaded.config, cache_dir=cache, progress=False)
+    dataset = dataset_lib.load_dataset(data_root, loaded.config, cache_dir=cache, progress=False)
     _check_match(loaded, dataset, str(loaded.path))
     example, split = find_clip(dataset, clip)
     graphdef = precision_lib.graphdef_for(loaded.graphdef, loaded.params, precision)

@@ -9,9 +9,13 @@ from typing import Any, Callable, Sequence
 
 import numpy as np
 
-from dancejax import (audio, checkpoint, data, floor, generate, metrics, post, recognizer,
-                      skeleton)
-from dancejax import precision as precision_lib
+from dancejax.core import io
+from dancejax.motion import ground, beats as beats_lib, skeleton
+from dancejax.audio import stft, recognizer
+from dancejax.nn import checkpoint
+from dancejax.corpus import dataset as dataset_lib
+from dancejax.dance import generate, post
+from dancejax.nn import precision as precision_lib
 from dancejax.evaluate.references import EvaluateError, build_references
 from dancejax.evaluate.scores import (NOVELTY_FRAC, Segment, Songs, figures, loudness,
                                       mean_pose, yardstick)
@@ -75,7 +79,7 @@ class _Dances:
         song_feats: dict[Path, np.ndarray] = {}
         for gid, path, is_long in keys:
             if path not in song_feats:
-                song_feats[path] = data.song_features(path, fps, cache,
+                song_feats[path] = dataset_lib.song_features(path, fps, cache,
                                                       loaded.config.audio_features)
             f = song_feats[path]
             feats.append(f[np.arange(long_frames) % len(f)] if is_long else f)
@@ -120,7 +124,7 @@ def _generate(loaded: checkpoint.Bundle, by_genre: dict[str, list[Path]],
                    filt, sampling)
 
 
-def _check_match(loaded, dataset: data.Dataset, where: str) -> None:
+def _check_match(loaded, dataset: dataset_lib.Dataset, where: str) -> None:
     if tuple(loaded.genres) != tuple(dataset.genres):
         raise EvaluateError(f"{where}: the model's genres ({', '.join(loaded.genres)}) are not "
                             f"the corpus's ({', '.join(dataset.genres)})")
@@ -143,7 +147,7 @@ def evaluate(checkpoint_path: str | os.PathLike, data_root: str | os.PathLike = 
     ``--filter-order``/``--cutoff`` (order 0: unfiltered; ignored with ``raw``); recorded as
     ``results["filter"]``.
 
-    ``precision`` of the dances' matrix products (:mod:`dancejax.precision`): "f32" by
+    ``precision`` of the dances' matrix products (:mod:`dancejax.nn.precision`): "f32" by
     default, so that figures compare across machines; "auto" or "bf16" measure what
     ``sample.py`` makes on bf16 hardware. Recorded as ``results["precision"]``.
 
@@ -161,7 +165,7 @@ def evaluate(checkpoint_path: str | os.PathLike, data_root: str | os.PathLike = 
     except ValueError as e:
         raise EvaluateError(str(e)) from None
     filt, sampling = (filter_order, cutoff), (int(seed), float(temperature))
-    cache = Path(cache_dir) if cache_dir else data.default_cache_dir()
+    cache = Path(cache_dir) if cache_dir else io.default_cache_dir()
     loaded = checkpoint.Bundle.load(checkpoint_path)
     try:  # the dances are measured at the model's rate
         post.check_filter(loaded.config.fps, filter_order, cutoff)
@@ -170,9 +174,9 @@ def evaluate(checkpoint_path: str | os.PathLike, data_root: str | os.PathLike = 
     replica = checkpoint.Bundle.load(baseline_checkpoint) if baseline_checkpoint else None
     given = [Path(s) for s in songs or []]
     for p in given:
-        audio.duration(p)  # every song opens, before the long work
+        stft.duration(p)  # every song opens, before the long work
     log(f"loading the corpus {data_root} (split of seed {loaded.config.seed})")
-    dataset = data.load_dataset(data_root, loaded.config, cache_dir=cache, progress=progress)
+    dataset = dataset_lib.load_dataset(data_root, loaded.config, cache_dir=cache, progress=progress)
     notes = _check_models(loaded, replica, dataset, data_root)
     for n in notes:
         log(f"note: {n}")
@@ -210,7 +214,7 @@ def evaluate(checkpoint_path: str | os.PathLike, data_root: str | os.PathLike = 
     return results
 
 
-def _recognizer_figures(loaded: checkpoint.Bundle, dataset: data.Dataset,
+def _recognizer_figures(loaded: checkpoint.Bundle, dataset: dataset_lib.Dataset,
                         cache: Path | None, log) -> dict[str, Any] | None:
     """The model's music-genre recognizer, leave-one-song-out over every song of the
     corpus (training and validation), per 10-s window; None for a model without one."""
@@ -226,7 +230,7 @@ def _recognizer_figures(loaded: checkpoint.Bundle, dataset: data.Dataset,
 
 
 def _check_models(loaded: checkpoint.Bundle, replica: checkpoint.Bundle | None,
-                  dataset: data.Dataset, data_root) -> list[str]:
+                  dataset: dataset_lib.Dataset, data_root) -> list[str]:
     """Errors where a model does not fit the corpus; notes where the figures may mislead."""
     _check_match(loaded, dataset, str(loaded.path))
     notes = []
@@ -235,7 +239,7 @@ def _check_models(loaded: checkpoint.Bundle, replica: checkpoint.Bundle | None,
                      f"genre classifier needs two genres); the other figures compare with "
                      f"that genre's real clips as for any model")
     digest = loaded.info.get("data_digest")
-    if digest and digest != data.data_digest(data_root):
+    if digest and digest != dataset_lib.data_digest(data_root):
         notes.append(f"{data_root} is not the corpus this model was trained on (data digest "
                      f"differs): its validation split may not be held out")
     if replica is not None:
@@ -249,7 +253,7 @@ def _check_models(loaded: checkpoint.Bundle, replica: checkpoint.Bundle | None,
     return notes
 
 
-def _songs_by_genre(given: list[Path], song_genre: str | None, dataset: data.Dataset,
+def _songs_by_genre(given: list[Path], song_genre: str | None, dataset: dataset_lib.Dataset,
                     data_root, notes: list[str]) -> dict[str, list[Path]]:
     """The songs to dance to, per genre: ``given`` (genre from its folder or
     ``song_genre``), else each genre's validation songs."""
@@ -293,23 +297,23 @@ def _header(loaded, refs, checkpoint_path, data_root, baseline_checkpoint, long_
 class _RealClips:
     """The validation clips per genre, as segments with the music paired in training."""
 
-    def __init__(self, dataset: data.Dataset, songs_info: Songs):
+    def __init__(self, dataset: dataset_lib.Dataset, songs_info: Songs):
         self.genres = list(dataset.genres)
         self.songs_info = songs_info
         self.song_paths = {s.name: s for v in list(dataset.val_songs.values())
                            + list(dataset.train_songs.values()) for s in v}
         self.val = {g: [ex for ex in dataset.val if ex.genre == g] for g in self.genres}
 
-    def segment(self, ex: data.Example, refs) -> Segment:
+    def segment(self, ex: dataset_lib.Example, refs) -> Segment:
         beats = self.songs_info.looped_beats(self.song_paths[ex.song], ex.offset,
                                              ex.num_frames)
         pts = refs.foot_points(ex.root, ex.quats)
         own = (None if pts is None else
-               floor.floor_height(pts[..., floor.UP].reshape(len(pts), -1)))
+               ground.floor_height(pts[..., ground.UP].reshape(len(pts), -1)))
         return Segment(quats=ex.quats, raw_root=ex.quats[:, 0], music_beats=beats,
-                       root=ex.root, floor=own)
+                       root=ex.root, ground=own)
 
-    def of_other_genres(self, g: str) -> list[data.Example]:
+    def of_other_genres(self, g: str) -> list[dataset_lib.Example]:
         i = self.genres.index(g)
         return [ex for h in self.genres[i + 1:] + self.genres[:i] for ex in self.val[h]]
 
@@ -354,7 +358,7 @@ def _score_genre(g: str, paths: list[Path], refs, gen: _Dances, rep: _Dances | N
                                 clip=others[0].clip, genre=others[0].genre)
                            if others else "no validation clip of another genre")
     _add_beat_gain(rows, gen, gi, paths, by_genre, real.songs_info, refs)
-    extra = [(ex.clip, data.take_of(Path(ex.clip)), ex.quats) for ex in same]
+    extra = [(ex.clip, dataset_lib.take_of(Path(ex.clip)), ex.quats) for ex in same]
     return {"songs": [p.name for p in paths], "rows": rows,
             "genre_effect_deg": _genre_effect(gen, gi, paths, len(real.genres)),
             "real clips": yardstick(ref, extra, refs)}
@@ -369,9 +373,9 @@ def _add_beat_gain(rows: dict, gen: _Dances, gi: int, paths: list[Path],
     gains = []
     for p in paths:
         seg = gen.segments[(gi, p)]
-        dance_beats = metrics.motion_beats(refs.pinned(seg.quats), refs.fps)
-        own = metrics.beat_align_score(seg.music_beats, dance_beats, fps=refs.fps)
-        other = [metrics.beat_align_score(songs_info.beats(q)[0], dance_beats, fps=refs.fps)
+        dance_beats = beats_lib.motion_beats(refs.pinned(seg.quats), refs.fps)
+        own = beats_lib.beat_align_score(seg.music_beats, dance_beats, fps=refs.fps)
+        other = [beats_lib.beat_align_score(songs_info.beats(q)[0], dance_beats, fps=refs.fps)
                  for q in others if q != p]
         if other and np.isfinite(own):
             gains.append(own - float(np.nanmean(other)))

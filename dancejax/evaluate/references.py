@@ -9,8 +9,11 @@ from typing import Callable
 
 import numpy as np
 
-from dancejax import data, floor, metrics, skeleton
-from dancejax.errors import DancejaxError
+from dancejax.core import classify
+from dancejax.motion import ground, beats, skeleton
+from dancejax.corpus import dataset as dataset_lib
+from dancejax.evaluate import metrics
+from dancejax.core.errors import DancejaxError
 
 WINDOW_S = 4.0  # classifier and kinetic-feature windows
 WINDOW_STRIDE_S = 2.0
@@ -53,7 +56,7 @@ class GenreReference:
     floors: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0))
 
     @property
-    def floor(self) -> float:
+    def ground(self) -> float:
         return float(np.median(self.floors)) if len(self.floors) else float("nan")
 
     def floor_without(self, take: str | None) -> tuple[float, float]:
@@ -74,7 +77,7 @@ class GenreReference:
         return np.concatenate([k for k, t in zip(self.kin, self.takes) if t != take])
 
     def efforts_without(self, take: str | None) -> np.ndarray:
-        """``(4,)`` Laban's Effort factors (:data:`dancejax.metrics.EFFORTS`) of the clips
+        """``(4,)`` Laban's Effort factors (:data:`dancejax.evaluate.metrics.EFFORTS`) of the clips
         not of ``take``, frame-weighted (NaN where no clip has the factor)."""
         keep = np.array([t != take for t in self.takes])
         return metrics.weighted_efforts(self.efforts[keep], self.effort_frames[keep])
@@ -94,7 +97,7 @@ class References:
     fps: float
     skeleton: skeleton.Skeleton
     genres: list[GenreReference]
-    classifier: metrics.Classifier
+    classifier: classify.Classifier
     classifier_windows: int
     loto: dict[str, float]  # per genre: leave-one-take-out accuracy on its real windows
     loto_all: float
@@ -123,7 +126,7 @@ class References:
     def foot_points(self, root: np.ndarray, quats: np.ndarray) -> np.ndarray | None:
         """``(T, 2, P, 3)`` world positions of the feet's points (ankle, toe) with the root
         at ``root (T, 3)``; None for a skeleton without named feet."""
-        feet = floor.find_feet(self.skeleton.names)
+        feet = ground.find_feet(self.skeleton.names)
         if feet is None:
             return None
         return skeleton.foot_points(self.skeleton, root, quats, feet)
@@ -155,14 +158,14 @@ def _novelty_windows(pos: np.ndarray, quats: np.ndarray, fps: float, stride: int
                                      metrics.windows(quats[:, 0], size, stride))
 
 
-def _genre_reference(name: str, gi: int, examples: list[data.Example],
+def _genre_reference(name: str, gi: int, examples: list[dataset_lib.Example],
                      skel: skeleton.Skeleton, fps: float) -> GenreReference:
     pos = [pinned_positions(skel, ex.quats) for ex in examples]
     efforts, effort_frames = metrics.dance_efforts(pos, fps, metrics.end_effectors(skel.names))
     kin = [_window_rows(p, fps, metrics.kinetic_features) for p in pos]
-    speeds = [metrics.joint_speed(p, fps) for p in pos]
+    speeds = [beats.joint_speed(p, fps) for p in pos]
     jerks = [metrics.jerk(p, fps) for p in pos]
-    feet = floor.find_feet(skel.names)
+    feet = ground.find_feet(skel.names)
     travel, skating, floors = [], [], []
     for ex in examples:
         travel.append(metrics.travel_speed(ex.root, fps))
@@ -171,13 +174,13 @@ def _genre_reference(name: str, gi: int, examples: list[data.Example],
             floors.append(float("nan"))
             continue
         pts = skeleton.foot_points(skel, ex.root, ex.quats, feet)
-        floors.append(floor.floor_height(pts[..., floor.UP].reshape(len(pts), -1)))
+        floors.append(ground.floor_height(pts[..., ground.UP].reshape(len(pts), -1)))
         skating.append(metrics.foot_figures(pts, fps, floors[-1])["skating"])
     return GenreReference(
         name=name, index=gi, clips=[ex.clip for ex in examples],
-        takes=[data.take_of(Path(ex.clip)) for ex in examples], pos=pos,
+        takes=[dataset_lib.take_of(Path(ex.clip)) for ex in examples], pos=pos,
         quats=[ex.quats for ex in examples], kin=kin,
-        kin_stats=metrics.zscore_stats(np.concatenate(kin)),
+        kin_stats=classify.zscore_stats(np.concatenate(kin)),
         speed_sums=np.array([[v.sum(), len(v)] for v in speeds]),
         jerk_sums=np.array([[v.sum(), len(v)] for v in jerks]),
         piece_frames=int(np.median([len(p) for p in pos])), efforts=efforts,
@@ -185,7 +188,7 @@ def _genre_reference(name: str, gi: int, examples: list[data.Example],
         travel=np.asarray(travel), skating=np.asarray(skating), floors=np.asarray(floors))
 
 
-def build_references(dataset: data.Dataset, fps: float,
+def build_references(dataset: dataset_lib.Dataset, fps: float,
                      log: Callable[[str], None] = lambda s: None) -> References:
     """Everything derived from the real training clips: per-genre references, the genre
     classifier (and its leave-one-take-out accuracy), the novelty windows."""
@@ -217,7 +220,7 @@ def build_references(dataset: data.Dataset, fps: float,
         preds = metrics.leave_one_out_predictions(x, y, ids, num)
         loto = {g.name: float(np.mean(preds[y == g.index] == g.index)) for g in genres}
         loto_all = float(np.mean(preds == y))
-    classifier = metrics.fit_classifier(x, y, num)
+    classifier = classify.fit_classifier(x, y, num)
     log(f"classifier: leave-one-take-out accuracy {loto_all:.3f} on {len(y)} real windows")
     windows = np.concatenate(nov_w)
     nov = np.asarray(nov_ids)

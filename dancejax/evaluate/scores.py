@@ -10,7 +10,10 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from dancejax import audio, metrics
+from dancejax.core import classify
+from dancejax.motion import beats as beats_lib
+from dancejax.audio import stft
+from dancejax.evaluate import metrics
 
 # The references (``GenreReference``, ``References`` of dancejax.evaluate.references) come in
 # as arguments and cut every window themselves, so both sides are measured alike.
@@ -80,7 +83,7 @@ def figures(segments: Sequence[Segment], genre, refs, *,
     out: dict[str, Any] = {"frames": int(sum(len(p) for p in pos))}
 
     clf_feats = np.concatenate([refs.classifier_inputs(p) for p in pos])
-    pred = metrics.predict(refs.classifier, clf_feats)
+    pred = classify.predict(refs.classifier, clf_feats)
     # One genre (a --genres run): a classifier of one class says nothing.
     out["genre_accuracy"] = (float(np.mean(pred == genre.index)) if len(refs.genres) > 1
                              else None)
@@ -96,7 +99,7 @@ def figures(segments: Sequence[Segment], genre, refs, *,
     out["div_k"] = metrics.diversity(kin_all)
 
     ref_speed, ref_jerk = genre.speed_without(take)
-    speed = np.concatenate([metrics.joint_speed(p, fps) for p in pos]).mean()
+    speed = np.concatenate([beats_lib.joint_speed(p, fps) for p in pos]).mean()
     jerk = np.concatenate([metrics.jerk(p, fps) for p in pos if len(p) > 3] or [np.zeros(1)])
     out["speed_ratio"] = float(speed / ref_speed)
     out["jerk_ratio"] = float(jerk.mean() / ref_jerk)
@@ -141,7 +144,7 @@ def figures(segments: Sequence[Segment], genre, refs, *,
     beats_m = sum(len(s.music_beats) for s in segments)
     if beats_m:
         # The pooled mean over every music beat of every segment (the formula's mean).
-        total = sum(metrics.beat_align_score(s.music_beats, metrics.motion_beats(p, fps),
+        total = sum(beats_lib.beat_align_score(s.music_beats, beats_lib.motion_beats(p, fps),
                                              fps=fps) * len(s.music_beats)
                     for s, p in zip(segments, pos) if len(s.music_beats))
         out["beat_align"] = float(total / beats_m)
@@ -207,7 +210,7 @@ def yardstick(genre, extra: Sequence[tuple[str, str, np.ndarray]], refs) -> dict
         ref_speed, ref_jerk = genre.speed_without(take)
         per_clip[clip] = {
             "fid_k": f,
-            "speed_ratio": float(metrics.joint_speed(pos, fps).mean() / ref_speed),
+            "speed_ratio": float(beats_lib.joint_speed(pos, fps).mean() / ref_speed),
             "jerk_ratio": float(metrics.jerk(pos, fps).mean() / ref_jerk),
             "hip_flips": metrics.hip_flips(quats[:, 0], FLIP_DEG),
             "frozen": metrics.frozen_windows(pos, fps, ref_speed, FROZEN_FRAC, refs.short_s),
@@ -252,13 +255,13 @@ class Songs:
         """``(beats (K,) seconds, T frames at fps)``."""
         path = Path(path)
         if path not in self._beats:
-            y = audio.load(path)
-            self._beats[path] = (audio.beat_times(y), audio.num_frames(len(y), fps=self.fps))
+            y = stft.load(path)
+            self._beats[path] = (stft.beat_times(y), stft.num_frames(len(y), fps=self.fps))
         return self._beats[path]
 
     def looped_beats(self, path: Path, offset: int, frames: int) -> np.ndarray:
         """Beats, in seconds from frame 0, of the song cut or looped to ``frames`` frames
-        from frame ``offset`` (as :func:`dancejax.data` pairs a clip with a song)."""
+        from frame ``offset`` (as :func:`dancejax.corpus.dataset` pairs a clip with a song)."""
         beats, song_frames = self.beats(path)
         period = song_frames / self.fps
         start, stop = offset / self.fps, frames / self.fps

@@ -1,0 +1,43 @@
+"""Watch a dance in a browser: ``python -m dancejax view DANCE.bvh|.bvh.gz|.glb [--audio
+SONG] --out dance.html [--overwrite]`` writes one self-contained page
+(:func:`dancejax.formats.page.write_page`): three.js inlined, the song embedded, offline.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from dancejax.core import errors
+from dancejax.formats import gltf
+from dancejax.formats.page import audio_type, check_page_path, write_page
+
+__all__ = ["main"]
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m dancejax view",
+                                description=__doc__.split("\n")[0])
+    p.add_argument("dance", help="the dance: .bvh, .bvh.gz or .glb")
+    p.add_argument("--audio", metavar="SONG", help="the song (ogg, mp3, wav, flac, m4a)")
+    p.add_argument("--out", required=True, metavar="PAGE", help="the page to write (.html)")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing page")
+    p.add_argument("--debug", action="store_true", help="show tracebacks")
+    args = p.parse_args(argv)
+
+    def command(a):
+        out = check_page_path(a.out)  # before any work
+        if a.audio is not None:
+            audio_type(a.audio)
+        gltf.check_suffix(a.dance, gltf.READABLE, "input")
+        motion = gltf.read_dance(a.dance)
+        written = write_page(motion, out, audio_path=a.audio, overwrite=a.overwrite)
+        print(f"wrote {written} ({written.stat().st_size / 1e6:.1f} MB)")
+
+    return errors.run(command, args)
+
+
+if __name__ == "__main__":
+    from dancejax.core import entry
+
+    sys.exit(entry.program(main))

@@ -1,0 +1,274 @@
+"""Sampling: songs -> dances as BVH files (what ``sample.py`` runs).
+
+Per song::
+
+    audio file --audio.features--> raw STFT magnitudes (T, A)
+      --dancejax.dance.generate (the one generation path: genre, seed pose, batched chunks)-->
+      unit quaternions (T, J, 4)
+      --dancejax.dance.post (hemisphere and Euler continuity, zero-phase Butterworth, root path)-->
+      BVH (or glb), plus the extras asked for (plot, video, page)
+
+This module keeps what is the command's own:
+
+* **Frames.** The output has exactly as many frames as the song has motion frames at the
+  model's rate: ``floor(duration * 30)`` (see :mod:`dancejax.audio`). ``fps_out=120``
+  slerps those frames up to ``4 * T`` frames (the last ones hold the last pose).
+* **Root.** A model that does not travel predicts joint rotations only: every frame's
+  root position is the training clips' mean root position (``stats.root_mean``), so the
+  dancer dances on the spot.
+* **Genre, seed, chunks.** :mod:`dancejax.dance.generate`'s (``genre=None``: the recognizer
+  chooses; ``seed``: the seed pose's jitter and a sampling model's draws).
+* **Filter.** The continuity and the zero-phase Butterworth are :mod:`dancejax.dance.post`'s.
+* **Files.** Every output path is checked (writable, not there unless ``overwrite``)
+  before any computation; files are written to a temporary name and renamed, so there
+  is never a half-written BVH, and nothing is written when anything fails first.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import tempfile
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import NamedTuple
+
+import numpy as np
+
+from dancejax.motion import bvh, retarget, skeleton
+from dancejax.formats import gltf, page, video, viz
+from dancejax.audio import stft, music_features
+from dancejax.nn import checkpoint
+from dancejax.nn import precision as precision_lib
+from dancejax.dance.generate import DEFAULT_CHUNK, choose_genres, generate_dances
+# The post-processing lives in dancejax.dance.post; its names stay here too, where callers of
+# sample_lib have always found them.
+from dancejax.dance.post import (DEFAULT_CUTOFF_HZ, DEFAULT_FILTER_ORDER, SampleError,
+                                 check_filter, continuous_euler, frozen_after, lowpass, root_path,
+                                 to_motion)
+
+__all__ = ["DEFAULT_CUTOFF_HZ", "DEFAULT_FILTER_ORDER", "SampleError", "check_filter",
+           "continuous_euler", "frozen_after", "lowpass", "out_paths_for", "root_path",
+           "sample", "to_motion"]
+
+
+# ----------------------------------------------------------------------------------------
+# Files
+
+
+def _base(path: Path) -> str:
+    name = path.name
+    for suffix in (".bvh.gz", ".bvh", ".glb"):
+        if name.lower().endswith(suffix) and len(name) > len(suffix):
+            return name[:-len(suffix)]
+    return path.stem or name
+
+
+def out_paths_for(audio_paths: Sequence[str | os.PathLike], out_dir: str | os.PathLike
+                  ) -> list[Path]:
+    """``out_dir/<song stem>.bvh`` per song; SampleError when two songs share a stem."""
+    outs = [Path(out_dir) / f"{Path(a).stem}.bvh" for a in audio_paths]
+    seen: dict[Path, Path] = {}
+    for a, o in zip(audio_paths, outs):
+        if o in seen:
+            raise SampleError(f"{seen[o]} and {a} would both be written to {o}; give the "
+                              f"songs distinct names")
+        seen[o] = Path(a)
+    return outs
+
+
+class Extras(NamedTuple):
+    """The files beside one dance: its plot, its video (mp4 with the music, or a gif
+    where there is no ffmpeg) and its page; None where not asked for."""
+
+    plot: Path | None = None
+    video: Path | None = None
+    page: Path | None = None
+
+
+def _extras(out: Path, plot: bool, video_: bool, view: bool) -> Extras:
+    base = _base(out)
+    suffix = ".mp4" if video.available() else ".gif"
+    return Extras(out.with_name(base + ".png") if plot else None,
+                  out.with_name(base + suffix) if video_ else None,
+                  out.with_name(base + ".html") if view else None)
+
+
+def _check_writable(paths: Sequence[Path], overwrite: bool) -> None:
+    """Every path can be created (its folder exists or can be made, and takes a file) and
+    is not there already unless ``overwrite``. Probes with a temporary file, removed at
+    once (permission bits alone say nothing for root or a read-only file system)."""
+    resolved = [Path(os.path.abspath(p)) for p in paths]
+    for p, r in zip(paths, resolved):
+        if resolved.count(r) > 1:
+            raise SampleError(f"{p}: named twice as an output")
+        if r.is_dir():
+            raise SampleError(f"{p}: is a folder, not a file")
+        if r.exists() and not overwrite:
+            raise SampleError(f"{p}: exists; pass --overwrite to replace it")
+        folder = r.parent
+        while not folder.exists() and folder != folder.parent:
+            folder = folder.parent
+        if not folder.is_dir():
+            raise SampleError(f"{p}: cannot be written ({folder} is not a folder)")
+        try:
+            fd, probe = tempfile.mkstemp(dir=folder, prefix=".dancejax-probe-")
+            os.close(fd)
+            os.unlink(probe)
+        except OSError as e:
+            raise SampleError(f"{p}: cannot be written ({e.strerror or e})") from None
+
+
+def sample(checkpoint_path: str | os.PathLike, audio_paths: Sequence[str | os.PathLike],
+           out_paths: Sequence[str | os.PathLike], *, overwrite: bool = False, seed: int = 0,
+           temperature: float = 1.0,
+           genre: str | None = None, fps: float | None = None,
+           filter_order: int = DEFAULT_FILTER_ORDER, cutoff: float = DEFAULT_CUTOFF_HZ,
+           plot: bool = False, video: bool = False, view: bool = False,
+           chunk_size: int = DEFAULT_CHUNK, in_place: bool = False,
+           precision: str = "auto", rig: str | os.PathLike | None = None,
+           map_path: str | os.PathLike | None = None, show_map: bool = False,
+           log: Callable[[str], None] = print) -> list[Path]:
+    """Dance to every song in ``audio_paths``, one file per song at ``out_paths``: BVH
+    (``.bvh``, ``.bvh.gz``) or binary glTF (``.glb``, :func:`dancejax.formats.gltf.write_glb`),
+    as each name says.
+
+    A model that travels (``config.predict_root``) moves the dancer across the floor with
+    planted feet held (:func:`to_motion`); ``in_place`` keeps the root still instead.
+
+    ``plot`` adds ``<name>.png`` (:func:`dancejax.formats.viz.plot_dynamics`), ``video`` adds
+    ``<name>.mp4``, the figure in 3D with the music (:func:`dancejax.formats.video.render_video`;
+    ``<name>.gif``, a stick figure without sound, where there is no ffmpeg), ``view`` adds
+    ``<name>.html``, the dance in 3D in any browser with the song
+    (:func:`dancejax.formats.page.write_page`), beside each dance. ``precision``: of the matrix
+    products, "auto", "f32" or "bf16" (:mod:`dancejax.nn.precision`). ``rig``: a character
+    (``.bvh`` or skinned ``.glb``) the dance is put on (:mod:`dancejax.motion.retarget`; ``map_path``
+    its bone-map overrides, ``show_map`` logs the map).
+    Everything that can be checked is checked before any computation (outputs, settings,
+    checkpoint, genre, that each song opens); nothing is written if that fails. Returns
+    every path written, in order.
+    """
+    audio_paths = [Path(p) for p in audio_paths]
+    out_paths = [Path(p) for p in out_paths]
+    extras = _check_request(audio_paths, out_paths, seed, fps, filter_order, cutoff,
+                            Extras(plot, video, view), overwrite)
+    if not (isinstance(temperature, (int, float)) and math.isfinite(temperature)
+            and temperature >= 0):
+        raise SampleError(f"temperature must be a number >= 0, got {temperature!r}")
+    try:
+        chosen, _ = precision_lib.resolve(precision)
+    except ValueError as e:
+        raise SampleError(str(e)) from None
+    loaded = checkpoint.Bundle.load(checkpoint_path)
+    character, how = _character(loaded, str(checkpoint_path), rig, map_path, show_map, log)
+    fps_out = float(fps or loaded.fps)
+    check_filter(fps_out, filter_order, cutoff)
+    kind = loaded.config.audio_features
+    if loaded.config.audio_dim != music_features.feature_dim(kind):
+        raise SampleError(f"{checkpoint_path}: the model takes {loaded.config.audio_dim} "
+                          f"audio values per frame, its {kind!r} features are "
+                          f"{music_features.feature_dim(kind)}")
+    choices = choose_genres(loaded, audio_paths, genre, log)
+    # Decoded now, their STFT computed chunk by chunk as the model consumes them (float16,
+    # as the feature cache holds them): a long song never holds its T x 6150 features.
+    feats = [music_features.feature_stream(p, loaded.fps, np.float16, kind)
+             for p in audio_paths]
+    dances = generate_dances(loaded, feats, genre_ids=[c.genre for c in choices], seed=seed,
+                             temperature=float(temperature), chunk_size=chunk_size,
+                             seed_genre_ids=[c.seed_genre for c in choices],
+                             graphdef=precision_lib.graphdef_for(loaded.graphdef,
+                                                                 loaded.params, chosen))
+    del feats
+    if in_place and not loaded.config.predict_root:
+        log("note: this model does not travel: it always dances on the spot")
+    written: list[Path] = []
+    for song, out, dance, extra, c in zip(audio_paths, out_paths, dances, extras, choices):
+        name = loaded.genres[c.genre] if c.genre < len(loaded.genres) else "no genre"
+        motion = to_motion(loaded, dance.poses, fps_out=fps_out, filter_order=filter_order,
+                           cutoff=cutoff, root=dance.root, in_place=in_place)
+        if character is not None:
+            motion = retarget.retarget(motion, character, how=how).motion
+        meta = {"song": song.name, "genre": name, "seed": seed,
+                "temperature": float(temperature) if loaded.config.head == "mixture" else None,
+                "model": str(checkpoint_path)}
+        written += _write_dance(loaded, song, out, motion, dance.poses, extra, fps_out=fps_out,
+                                title=f"{song.name}: {name}", overwrite=overwrite, log=log,
+                                meta=meta, rig=character)
+    return written
+
+
+def _character(loaded: checkpoint.Bundle, name: str, rig, map_path, show_map: bool,
+               log: Callable[[str], None]) -> tuple[retarget.Rig | None, retarget.Plan | None]:
+    """The rig to dance on and its bone map (``(None, None)`` without ``rig``), found before
+    any computation: a rig that cannot be mapped is an error now, not after the dance."""
+    if rig is None:
+        return None, None
+    character = retarget.load_rig(rig)
+    how = retarget.plan(loaded.skeleton, character, map_path=map_path, dance_name=name)
+    if show_map:
+        log(how.shown)
+    return character, how
+
+
+def _check_request(audio_paths: list[Path], out_paths: list[Path], seed: int,
+                   fps: float | None, filter_order: int, cutoff: float, asked: Extras,
+                   overwrite: bool) -> list[Extras]:
+    """Everything about a request that can be checked before loading the model; returns
+    the files beside each output (``asked``: which kinds, as booleans)."""
+    if not audio_paths:
+        raise SampleError("no song given")
+    if len(audio_paths) != len(out_paths):
+        raise SampleError(f"{len(audio_paths)} song(s) but {len(out_paths)} output path(s)")
+    if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed < 2**31:
+        raise SampleError(f"seed must be an integer in [0, 2**31), got {seed!r}")
+    extras = [_extras(o, bool(asked.plot), bool(asked.video), bool(asked.page))
+              for o in out_paths]
+    _check_writable(out_paths + [e for ex in extras for e in ex if e is not None], overwrite)
+    for o in out_paths:  # an output of a type not written is an error before any work
+        gltf.check_suffix(o, gltf.WRITABLE, "output")
+    if fps is not None and not (math.isfinite(fps) and fps > 0):
+        raise SampleError(f"fps must be positive, got {fps!r}")
+    if fps is not None:
+        check_filter(fps, filter_order, cutoff)
+    for p in audio_paths:
+        stft.duration(p)  # opens each song (AudioError) before anything is computed
+    return extras
+
+
+def _write_dance(loaded: checkpoint.Bundle, song: Path, out: Path, motion: bvh.Motion,
+                 q: np.ndarray, extra: Extras, *, fps_out: float, title: str,
+                 overwrite: bool, log: Callable[[str], None], meta: dict | None = None,
+                 rig: retarget.Rig | None = None) -> list[Path]:
+    """One song's dance file (and its plot, video and page) of ``motion`` (from the
+    model's poses ``q``); returns the paths written. ``meta``: how it was made (song,
+    genre, seed, temperature, model), kept in a glb's ``asset.extras["dancejax"]``."""
+    out.parent.mkdir(parents=True, exist_ok=True)
+    if rig is None:
+        written = [gltf.write_dance(motion, out, overwrite=overwrite, meta=meta)]
+    else:  # onto the character's own glb (its mesh) where both are glb
+        written = [retarget.write(motion, rig, out, gltf.check_suffix(out, gltf.WRITABLE,
+                                                                      "output"),
+                                  overwrite=overwrite, meta=meta)]
+    log(f"wrote {out} ({motion.num_frames} frames at {fps_out:g} fps, "
+        f"{len(q) / loaded.fps:.2f} s)")
+    still = frozen_after(q, loaded.fps)
+    if still is not None:
+        log(f"warning: {out}: the dance stands still from {still:.1f} s on (the model "
+            f"settled into a fixed pose)")
+    if extra.plot is not None:
+        written.append(viz.plot_dynamics(motion, extra.plot, overwrite=overwrite, title=title))
+        log(f"wrote {extra.plot}")
+    if extra.video is not None:
+        if extra.video.suffix == ".mp4":
+            written.append(video.render_video(motion, extra.video, audio_path=song,
+                                              overwrite=overwrite))
+        else:  # no ffmpeg: the stick figure as a gif, without sound
+            written.append(viz.render_video(skeleton.Skeleton.from_motion(motion),
+                                            skeleton.motion_positions(motion),
+                                            extra.video, fps_out, overwrite=overwrite))
+        log(f"wrote {extra.video}")
+    if extra.page is not None:
+        written.append(page.write_page(motion, extra.page, audio_path=song,
+                                       overwrite=overwrite))
+        log(f"wrote {extra.page} (open it in a browser)")
+    return written

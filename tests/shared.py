@@ -1,0 +1,117 @@
+"""What several test files share: a tiny exported model, a skeleton with degenerate
+joints, the start of a Blender glTF script, and the helpers that read a browser's
+screenshot of the player page."""
+
+from __future__ import annotations
+
+import re
+import shutil
+from pathlib import Path
+
+import jax
+import numpy as np
+
+from conftest import make_bvh_text
+from dancejax.audio import stft
+from dancejax.core.config import get_config
+from dancejax.corpus import dataset
+from dancejax.motion import bvh, skeleton
+from dancejax.nn import cell
+from dancejax.nn.checkpoint import Bundle
+
+
+GENRES = ("indian", "salsa")
+
+
+def tiny_skeleton() -> tuple[skeleton.Skeleton, np.ndarray, np.ndarray]:
+    """The conftest corpus skeleton (4 joints, CRLF, ZYX root, ZXY others), a root
+    position and a pose to seed from."""
+    motion = bvh.parse(make_bvh_text(8, seed=3))
+    root, quats = skeleton.motion_to_pose(motion)
+    return skeleton.Skeleton.from_motion(motion), root[1], quats[1]
+
+
+def make_bundle(skel, config, seed_pose, root_mean, genres=GENRES, params=None) -> Bundle:
+    a = config.audio_dim
+    stats = dataset.Stats(audio_mean=np.full(a, 1.0, np.float32),
+                       audio_std=np.full(a, 2.0, np.float32),
+                       root_mean=np.asarray(root_mean, np.float32),
+                       root_std=np.ones(3, np.float32),
+                       seed_poses=np.stack([seed_pose] * len(genres)).astype(np.float32))
+    return Bundle(config=config, skeleton=skel, stats=stats, genres=tuple(genres),
+                  info={"note": "test"}, params=params)
+
+
+def export_random_model(path: Path, skel, seed_pose, root_mean, *, init_seed: int = 0,
+                        params_config=None, genres=GENRES, **overrides) -> Path:
+    """An exported tiny model of ``skel`` with random parameters (of ``params_config``, to
+    make a checkpoint whose arrays disagree with its meta)."""
+    config = get_config("tiny", num_joints=skel.num_joints, num_genres=len(genres),
+                        audio_dim=stft.FEATURE_DIM, **overrides)
+    _, params = cell.init(params_config or config, jax.random.key(init_seed))
+    return make_bundle(skel, config, seed_pose, root_mean, genres, params).save(path)
+
+
+# A joint with a zero-length bone (Toe sits on Foot) and a joint with neither children
+# nor an End Site (Prop).
+DEGENERATE = """HIERARCHY
+ROOT Hips
+{
+  OFFSET 0 90 0
+  CHANNELS 6 Xposition Yposition Zposition Zrotation Xrotation Yrotation
+  JOINT LeftFoot
+  {
+    OFFSET 10 -80 0
+    CHANNELS 3 Zrotation Xrotation Yrotation
+    JOINT LeftToe
+    {
+      OFFSET 0 0 0
+      CHANNELS 3 Zrotation Xrotation Yrotation
+      End Site
+      {
+        OFFSET 0 0 0
+      }
+    }
+  }
+  JOINT Prop
+  {
+    OFFSET 0 20 5
+    CHANNELS 3 Zrotation Xrotation Yrotation
+  }
+}
+MOTION
+Frames: 3
+Frame Time: 0.0333333
+0 0 0 0 0 0 0 0 0 0 0 0 0 0 0
+5 1 -2 10 20 30 -15 0 5 40 0 0 0 90 0
+10 2 -4 20 40 60 -30 0 10 80 0 0 0 180 0
+"""
+
+
+# What every Blender glTF import script starts with (tests/formats/test_gltf.py's and tests/motion/test_retarget.py's).
+BLENDER_GLTF_PREAMBLE = r'''
+import json, sys
+try:
+    import numpy
+except ImportError:
+    print("DANCEJAX-NO-NUMPY")
+    sys.exit(0)
+numpy.bool = bool  # Blender 3.4's glTF importer uses numpy.bool (gone from numpy 1.24)
+import bpy
+'''
+
+
+CHROMIUM = next((shutil.which(n) for n in ("chromium", "chromium-browser", "google-chrome")
+                 if shutil.which(n)), None)
+
+
+def body_attributes(dom: str) -> dict:
+    """The ``data-*`` attributes of the dumped DOM's <body> (the player's test hooks)."""
+    return dict(re.findall(r'(data-[a-z]+)="([^"]*)"', re.search(r"<body([^>]*)>", dom).group(1)))
+
+
+def figure_pixels(rgb: np.ndarray) -> np.ndarray:
+    """Where the red (left) or blue (right) limbs are: strongly coloured pixels (the sky,
+    the floor and the bar are greys)."""
+    r, g, b = rgb[..., 0], rgb[..., 1], rgb[..., 2]
+    return ((r - b > 60) & (r - g > 60)) | ((b - r > 60) & (b - g > 20))
