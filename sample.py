@@ -1,6 +1,6 @@
 """Dance to music: python sample.py --audio song.mp3 --out dance.bvh [--checkpoint RUN].
 
-Kept short on purpose: flags -> sample_lib.sample. See README.md, "Sampling".
+Kept short on purpose: flags -> dancejax.dance.sampling.sample. See README.md, "Sampling".
 """
 
 import argparse

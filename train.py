@@ -1,6 +1,6 @@
 """Train a dancejax model: python train.py --data data --workdir runs/mine [--config default].
 
-Kept short on purpose: flags -> Config -> train_lib.train. See README.md, "Training".
+Kept short on purpose: flags -> Config -> dancejax.training.loop.train. See README.md, "Training".
 """
 
 import argparse

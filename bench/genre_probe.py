@@ -19,7 +19,7 @@ from dancejax import evaluate
 from dancejax.core import io, classify
 from dancejax.motion import beats
 from dancejax.nn import checkpoint
-from dancejax.corpus import dataset as dataset_lib
+from dancejax.corpus import clips, dataset as dataset_lib
 from dancejax.dance import generate
 
 
@@ -44,7 +44,7 @@ def main() -> None:
     print(f"{args.checkpoint}: genre input {'yes' if loaded.has_genre_embedding else 'no'}; "
           f"share of windows classified as the asked genre, per 20 s")
     for label, path in songs.items():
-        feats = dataset_lib.song_features(path, fps, io.default_cache_dir(),
+        feats = clips.song_features(path, fps, io.default_cache_dir(),
                                    loaded.config.audio_features)[:frames]
         asked = list(dataset.genres)
         ids = [generate.genre_id(loaded, g) for g in asked]

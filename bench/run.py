@@ -17,8 +17,8 @@ What is timed:
   of ``--frames`` frames, random parameters of the preset; generated frames (B x frames)
   per second, median of ``--repeats`` runs after a warm-up run. ``compile_gen_*_s`` is
   the warm-up run's time less the median run's.
-* ``train_fps_<preset>``: ``train_lib.make_steps``'s jitted step, set up as
-  ``train_lib.train`` does (replicated state, sharded batch), on random windows; frames
+* ``train_fps_<preset>``: ``step.make_steps``'s jitted step, set up as
+  ``loop.train`` does (replicated state, sharded batch), on random windows; frames
   (batch x seq_len) per second, median of ``--train-steps`` steps after two warm-up
   steps. ``compile_train_*_s`` likewise.
 * ``peer_*``: ``bench/torch_peer.py`` in a subprocess, with as many torch threads as XLA
@@ -123,7 +123,7 @@ def _random_model(preset: str):
     import numpy as np
 
     from dancejax.nn import checkpoint, cell
-    from dancejax.corpus import dataset
+    from dancejax.nn import stats as stats_lib
     from dancejax.core.config import get_config
 
     cfg = get_config(preset, num_joints=NUM_JOINTS, num_genres=len(GENRES),
@@ -132,7 +132,7 @@ def _random_model(preset: str):
     skel, _ = _skeleton()
     seed = np.zeros((len(GENRES), NUM_JOINTS, 4), np.float32)
     seed[..., 0] = 1.0
-    stats = dataset.Stats(audio_mean=np.full(AUDIO_DIM, 0.5, np.float32),
+    stats = stats_lib.Stats(audio_mean=np.full(AUDIO_DIM, 0.5, np.float32),
                        audio_std=np.full(AUDIO_DIM, 1.5, np.float32),
                        root_mean=np.zeros(3, np.float32), root_std=np.ones(3, np.float32),
                        seed_poses=seed)
@@ -141,7 +141,7 @@ def _random_model(preset: str):
 
 
 def _raw_features(frames: int):
-    """Raw STFT-magnitude-like features (frames, 6150) float16, as data.song_features."""
+    """Raw STFT-magnitude-like features (frames, 6150) float16, as clips.song_features."""
     import numpy as np
 
     rng = np.random.default_rng(0)
@@ -206,6 +206,33 @@ def _random_batch(cfg, batch: int, seq_len: int):
             "genre": np.zeros(batch, np.int32)}
 
 
+def _batched_step(cfg, graphdef):
+    """The diagnostic of ``job_train(batched=True)``: the model and loss called once on the
+    whole batch with one key (not how dancejax trains)."""
+    import jax
+    import optax
+
+    from dancejax.nn import cell, losses, unroll
+    from dancejax.training import step as step_lib
+
+    tx = step_lib.make_optimizer(cfg)
+
+    def loss_fn(params, b, key):
+        audio, seed, target, root, genre = step_lib.split_window(b)
+        pred, _ = unroll.unroll_poses(cell.merge(graphdef, params), audio, seed, target,
+                                      key=key, genre=genre)
+        return losses.total_loss(pred, target, b["loss_weights"], cfg.fps)
+
+    @jax.jit
+    def step(state, b, key):
+        grads, terms = jax.grad(loss_fn, has_aux=True)(state["params"], b, key)
+        updates, opt_state = tx.update(grads, state["opt_state"], state["params"])
+        return {"params": optax.apply_updates(state["params"], updates),
+                "opt_state": opt_state, "step": state["step"] + 1}, terms
+
+    return step
+
+
 def job_train(preset: str, name: str, batched: bool = False, bf16: bool = False,
               backward: str = "autodiff", overrides: dict | None = None
               ) -> Callable[[Options], Iterator[dict]]:
@@ -217,13 +244,10 @@ def job_train(preset: str, name: str, batched: bool = False, bf16: bool = False,
     on top of the preset (``audio_features="compact"``: the audio size follows)."""
     def run(opt: Options) -> Iterator[dict]:
         import jax
-        import optax
         from jax.sharding import NamedSharding, PartitionSpec as P
 
-        from dancejax.nn import losses
-        from dancejax.training import loop
-        from dancejax.nn import cell
         from dancejax.core.config import get_config
+        from dancejax.training import step as step_lib
 
         cfg = get_config(preset, num_joints=NUM_JOINTS, num_genres=len(GENRES),
                          audio_dim=AUDIO_DIM)
@@ -233,56 +257,33 @@ def job_train(preset: str, name: str, batched: bool = False, bf16: bool = False,
         from dancejax.audio import music_features
 
         cfg = cfg.replace(audio_dim=music_features.feature_dim(cfg.audio_features))
-        keys = loop.root_keys(cfg.seed)
-        mesh = loop.make_mesh(1)
-        graphdef, state = loop.create_state(cfg, keys["init"])
+        keys = step_lib.root_keys(cfg.seed)
+        mesh = step_lib.make_mesh(1)
+        graphdef, state = step_lib.create_state(cfg, keys["init"])
         if bf16:
             graphdef = bf16_graphdef(graphdef, state["params"])
         state = jax.device_put(state, NamedSharding(mesh, P()))
-        weights = loop.weights_for(cfg, 4)  # every loss term on (arrays: same program)
-        batch = loop.shard_batch(dict(_random_batch(cfg, cfg.batch_size, cfg.seq_len),
+        weights = step_lib.weights_for(cfg, 4)  # every loss term on (arrays: same program)
+        batch = step_lib.shard_batch(dict(_random_batch(cfg, cfg.batch_size, cfg.seq_len),
                                            loss_weights=weights), mesh)
         if not batched:
-            step, _ = loop.make_steps(cfg, graphdef, None, mesh)
+            step, _ = step_lib.make_steps(cfg, graphdef, None, mesh)
         else:
-            tx = loop.make_optimizer(cfg)
-
-            def loss_fn(params, b, key):
-                audio, seed, target, root, genre = loop._split_window(b)
-                pred, _ = cell.merge(graphdef, params)(audio, seed, target, key=key,
-                                                            genre=genre)
-                return losses.total_loss(pred, target, b["loss_weights"], cfg.fps)
-
-            @jax.jit
-            def step(state, b, key):
-                grads, terms = jax.grad(loss_fn, has_aux=True)(state["params"], b, key)
-                updates, opt_state = tx.update(grads, state["opt_state"], state["params"])
-                return {"params": optax.apply_updates(state["params"], updates),
-                        "opt_state": opt_state, "step": state["step"] + 1}, terms
-
+            step = _batched_step(cfg, graphdef)
         box = {"state": state, "i": 0}
 
         def one_step():
             box["state"], metrics = step(box["state"], batch,
-                                         loop.step_key(keys["train"], box["i"]))
+                                         step_lib.step_key(keys["train"], box["i"]))
             box["i"] += 1
             jax.block_until_ready(metrics)
 
-        t0 = time.perf_counter()
-        one_step()
-        first = time.perf_counter() - t0
-        second_t0 = time.perf_counter()
-        one_step()  # a second warm-up: a recompile here would show, not pollute the median
-        second = time.perf_counter() - second_t0
-        times = []
-        for _ in range(opt.train_steps):
-            t0 = time.perf_counter()
-            one_step()
-            times.append(time.perf_counter() - t0)
+        # the second call is a warm-up too: a recompile there shows, not pollutes the median
+        first, (second, *times) = _time_runs(one_step, opt.train_steps + 1)
         med = statistics.median(times)
         frames = cfg.batch_size * cfg.seq_len
         what = ("ONE batched call, one key (diagnostic, not the training semantics)"
-                if batched else "train_lib.make_steps")
+                if batched else "step.make_steps")
         if bf16:
             what = "WHAT-IF bf16 matmul inputs, f32 accumulation and parameters; " + what
         what += "".join(f", {k}={v}" for k, v in (overrides or {}).items())
@@ -304,14 +305,14 @@ def job_bf16_quality(opt: Options) -> Iterator[dict]:
     import numpy as np
 
     from dancejax.nn import checkpoint
-    from dancejax.corpus import dataset
+    from dancejax.corpus import clips
     from dancejax.dance import generate
 
     if not BUNDLED_MODEL.is_dir():
         yield figure("bf16_angle_diff_deg", None, "deg", note="needs models/default")
         return
     loaded = checkpoint.Bundle.load(BUNDLED_MODEL)
-    feats = dataset.song_features(SONG, loaded.fps, None)[:180 * 30]  # 3 minutes, as the test
+    feats = clips.song_features(SONG, loaded.fps, None)[:180 * 30]  # 3 minutes, as the test
     ref = generate.generate_poses(loaded, [feats])[0]
     got = generate.generate_poses(loaded, [feats],
                                     graphdef=bf16_graphdef(loaded.graphdef, loaded.params))[0]
@@ -358,6 +359,7 @@ def job_profile(preset: str, batch: int) -> Callable[[Options], Iterator[dict]]:
         import numpy as np
 
         from dancejax.nn import cell
+        from dancejax.dance import generate
 
         loaded = _random_model(preset)
         raw = np.stack([_raw_features(CHUNK)] * batch)
@@ -367,7 +369,7 @@ def job_profile(preset: str, batch: int) -> Callable[[Options], Iterator[dict]]:
         pose = jnp.asarray(loaded.stats.seed_poses[np.zeros(batch, int)])
 
         def whole():
-            out = cell.unroll_chunk_jit(loaded.graphdef, loaded.params, raw, (mean, std),
+            out = generate.unroll_chunk_jit(loaded.graphdef, loaded.params, raw, (mean, std),
                                               pose, carry, None)
             jax.block_until_ready(out)
 
@@ -532,7 +534,7 @@ def _model_for_sample(tmp: Path) -> tuple[Path, str]:
 
         from dancejax.motion import skeleton
         from dancejax.nn import checkpoint, cell
-        from dancejax.corpus import dataset
+        from dancejax.nn import stats as stats_lib
         from dancejax.core.config import get_config
 
         skel, motion = _skeleton()
@@ -543,7 +545,7 @@ def _model_for_sample(tmp: Path) -> tuple[Path, str]:
         stats = {"audio_mean": [0.5] * AUDIO_DIM, "audio_std": [1.5] * AUDIO_DIM,
                  "root_mean": root.mean(axis=0), "root_std": [1.0, 1.0, 1.0],
                  "seed_poses": [quats[1]] * len(GENRES)}
-        stats = dataset.Stats(**{k: np.asarray(v, np.float32) for k, v in stats.items()})
+        stats = stats_lib.Stats(**{k: np.asarray(v, np.float32) for k, v in stats.items()})
         checkpoint.Bundle(config=cfg, skeleton=skel, stats=stats, genres=tuple(GENRES),
                           info={"note": "random parameters, for bench/run.py"},
                           params=params).save(path)
@@ -657,13 +659,13 @@ def _live_feed(d, y: np.ndarray, sr: int, block: int, paced: bool = False) -> di
 def job_live(opt: Options) -> Iterator[dict]:
     import soundfile as sf
 
-    from dancejax.audio import stft
+    from dancejax.audio import decode
     from dancejax.dance import dancer
 
     d = dancer.Dancer.load(BUNDLED_MODEL, genre="salsa").warm_up()
     y, sr = sf.read(SONG, dtype="float32", always_2d=True)
     y = y[:sr * 60]
-    y16 = stft.load(SONG)[:stft.SAMPLE_RATE * 60]
+    y16 = decode.load(SONG)[:decode.SAMPLE_RATE * 60]
     note = f"Dancer.feed, bundled model, {d.precision}, 60 s of a song"
     for block in (441, 4096):
         r = _live_feed(d, y, sr, block)
@@ -676,7 +678,7 @@ def job_live(opt: Options) -> Iterator[dict]:
                          note=f"{note} at {sr} Hz in 10-ms blocks: per frame the audio it "
                               f"waited for (its chunk, the STFT look-ahead, soxr's bursts, "
                               f"the block) plus its feed's compute")
-    r = _live_feed(d, y16, stft.SAMPLE_RATE, 160)
+    r = _live_feed(d, y16, decode.SAMPLE_RATE, 160)
     yield figure("live_latency_ms", r["mean_ms"], "ms", goal="<= 150", met=r["max_ms"] <= 150,
                  max_ms=round(r["max_ms"], 1), p99_ms=round(r["p99_ms"], 1),
                  rtf=round(r["rtf"], 2),

@@ -23,7 +23,7 @@ from dancejax import evaluate
 from dancejax.core import io
 from dancejax.motion import beats, quat
 from dancejax.nn import checkpoint
-from dancejax.corpus import dataset as dataset_lib
+from dancejax.corpus import clips, dataset as dataset_lib
 from dancejax.dance import generate
 
 
@@ -50,7 +50,7 @@ def main() -> None:
     print(f"{args.checkpoint} (head {loaded.config.head}), first {args.seconds:g} s")
     for genre in dataset.genres:
         for path in dataset.val_songs[genre]:
-            feats = dataset_lib.song_features(path, fps, io.default_cache_dir(),
+            feats = clips.song_features(path, fps, io.default_cache_dir(),
                                        loaded.config.audio_features)[:frames]
             gid = generate.genre_id(loaded, genre)
             print(f"  {genre} song {path.name}")

@@ -6,8 +6,14 @@ Conventions, stated once for the whole package:
 * Euler angles are in degrees and exist only at the BVH boundary; an Euler order
   string such as ``"ZXY"`` means intrinsic rotations in that order, R = Rz @ Rx @ Ry,
   exactly as a BVH joint whose channels read ``Zrotation Xrotation Yrotation``.
+* Lengths are in the skeleton's own units, Y up, as in its BVH files; a glTF file is in
+  metres, taking those units for centimetres (:data:`dancejax.formats.gltf.UNIT_SCALE`).
 * Motion is 30 frames per second inside the model; time is the leading axis of a clip
   (``(F, ...)``) and the second axis of a batch (``(B, T, ...)``).
+
+The sub-packages, bottom to top (each imports only those before it; README.md, "The
+house"): ``core``, ``motion``, ``formats``, ``audio``, ``nn``, ``corpus``, ``dance``,
+``training``, ``evaluate``, ``apps``. ``python -m dancejax COMMAND`` runs the commands.
 """
 
 __version__ = "0.1.0"

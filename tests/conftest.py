@@ -181,6 +181,60 @@ def _isolated_cache(tmp_path, monkeypatch):
     yield
 
 
+# The dance tests' tiny models and songs (tests/dance/, tests/nn/test_precision.py).
+
+
+@pytest.fixture(scope="module")
+def models(tmp_path_factory):
+    """An exported model, the same saved as a training workdir, and one with a genre
+    embedding."""
+    import jax
+
+    from dancejax.audio import stft
+    from dancejax.core.config import get_config
+    from dancejax.training import checkpointer, step
+    from shared import export_random_model, make_bundle, tiny_skeleton
+
+    root = tmp_path_factory.mktemp("models")
+    skel, root_pos, pose = tiny_skeleton()
+    plain = export_random_model(root / "plain", skel, pose, root_pos)
+    config = get_config("tiny", num_joints=skel.num_joints, num_genres=2,
+                        audio_dim=stft.FEATURE_DIM)
+    _, state = step.create_state(config, jax.random.key(0))
+    with checkpointer.Checkpointer(root / "workdir") as ckpt:
+        ckpt.save(3, state, make_bundle(skel, config, pose, root_pos).meta())
+    genre = export_random_model(root / "genre", skel, pose, root_pos, init_seed=1,
+                                genre_embedding=4)
+    return {"plain": plain, "workdir": root / "workdir", "genre": genre}
+
+
+@pytest.fixture(scope="module")
+def loaded(models):
+    """The exported model of ``models``, loaded."""
+    from dancejax.nn.checkpoint import Bundle
+
+    return Bundle.load(models["plain"])
+
+
+@pytest.fixture(scope="module")
+def loaded_genre(models):
+    """The model of ``models`` with a genre embedding, loaded."""
+    from dancejax.nn.checkpoint import Bundle
+
+    return Bundle.load(models["genre"])
+
+
+@pytest.fixture(scope="module")
+def songs(tmp_path_factory):
+    """wav songs of 1.0, 2.5 and 3.3 s (22.05 kHz, so resampled to 16 kHz)."""
+    root = tmp_path_factory.mktemp("songs")
+    out = {}
+    for i, seconds in enumerate((1.0, 2.5, 3.3)):
+        out[seconds] = root / f"song{i}.wav"
+        make_song(out[seconds], seconds, seed=i)
+    return out
+
+
 def shared_data_or_skip() -> Path:
     for root in (REPO_DATA, SHARED_DATA):
         if (root / "salsa" / "motion").is_dir():

@@ -1,4 +1,4 @@
-"""Run by tests/test_parallel.py in a subprocess with 4 forced CPU devices.
+"""Run by tests/training/test_parallel.py in a subprocess with 4 forced CPU devices.
 
 mode "devices": a few train steps on 1 device and on 4 devices with the same global batch;
 prints the largest differences as JSON.
@@ -24,21 +24,21 @@ def batches(config, steps, seed=0):
 
 
 def run(devices, steps=3):
-    from dancejax.training import loop
+    from dancejax.training import step as step_lib
     from dancejax.core.config import get_config
 
     config = get_config("tiny", num_joints=3, audio_dim=8, batch_size=8, seq_len=6,
                         dropout=0.25, teacher_forcing=0.3, loss="mse+laban")
-    mesh = loop.make_mesh(devices)
-    keys = loop.root_keys(0)
-    graphdef, state = loop.create_state(config, keys["init"])
+    mesh = step_lib.make_mesh(devices)
+    keys = step_lib.root_keys(0)
+    graphdef, state = step_lib.create_state(config, keys["init"])
     state = jax.device_put(state, jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec()))
-    train_step, _ = loop.make_steps(config, graphdef, mesh=mesh)
-    weights = loop.weights_for(config, 1)
+    train_step, _ = step_lib.make_steps(config, graphdef, mesh=mesh)
+    weights = step_lib.weights_for(config, 1)
     losses = []
     for step, batch in enumerate(batches(config, steps)):
-        batch = loop.shard_batch(dict(batch, loss_weights=weights), mesh)
-        state, metrics = train_step(state, batch, loop.step_key(keys["train"], step))
+        batch = step_lib.shard_batch(dict(batch, loss_weights=weights), mesh)
+        state, metrics = train_step(state, batch, step_lib.step_key(keys["train"], step))
         losses.append(float(metrics["loss"]))
     return losses, jax.device_get(state["params"])
 
@@ -56,9 +56,9 @@ def main():
         pid, n, port = int(sys.argv[2]), int(sys.argv[3]), sys.argv[4]
         jax.distributed.initialize(f"127.0.0.1:{port}", num_processes=n, process_id=pid)
         losses, params = run(None)
-        from dancejax.nn import checkpoint
+        from dancejax.training import checkpointer
         print(json.dumps({"process": pid, "devices": len(jax.devices()), "losses": losses,
-                          "digest": checkpoint.params_digest(params)}))
+                          "digest": checkpointer.params_digest(params)}))
 
 
 if __name__ == "__main__":

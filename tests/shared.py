@@ -1,24 +1,32 @@
-"""What several test files share: a tiny exported model, a skeleton with degenerate
+"""What several test files share: a tiny exported model and random song features (the
+dance tests' models and songs are fixtures in conftest.py), the cell and unroll tests'
+tiny models and data (fixtures, imported by those tests), a skeleton with degenerate
 joints, the start of a Blender glTF script, and the helpers that read a browser's
 screenshot of the player page."""
 
 from __future__ import annotations
 
+import math
 import re
 import shutil
+from fractions import Fraction
 from pathlib import Path
 
 import jax
+import jax.numpy as jnp
 import numpy as np
+import pytest
+import soundfile as sf
+from flax import nnx
 
-from conftest import make_bvh_text
-from dancejax.audio import stft
 from dancejax.core.config import get_config
-from dancejax.corpus import dataset
 from dancejax.motion import bvh, skeleton
-from dancejax.nn import cell
+from dancejax.audio import stft
+from dancejax.nn import cell, stats as stats_lib
+from dancejax.nn.cell import DanceModel
 from dancejax.nn.checkpoint import Bundle
 
+from conftest import make_bvh_text
 
 GENRES = ("indian", "salsa")
 
@@ -33,7 +41,7 @@ def tiny_skeleton() -> tuple[skeleton.Skeleton, np.ndarray, np.ndarray]:
 
 def make_bundle(skel, config, seed_pose, root_mean, genres=GENRES, params=None) -> Bundle:
     a = config.audio_dim
-    stats = dataset.Stats(audio_mean=np.full(a, 1.0, np.float32),
+    stats = stats_lib.Stats(audio_mean=np.full(a, 1.0, np.float32),
                        audio_std=np.full(a, 2.0, np.float32),
                        root_mean=np.asarray(root_mean, np.float32),
                        root_std=np.ones(3, np.float32),
@@ -115,3 +123,78 @@ def figure_pixels(rgb: np.ndarray) -> np.ndarray:
     the floor and the bar are greys)."""
     r, g, b = rgb[..., 0], rgb[..., 1], rgb[..., 2]
     return ((r - b > 60) & (r - g > 60)) | ((b - r > 60) & (b - g > 20))
+
+
+def expected_frames(path: Path, fps: int = 30) -> int:
+    """floor(duration * fps) in exact arithmetic (3.3 * 30 is 98.99999... in floats)."""
+    info = sf.info(str(path))
+    return math.floor(Fraction(info.frames, info.samplerate) * fps)
+
+
+def random_features(rng, frames: int) -> np.ndarray:
+    return rng.gamma(1.0, 3.0, size=(frames, stft.FEATURE_DIM)).astype(np.float16)
+
+
+J, A, B, T = 5, 24, 2, 8
+
+
+def tiny(**overrides):
+    return get_config("tiny", num_joints=J, audio_dim=A, **overrides)
+
+
+def unit(x):
+    return x / jnp.linalg.norm(x, axis=-1, keepdims=True)
+
+
+@pytest.fixture(scope="module")
+def data():
+    ka, ks, kt = jax.random.split(jax.random.key(42), 3)
+    audio = jax.random.normal(ka, (B, T, A))
+    seed = unit(jax.random.normal(ks, (B, J, 4)))
+    target = unit(jax.random.normal(kt, (B, T, J, 4)))
+    return audio, seed, target
+
+
+@pytest.fixture(scope="module")
+def model():  # no dropout, so that feeding alone decides the outputs
+    return DanceModel(tiny(dropout=0.0), rngs=nnx.Rngs(0))
+
+
+@pytest.fixture(scope="module")
+def dropout_model():
+    return DanceModel(tiny(dropout=0.5), rngs=nnx.Rngs(1))
+
+
+@pytest.fixture(scope="module")
+def genre_model():
+    return DanceModel(tiny(genre_embedding=3, num_genres=2), rngs=nnx.Rngs(2))
+
+
+def manual_unroll(m, audio, seed, target=None, mask=None, genre_emb=None):
+    """Python loop over DanceModel.step: the reference for the scan."""
+    emb, carry, prev, out = m.encode(audio), m.init_carry(audio.shape[0]), seed, []
+    for t in range(audio.shape[1]):
+        fed = prev
+        if mask is not None and t > 0:
+            fed = jnp.where(mask[t][:, None, None], target[:, t - 1], prev)
+        carry, prev, _ = m.step(carry, emb[:, t], fed, genre_emb)
+        out.append(prev)
+    return jnp.stack(out, axis=1)
+
+
+def assert_unit(q):
+    np.testing.assert_allclose(jnp.linalg.norm(q, axis=-1), 1.0, atol=1e-5)
+
+
+def loop_poses(m, audio, seed, **kwargs) -> np.ndarray:
+    """:func:`dancejax.dance.generate.generate` (the generation loop) of a model object, as
+    one ``(B, T, J, 4)`` array."""
+    from dancejax.dance import generate
+
+    return np.stack([d.poses for d in generate.generate(*cell.split(m), audio, seed,
+                                                         **kwargs)])
+
+
+@pytest.fixture
+def cfg():
+    return get_config("tiny")

@@ -22,8 +22,8 @@ import pytest
 
 from conftest import build_corpus, use_two_joint_skeleton
 from dancejax.motion import bvh
-from dancejax.audio import stft
-from dancejax.corpus import dataset
+from dancejax.audio import decode, stft
+from dancejax.corpus import batches, clips, dataset, files, summary
 from dancejax.core.config import get_config
 
 REPO = Path(__file__).resolve().parents[1]
@@ -133,10 +133,10 @@ def test_bvh_reader_names_file_and_cause(name):
 
 @pytest.mark.parametrize("name", sorted(BAD_AUDIO))
 def test_audio_loader_names_file_and_cause(name, capfd):
-    for fn in (stft.load, stft.features, stft.duration):
+    for fn in (decode.load, stft.features, decode.duration):
         if name == "ten_samples.wav" and fn is not stft.features:
             continue  # 10 samples are audio; they are only too short to make a frame of
-        with pytest.raises(stft.AudioError) as info:
+        with pytest.raises(decode.AudioError) as info:
             fn(BAD / name)
         msg = str(info.value)
         assert "\n" not in msg and name in msg and re.search(BAD_AUDIO[name], msg), msg
@@ -145,8 +145,8 @@ def test_audio_loader_names_file_and_cause(name, capfd):
 
 @pytest.mark.parametrize("name", ["fake.m4a", "fake.aac"])
 def test_m4a_aac_without_ffmpeg_say_so(name, monkeypatch):
-    monkeypatch.setattr(stft.shutil, "which", lambda _: None)
-    with pytest.raises(stft.AudioError, match=rf"{name}: .* needs ffmpeg.*convert it"):
+    monkeypatch.setattr(decode.shutil, "which", lambda _: None)
+    with pytest.raises(decode.AudioError, match=rf"{name}: .* needs ffmpeg.*convert it"):
         stft.features(BAD / name)
 
 
@@ -158,12 +158,12 @@ def test_missing_path_and_folder_as_file(tmp_path):
             bvh.read(path)
     for path, cause in ((tmp_path / "missing.wav", "no such file"),
                         (tmp_path, "is a directory")):
-        with pytest.raises(stft.AudioError, match=cause):
+        with pytest.raises(decode.AudioError, match=cause):
             stft.features(path)
 
 
 def test_silent_song_warns_and_gives_finite_features():
-    with pytest.warns(stft.SilentAudioWarning, match=r"silent\.wav: audio is silent"):
+    with pytest.warns(decode.SilentAudioWarning, match=r"silent\.wav: audio is silent"):
         x = stft.features(BAD / "silent.wav")
     assert x.shape == (30, stft.FEATURE_DIM) and np.isfinite(x).all()
 
@@ -177,9 +177,9 @@ ENTRY_POINTS = ("summary", "prepare", "train")
 
 def run_entry(entry: str, corpus: Path, tmp_path: Path, cache: Path) -> int:
     if entry == "summary":
-        return dataset.main(["--data", str(corpus)])
+        return summary.main(["--data", str(corpus)])
     if entry == "prepare":
-        return dataset.main(["--data", str(corpus), "--prepare", "--cache", str(cache)])
+        return summary.main(["--data", str(corpus), "--prepare", "--cache", str(cache)])
     return load_script("train").main(["--data", str(corpus), "--workdir", str(tmp_path / "w"),
                                       "--config", "tiny", "--cache", str(cache)])
 
@@ -218,7 +218,7 @@ def test_silent_song_in_a_corpus_is_usable_with_one_warning(tmp_path, capfd):
     for song in ("song0.wav", "song1.wav"):  # the silent song is salsa's only one
         (corpus / "salsa" / "music" / song).unlink()
     cache = tmp_path / "cache"  # fresh: the warning comes when the features are computed
-    assert dataset.main(["--data", str(corpus), "--prepare", "--cache", str(cache)]) == 0
+    assert summary.main(["--data", str(corpus), "--prepare", "--cache", str(cache)]) == 0
     err = capfd.readouterr().err.strip().splitlines()
     assert len(err) == 1 and re.fullmatch(r"warning: .*silent\.wav: audio is silent.*", err[0])
     with warnings.catch_warnings():
@@ -226,7 +226,7 @@ def test_silent_song_in_a_corpus_is_usable_with_one_warning(tmp_path, capfd):
         ds = dataset.load_dataset(corpus, get_config("tiny"), cache_dir=None, progress=False)
     silent = [ex for ex in ds.train + ds.val if ex.genre == "salsa"]
     assert silent and all(ex.song == "silent.wav" and not np.any(ex.audio) for ex in silent)
-    batch = next(dataset.batches(ds.train, ds.stats, batch_size=4, seq_len=13, seed=0, epoch=1,
+    batch = next(batches.batches(ds.train, ds.stats, batch_size=4, seq_len=13, seed=0, epoch=1,
                               steps=1))
     assert all(np.isfinite(v).all() for v in batch.values())
 
@@ -240,9 +240,9 @@ def test_prepare_leaves_no_partial_cache_entry_when_a_write_fails(tmp_path, monk
 
     monkeypatch.setattr(dataset.np, "savez", savez_then_fail)
     song = build_corpus(tmp_path / "c") / "salsa" / "music" / "song0.wav"
-    with pytest.raises(dataset.DataError, match=r"features-.*\.npz: cannot write the feature "
+    with pytest.raises(files.DataError, match=r"features-.*\.npz: cannot write the feature "
                                              r"cache \(No space left on device\)"):
-        dataset.song_features(song, 30.0, cache)
+        clips.song_features(song, 30.0, cache)
     assert list(cache.iterdir()) == []
 
 
@@ -250,7 +250,7 @@ def test_cache_under_a_file_is_one_line(tmp_path, capfd):
     corpus = build_corpus(tmp_path / "corpus")
     blocker = tmp_path / "a_file"
     blocker.write_text("not a folder")
-    rc = dataset.main(["--data", str(corpus), "--prepare", "--cache", str(blocker / "cache")])
+    rc = summary.main(["--data", str(corpus), "--prepare", "--cache", str(blocker / "cache")])
     assert_one_line_error(rc, capfd.readouterr().err, "a_file", "cannot write the feature cache")
 
 
@@ -274,11 +274,11 @@ def test_data_cli_process_bad_bvh(tmp_path):
 def test_debug_shows_the_traceback(tmp_path, cache):
     """--debug lets the error through: Python prints its traceback and exits with 1."""
     corpus = corpus_with(tmp_path, "text.mp3")
-    with pytest.raises(stft.AudioError, match="text.mp3"):
+    with pytest.raises(decode.AudioError, match="text.mp3"):
         load_script("train").main(["--data", str(corpus), "--workdir", str(tmp_path / "w"),
                                    "--config", "tiny", "--cache", str(cache), "--debug"])
-    with pytest.raises(stft.AudioError, match="text.mp3"):
-        dataset.main(["--data", str(corpus), "--debug"])
+    with pytest.raises(decode.AudioError, match="text.mp3"):
+        summary.main(["--data", str(corpus), "--debug"])
     assert not (tmp_path / "w").exists()
 
 
@@ -301,7 +301,7 @@ def model(tmp_path_factory) -> Path:
     from conftest import make_bvh_text
     from dancejax.motion import skeleton
     from dancejax.nn import checkpoint, cell
-    from dancejax.corpus import dataset
+    from dancejax.nn import stats as stats_lib
 
     motion = bvh.parse(make_bvh_text(8, seed=3))
     skel = skeleton.Skeleton.from_motion(motion)
@@ -313,7 +313,7 @@ def model(tmp_path_factory) -> Path:
     params = jax.tree.map(lambda x: (0.1 * rng.standard_normal(x.shape)).astype(x.dtype),
                           abstract)
     a = stft.FEATURE_DIM
-    stats = dataset.Stats(audio_mean=np.zeros(a, np.float32), audio_std=np.ones(a, np.float32),
+    stats = stats_lib.Stats(audio_mean=np.zeros(a, np.float32), audio_std=np.ones(a, np.float32),
                        root_mean=np.zeros(3, np.float32), root_std=np.ones(3, np.float32),
                        seed_poses=np.stack([quats[1], quats[1]]).astype(np.float32))
     bundle = checkpoint.Bundle(config=config, skeleton=skel, stats=stats,

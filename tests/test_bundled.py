@@ -55,7 +55,7 @@ def test_bundled_model_dances_to_the_example_song(loaded, feats, tmp_path):
     # it moves: the mean joint turn per frame is well above float noise
     step = np.asarray(quat.geodesic_angle(poses[1:], poses[:-1]))
     assert float(step.mean()) > 1e-3
-    motion = post.to_motion(loaded, poses)
+    motion = post.to_motion(loaded.skeleton, loaded.stats, loaded.fps, poses)
     out = tmp_path / "dance.bvh"
     bvh.write(motion, out)
     again = bvh.read(out)

@@ -16,7 +16,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from dancejax.motion import bvh
-from dancejax.audio import stft
+from dancejax.audio import decode, stft
 
 DATA = Path(__file__).resolve().parent / "data"
 # Real quirks to start from: CRLF lines, mixamorig: names, several End Sites, two roots.
@@ -155,10 +155,10 @@ def test_random_audio_bytes_raise_only_audio_error(case):
         path = Path(tmp) / f"song{suffix}"
         path.write_bytes(data)
         with warnings.catch_warnings():
-            warnings.simplefilter("ignore", stft.SilentAudioWarning)
+            warnings.simplefilter("ignore", decode.SilentAudioWarning)
             try:
                 x = stft.features(path)
-            except stft.AudioError as e:
+            except decode.AudioError as e:
                 assert str(e).startswith(str(path)) and "\n" not in str(e)
             else:
                 assert x.ndim == 2 and x.shape[1] == stft.FEATURE_DIM and len(x) >= 1
@@ -169,5 +169,5 @@ def test_random_audio_bytes_raise_only_audio_error(case):
 def test_random_bytes_of_each_kind(suffix, tmp_path):
     path = tmp_path / f"noise{suffix}"
     path.write_bytes(np.random.default_rng(7).bytes(4096))
-    with pytest.raises(stft.AudioError, match=re.escape(str(path))):
-        stft.load(path)
+    with pytest.raises(decode.AudioError, match=re.escape(str(path))):
+        decode.load(path)

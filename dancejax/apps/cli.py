@@ -12,11 +12,9 @@ import json
 from typing import Any
 
 from dancejax.core import config as config_lib
-from dancejax.core.entry import enable_compilation_cache, program  # where they always were
-from dancejax.core.errors import DancejaxError, run
+from dancejax.core.errors import DancejaxError
 
-__all__ = ["UsageError", "enable_compilation_cache", "parse_set", "program", "run",
-           "sample_command", "train_command", "train_config"]
+__all__ = ["UsageError", "parse_set", "sample_command", "train_command", "train_config"]
 
 # Flag name -> config key, for flags that map one to one.
 _TRAIN_FLAGS = {
@@ -92,7 +90,8 @@ def train_command(args: argparse.Namespace) -> int:
 
 
 def sample_command(args: argparse.Namespace) -> int:
-    """``sample.py``: songs -> BVH files (+ plots, videos); see :func:`sample_lib.sample`."""
+    """``sample.py``: songs -> BVH files (+ plots, videos); see
+    :func:`dancejax.dance.sampling.sample`."""
     from pathlib import Path
 
     if (getattr(args, "map", None) or getattr(args, "show_map", False)) and not getattr(

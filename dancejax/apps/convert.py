@@ -3,9 +3,10 @@
     python -m dancejax convert IN.bvh OUT.glb [--overwrite]
 
 ``IN``: ``.bvh``, ``.bvh.gz`` or a ``.glb`` (read back with
-:func:`dancejax.formats.gltf.read_motion`). ``OUT``: ``.glb`` (:func:`dancejax.formats.gltf.write_glb`),
-or ``.bvh`` / ``.bvh.gz`` (a plain copy, (de)compressed as the name says; from a ``.glb``,
-the BVH again). An output name it does not know is an error before any work.
+:func:`dancejax.formats.gltf.read_motion`). ``OUT``: ``.glb``
+(:func:`dancejax.formats.gltf.write_glb`), or ``.bvh`` / ``.bvh.gz`` (a plain copy,
+(de)compressed as the name says; from a ``.glb``, the BVH again). An output name it does
+not know is an error before any work.
 """
 
 from __future__ import annotations
@@ -16,7 +17,7 @@ import sys
 from pathlib import Path
 
 from dancejax.core import errors
-from dancejax.formats.gltf import READABLE, WRITABLE, check_suffix, read_dance, write_dance
+from dancejax.formats.files import READABLE, WRITABLE, check_suffix, read_dance, write_dance
 
 __all__ = ["convert", "main"]
 

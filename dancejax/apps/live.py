@@ -43,12 +43,12 @@ from pathlib import Path
 import numpy as np
 
 from dancejax.core import errors
+from dancejax.core.errors import DancejaxError
 from dancejax.motion import bvh
-from dancejax.formats import gltf
-from dancejax.audio import stft
+from dancejax.formats import files
+from dancejax.audio import decode
 from dancejax.nn import precision
 from dancejax.dance import post
-from dancejax.core.errors import DancejaxError
 
 __all__ = ["LiveError", "OscSender", "Recorder", "WebServer", "main", "osc_frame"]
 
@@ -93,9 +93,9 @@ def file_blocks(path: str, block: int | None, realtime: bool
     try:
         f = sf.SoundFile(path)
     except Exception:  # noqa: BLE001 - not for libsndfile: the offline decoder reads it
-        y = stft.load(path)
-        n = _block_size(block, stft.SAMPLE_RATE)
-        blocks = ((y[i:i + n], stft.SAMPLE_RATE) for i in range(0, len(y), n))
+        y = decode.load(path)
+        n = _block_size(block, decode.SAMPLE_RATE)
+        blocks = ((y[i:i + n], decode.SAMPLE_RATE) for i in range(0, len(y), n))
     else:
         n = _block_size(block, int(f.samplerate))
 
@@ -347,11 +347,11 @@ def _check(args: argparse.Namespace) -> Path | None:
     if args.serve is not None and not 0 <= args.serve < 65536:
         raise LiveError(f"--serve {args.serve}: a port is 0..65535")
     if args.audio is not None:
-        stft.duration(args.audio)  # AudioError naming the file
+        decode.duration(args.audio)  # AudioError naming the file
     out = None
     if args.bvh is not None:
         out = Path(args.bvh)
-        gltf.check_suffix(out, (".bvh", ".bvh.gz"), "--bvh")
+        files.check_suffix(out, (".bvh", ".bvh.gz"), "--bvh")
         if (out.exists() or out.is_symlink()) and not args.overwrite:
             raise LiveError(f"{out}: file exists; pass --overwrite to replace it")
         if not out.parent.is_dir():

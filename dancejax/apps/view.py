@@ -9,7 +9,7 @@ import argparse
 import sys
 
 from dancejax.core import errors
-from dancejax.formats import gltf
+from dancejax.formats import files
 from dancejax.formats.page import audio_type, check_page_path, write_page
 
 __all__ = ["main"]
@@ -29,8 +29,8 @@ def main(argv: list[str] | None = None) -> int:
         out = check_page_path(a.out)  # before any work
         if a.audio is not None:
             audio_type(a.audio)
-        gltf.check_suffix(a.dance, gltf.READABLE, "input")
-        motion = gltf.read_dance(a.dance)
+        files.check_suffix(a.dance, files.READABLE, "input")
+        motion = files.read_dance(a.dance)
         written = write_page(motion, out, audio_path=a.audio, overwrite=a.overwrite)
         print(f"wrote {written} ({written.stat().st_size / 1e6:.1f} MB)")
 

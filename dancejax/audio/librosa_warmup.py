@@ -12,20 +12,21 @@ import sys
 
 import numpy as np
 
-from dancejax.audio import stft, recognizer
+from dancejax.audio import decode, recognizer, rhythm
+
 
 
 def warm_up() -> None:
     """Features, onsets, beats and the recognizer's augmentation of 6 s of clicks and a
     tone at 16 kHz (each path with the dtypes the library gives it)."""
-    sr = stft.SAMPLE_RATE
+    sr = decode.SAMPLE_RATE
     t = np.arange(6 * sr) / sr
     y = (0.1 * np.sin(2 * np.pi * 440.0 * t)).astype(np.float32)
     y[:: sr // 2] += 0.8  # clicks at 120 bpm, for the beat tracker
-    recognizer._frame_features(y, sr)
-    recognizer._augmented(y, sr, np.random.default_rng(0))
-    stft.onset_strength(y)
-    stft.beat_times(y)
+    recognizer.frame_features(y, sr)
+    recognizer.augmented(y, sr, np.random.default_rng(0))
+    rhythm.onset_strength(y)
+    rhythm.beat_times(y)
 
 
 if __name__ == "__main__":

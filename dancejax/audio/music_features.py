@@ -17,13 +17,14 @@
   chroma                12     the chunk's mean magnitude through librosa's chroma
                                filterbank (pitch classes, A440 tuning)
   beat phase            2      ``1 + sin(2 pi phase)``, ``1 + cos(2 pi phase)``, phase in
-                               [0, 1) between the song's beats (:func:`audio.beat_phase`)
+                               [0, 1) between the song's beats
+                               (:func:`dancejax.audio.rhythm.beat_phase`)
   tempo                 1      beats per second (1 / the median beat interval; 0 where
                                fewer than two beats are found)
   ====================  =====  ==========================================================
 
   Every value is >= 0, so both kinds are normalised the same way (log1p, then z-scores
-  with the training statistics: :func:`dancejax.corpus.dataset.normalize_audio`).
+  with the training statistics: :func:`dancejax.nn.stats.normalize_audio`).
 
 Both kinds are computed a block of frames at a time when sliced (``x[t0:t1]``), identical
 to the same rows of the whole array, so a long song never holds all its features.
@@ -36,8 +37,8 @@ import os
 
 import numpy as np
 
-from dancejax.audio import stft as stft_lib, numba_cache
 from dancejax.core.config import AUDIO_FEATURES as KINDS
+from dancejax.audio import decode, numba_cache, rhythm, stft as stft_lib
 
 __all__ = ["COMPACT_DIM", "KINDS", "CompactFeatures", "feature_dim", "feature_stream",
            "features"]
@@ -59,16 +60,16 @@ def feature_dim(kind: str) -> int:
 def _filterbanks() -> tuple[np.ndarray, np.ndarray]:
     """``(mel (1025, 64), chroma (1025, 12))`` float32: librosa's, transposed for ``x @ W``."""
     librosa = numba_cache.librosa()
-    mel = librosa.filters.mel(sr=stft_lib.SAMPLE_RATE, n_fft=stft_lib.N_FFT, n_mels=N_MELS)
-    chroma = librosa.filters.chroma(sr=stft_lib.SAMPLE_RATE, n_fft=stft_lib.N_FFT,
+    mel = librosa.filters.mel(sr=decode.SAMPLE_RATE, n_fft=stft_lib.N_FFT, n_mels=N_MELS)
+    chroma = librosa.filters.chroma(sr=decode.SAMPLE_RATE, n_fft=stft_lib.N_FFT,
                                     n_chroma=N_CHROMA, tuning=0.0)
     return (np.ascontiguousarray(mel.T, np.float32), np.ascontiguousarray(chroma.T, np.float32))
 
 
 def _beat_columns(y: np.ndarray, fps: float) -> np.ndarray:
     """``(T, 3)`` float32: ``1 + sin``, ``1 + cos`` of the beat phase, and the tempo."""
-    phase = stft_lib.beat_phase(y, fps).astype(np.float64)
-    beats = stft_lib.beat_times(y)
+    phase = rhythm.beat_phase(y, fps).astype(np.float64)
+    beats = rhythm.beat_times(y)
     tempo = 1.0 / float(np.median(np.diff(beats))) if len(beats) >= 2 else 0.0
     angle = 2.0 * np.pi * phase
     return np.stack([1.0 + np.sin(angle), 1.0 + np.cos(angle),
@@ -84,7 +85,7 @@ class CompactFeatures(stft_lib.BlockFeatures):
     def __init__(self, y: np.ndarray, fps: float, name: str = "<samples>",
                  dtype=np.float32):
         self._stft = stft_lib.SongFeatures(y, fps, name, np.float32)
-        self._beats = _beat_columns(self._stft._y, fps)
+        self._beats = _beat_columns(self._stft.samples, fps)
         self.dtype = np.dtype(dtype)
         self.shape = (len(self._stft), COMPACT_DIM)
 
@@ -110,7 +111,7 @@ def feature_stream(path, fps: float = 30.0, dtype=np.float32, kind: str = "stft"
     if kind == "stft":
         return stft_lib.feature_stream(path, fps, dtype)
     stft = stft_lib.feature_stream(path, fps, np.float32)  # decodes; warns if silent
-    return CompactFeatures(stft._y, fps, os.fspath(path), dtype)
+    return CompactFeatures(stft.samples, fps, os.fspath(path), dtype)
 
 
 def features(path, fps: float = 30.0, kind: str = "stft") -> np.ndarray:

@@ -37,10 +37,10 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from dancejax.core import classify, io
-from dancejax.audio import stft, numba_cache
+from dancejax.audio import decode, numba_cache
 
-__all__ = ["FEATURE_DIM", "Heard", "Recognizer", "fit", "leave_one_song_out",
-           "song_windows", "window_features"]
+__all__ = ["FEATURE_DIM", "Heard", "Recognizer", "augmented", "fit", "frame_features",
+           "leave_one_song_out", "song_windows", "window_features"]
 
 WINDOW_S = 10.0
 HOP_S = 5.0
@@ -59,7 +59,7 @@ MARGIN_S = 20.0  # of music either side of a piece (more than the tempogram's 8-
 # Features
 
 
-def _frame_features(y: np.ndarray, sr: int) -> dict[str, np.ndarray]:
+def frame_features(y: np.ndarray, sr: int) -> dict[str, np.ndarray]:
     """The analysis-frame series of a whole song: each ``(rows, F)``.
 
     One STFT (librosa's defaults: 2048-sample Hann frames, centred, zero-padded) feeds
@@ -86,7 +86,7 @@ def _frame_features(y: np.ndarray, sr: int) -> dict[str, np.ndarray]:
             "onset": onset[:, :n], "tempo": bands[:, :n]}
 
 
-def window_features(y: np.ndarray, sr: int = stft.SAMPLE_RATE, *,
+def window_features(y: np.ndarray, sr: int = decode.SAMPLE_RATE, *,
                     whole_s: float = WHOLE_S, segment_s: float = SEGMENT_S) -> np.ndarray:
     """Mono audio ``(N,)`` at ``sr`` -> ``(n, FEATURE_DIM)`` float64, one row per 10-s
     window, 5 s apart (the whole song is one window when it is shorter than 10 s).
@@ -103,7 +103,7 @@ def window_features(y: np.ndarray, sr: int = stft.SAMPLE_RATE, *,
     size = max(int(round(WINDOW_S * sr / HOP)), 1)
     hop = max(int(round(HOP_S * sr / HOP)), 1)
     if len(y) <= max(whole_s, segment_s + 2 * MARGIN_S) * sr:
-        f = _frame_features(y, sr)
+        f = frame_features(y, sr)
         frames = f["mfcc"].shape[1]
         return _window_rows(f, range(0, max(frames - size, 0) + 1, hop), 0, size)
     frames = 1 + len(y) // HOP  # librosa's centred frames, as the whole song would have
@@ -117,7 +117,7 @@ def window_features(y: np.ndarray, sr: int = stft.SAMPLE_RATE, *,
             continue
         lo = max(group[0] - margin, 0)
         hi = min(group[-1] + size + margin, frames)
-        f = _frame_features(y[lo * HOP:min(hi * HOP, len(y))], sr)
+        f = frame_features(y[lo * HOP:min(hi * HOP, len(y))], sr)
         rows.append(_window_rows(f, [s - lo for s in group], 0, size))
     return np.concatenate(rows, axis=0)
 
@@ -137,7 +137,7 @@ def _window_rows(f: dict[str, np.ndarray], starts, offset: int, size: int) -> np
     return np.asarray(rows, np.float64)
 
 
-def _augmented(y: np.ndarray, sr: int, rng: np.random.Generator) -> np.ndarray:
+def augmented(y: np.ndarray, sr: int, rng: np.random.Generator) -> np.ndarray:
     """One augmented copy: pitch shift, time stretch, gain and noise, drawn from ``rng``."""
     librosa = numba_cache.librosa()
 
@@ -161,9 +161,9 @@ def song_windows(path: str | os.PathLike, copies: int = 0, *,
     def compute(k: int):
         def windows():
             if "y" not in heard:
-                heard["y"] = stft.load(path)
-            y = heard["y"] if k == 0 else _augmented(
-                heard["y"], stft.SAMPLE_RATE, np.random.default_rng([int(digest[:12], 16), k]))
+                heard["y"] = decode.load(path)
+            y = heard["y"] if k == 0 else augmented(
+                heard["y"], decode.SAMPLE_RATE, np.random.default_rng([int(digest[:12], 16), k]))
             return window_features(y)
         return windows
 
@@ -171,7 +171,7 @@ def song_windows(path: str | os.PathLike, copies: int = 0, *,
     for k in range(copies + 1):
         entry = None
         if cache_dir is not None:
-            key = hashlib.sha256(f"{digest}:{k}:{FEATURE_VERSION}:{audio.SAMPLE_RATE}".encode())
+            key = hashlib.sha256(f"{digest}:{k}:{FEATURE_VERSION}:{decode.SAMPLE_RATE}".encode())
             entry = Path(cache_dir) / f"genre-{key.hexdigest()[:24]}.npz"
         out.append(io.cached_array(entry, compute(k), name="windows"))
     return out
@@ -208,7 +208,7 @@ class Recognizer:
 
     def hear(self, path: str | os.PathLike) -> Heard:
         """The genre of the song at ``path``: its windows' probabilities averaged."""
-        p = self.window_probabilities(stft.load(path)).mean(axis=0)
+        p = self.window_probabilities(decode.load(path)).mean(axis=0)
         best = int(np.argmax(p))
         return Heard(self.genres[best], float(p[best]),
                      {g: float(x) for g, x in zip(self.genres, p)})

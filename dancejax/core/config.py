@@ -1,9 +1,11 @@
 """One configuration object for the whole of dancejax.
 
 A :class:`Config` is a frozen dataclass of plain JSON types. It is built from a named
-preset (``tiny``, ``default``, ``thesis``) plus overrides, passed down to every part
-(data, model, losses, training, sampling) and saved as ``config.json`` beside every
-checkpoint, so that a checkpoint alone rebuilds its model.
+preset (``tiny``, ``default``, ``thesis``) plus overrides and passed down to every part
+(corpus, model, losses, training, sampling). A run saves it as ``config.json`` in its
+workdir, and every checkpoint keeps it in its ``meta/meta.json``
+(:meth:`dancejax.nn.checkpoint.Bundle.meta`), so that a checkpoint alone rebuilds its
+model.
 
 Loading validates: unknown keys, missing keys and wrong types raise :class:`ConfigError`.
 No pickle, no eval.
@@ -46,8 +48,8 @@ class Config:
     # phase, tempo) from the same STFT frames.
     audio_features: str = "stft"
     audio_dim: int = 6150  # values per frame of audio_features; set from the corpus
-    num_joints: int = 43  # set from the corpus skeleton by train_lib; never trusted as a literal
-    num_genres: int = 2  # set from the corpus by train_lib
+    num_joints: int = 43  # set from the corpus skeleton by training; never trusted as a literal
+    num_genres: int = 2  # set from the corpus by training
     val_songs_per_genre: int = 1  # whole songs held out per genre
     val_clips_per_genre: int = 1  # whole takes held out per genre
     genres: tuple[str, ...] = ()  # train on these corpus genres only (empty: every genre)

@@ -1,9 +1,9 @@
 """How every entry point runs as a program: ``sys.exit(entry.program(main))``.
 
-The ``__main__`` of ``train.py``, ``sample.py`` and every ``python -m dancejax.*`` command
+The ``__main__`` of ``train.py``, ``sample.py`` and every ``python -m dancejax COMMAND``
 goes through :func:`program`. It lives at the bottom of the house (it needs only
 :mod:`dancejax.core.io`), so that a module with a ``python -m`` entry, such as
-:mod:`dancejax.corpus.dataset`, can run itself without importing a floor above it.
+:mod:`dancejax.corpus.summary`, can run itself without importing a sub-package above it.
 """
 
 from __future__ import annotations

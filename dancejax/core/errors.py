@@ -2,8 +2,8 @@
 
 Every error that a user can cause (a bad file, a bad flag, a full disk) is a
 :class:`DancejaxError` (each module has its own subclass: ``bvh.BvhError``,
-``audio.AudioError``, ``data.DataError``, ...) or an ``OSError``; :func:`run` turns them into
-``error: <message>`` on stderr and exit code 2, and anything else (a bug) into a traceback.
+``decode.AudioError``, ``files.DataError``, ...) or an ``OSError``; :func:`run` turns them
+into ``error: <message>`` on stderr and exit code 2, and anything else (a bug) into a traceback.
 ``--debug`` shows the traceback of expected errors too.
 """
 
@@ -15,11 +15,20 @@ import sys
 import warnings
 from collections.abc import Callable
 
-__all__ = ["DancejaxError", "run", "signal_message"]
+__all__ = ["DancejaxError", "one_line", "run", "signal_message"]
 
 
 class DancejaxError(Exception):
     """Base of every error a user can cause; the message names the file and the cause."""
+
+
+def one_line(exc: BaseException, limit: int | None = None) -> str:
+    """An exception's message as one line (white space folded; the exception type's name
+    where it has none), cut to ``limit`` characters (ending in ``...``) where longer."""
+    text = " ".join(str(exc).split()) or type(exc).__name__
+    if limit is not None and len(text) > limit:
+        text = text[:limit - 3] + "..."
+    return text
 
 
 def signal_message(returncode: int) -> str | None:

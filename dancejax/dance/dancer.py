@@ -23,7 +23,7 @@ What it does with each block, in order:
 
 Streaming equals offline: ``Frames.raw`` of a whole song, in blocks of any size, equals
 ``dancejax.dance.generate.generate_dances`` of the file (same genre and seed) to float
-rounding (``tests/test_dancer.py``). What differs is the filter: offline runs the
+rounding (``tests/dance/test_dancer.py``). What differs is the filter: offline runs the
 zero-phase ``sosfiltfilt`` on Euler angles, which looks into the future; live runs
 causally, so the smoothed pose lags the raw one by the filter's group delay (about 40 ms
 at the default 6 Hz, order 2). A model that travels dances on the spot live (its root
@@ -43,12 +43,11 @@ import numpy as np
 import scipy.signal
 import soxr
 
-from dancejax.motion import bvh, quat, skeleton
-from dancejax.audio import stft
-from dancejax.nn import checkpoint, cell
-from dancejax.dance import generate, post
-from dancejax.nn import precision as precision_lib
 from dancejax.core.errors import DancejaxError
+from dancejax.motion import bvh, quat, skeleton
+from dancejax.audio import decode, stft
+from dancejax.nn import cell, checkpoint, precision as precision_lib
+from dancejax.dance import generate, post, settings
 
 __all__ = ["DEFAULT_MODEL", "GENRE_RAMP_S", "Dancer", "DancerError", "Frames", "Layout",
            "Smoothing", "layout", "smooth_frame"]
@@ -169,9 +168,9 @@ def _frame(graphdef, lay, params, feats, stats, carry, pose, root, smoothing, ge
            sos, zi, template):
     """One live frame: ``feats (1, 1, A)`` raw -> ``(row, (carry, pose, root,
     smoothing))``, ``row (8 J + C,)`` the raw pose, the smoothed one and the channel row
-    flattened: :func:`dancejax.nn.cell.unroll_chunk` of one frame, then
+    flattened: :func:`dancejax.dance.generate.unroll_chunk` of one frame, then
     :func:`smooth_frame`."""
-    out, (carry, pose, root) = cell.unroll_chunk(graphdef, params, feats, stats, pose,
+    out, (carry, pose, root) = generate.unroll_chunk(graphdef, params, feats, stats, pose,
                                                    carry, genre, root, draws)
     raw = (out[0] if isinstance(out, tuple) else out)[0, 0]
     quats, values, smoothing = smooth_frame(lay, sos, zi, template, raw, smoothing)
@@ -195,11 +194,11 @@ class Dancer:
             raise DancerError(f"{name}: a live dance needs a model on STFT features; this one "
                               f"hears {cfg.audio_features!r} features, whose beat tracking "
                               f"needs the whole song (use sample.py)")
-        if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed < 2**31:
-            raise DancerError(f"seed must be an integer in [0, 2**31), got {seed!r}")
-        if not (isinstance(temperature, (int, float)) and math.isfinite(temperature)
-                and temperature >= 0):
-            raise DancerError(f"temperature must be a number >= 0, got {temperature!r}")
+        try:
+            settings.check_seed(seed)
+            settings.check_temperature(temperature)
+        except settings.SampleError as e:
+            raise DancerError(str(e)) from None
         if not (isinstance(genre_ramp, (int, float)) and math.isfinite(genre_ramp)
                 and genre_ramp >= 0):
             raise DancerError(f"genre_ramp must be a number of seconds >= 0, got "
@@ -268,7 +267,7 @@ class Dancer:
         if genre is not None:
             try:
                 gid = generate.genre_id(self.bundle, genre)
-            except post.SampleError as e:
+            except settings.SampleError as e:
                 raise DancerError(str(e)) from None
             return np.eye(max(self._rows, 1), dtype=np.float32)[min(gid, max(self._rows - 1, 0))]
         w = np.zeros(max(self._rows, 1), np.float32)
@@ -362,7 +361,7 @@ class Dancer:
         rows = []
         if self._resampler is not None:
             tail = self._resampler.resample_chunk(np.zeros(0, np.float32), last=True)
-            n_out = -(-self._native * stft.SAMPLE_RATE // self._sr)  # as audio.load
+            n_out = -(-self._native * decode.SAMPLE_RATE // self._sr)  # as decode.load
             have = self._features.received + len(tail)
             tail = (np.pad(tail, (0, n_out - have)) if have < n_out
                     else tail[:max(len(tail) - (have - n_out), 0)])
@@ -382,7 +381,7 @@ class Dancer:
                               f"flush() or reset() first")
         y = np.asarray(samples)
         if y.ndim == 2:
-            y = np.ascontiguousarray(y[:, 0]) if y.shape[1] == 1 else stft.downmix(y)
+            y = np.ascontiguousarray(y[:, 0]) if y.shape[1] == 1 else decode.downmix(y)
         if y.ndim != 1 or not np.issubdtype(y.dtype, np.number):
             raise DancerError(f"samples must be numbers of shape (n,) or (n, C), got "
                               f"{np.shape(samples)} {y.dtype}")
@@ -391,8 +390,8 @@ class Dancer:
             raise DancerError("samples contain NaN or infinite values")
         if self._sr is None:
             self._sr = int(sr)
-            if self._sr != stft.SAMPLE_RATE:
-                self._resampler = soxr.ResampleStream(self._sr, stft.SAMPLE_RATE, 1,
+            if self._sr != decode.SAMPLE_RATE:
+                self._resampler = soxr.ResampleStream(self._sr, decode.SAMPLE_RATE, 1,
                                                       dtype="float32", quality="HQ")
         self._native += len(y)
         if self._resampler is None:

@@ -26,24 +26,18 @@ import scipy.signal
 
 from dancejax.motion import bvh, ground, skeleton
 from dancejax.formats import viz
-from dancejax.nn import checkpoint, cell
-from dancejax.corpus import dataset
-from dancejax.core.errors import DancejaxError
+from dancejax.nn.cell import ROOT_OUT
+from dancejax.nn.stats import Stats, denormalize_root
+from dancejax.dance.settings import SampleError
 
 __all__ = ["DEFAULT_CUTOFF_HZ", "DEFAULT_FILTER_ORDER", "FREEZE_DEG_S", "FREEZE_SECONDS",
-           "SampleError", "check_filter", "continuous_euler", "frozen_after", "lowpass",
-           "root_path", "to_motion"]
+           "check_filter", "continuous_euler", "frozen_after", "lowpass", "root_path",
+           "to_motion"]
 
 DEFAULT_CUTOFF_HZ = 6.0
 DEFAULT_FILTER_ORDER = 2
 FREEZE_DEG_S = 1.0  # mean joint angular speed below which a dance counts as standing still
 FREEZE_SECONDS = 5.0  # ... for at least this long at the end of the song
-
-
-class SampleError(DancejaxError, ValueError):
-    """Sampling cannot start or go on: a bad output path, setting, genre or song."""
-
-
 
 
 def check_filter(fps: float, order: int, cutoff: float) -> None:
@@ -137,18 +131,20 @@ def _rotation_columns(skel: skeleton.Skeleton) -> list[int]:
             for i, c in enumerate(chans) if c.endswith("rotation")]
 
 
-def to_motion(loaded: checkpoint.Bundle, quats, *, fps_out: float | None = None,
-              filter_order: int = DEFAULT_FILTER_ORDER, cutoff: float = DEFAULT_CUTOFF_HZ,
-              root=None, in_place: bool = False, lock_feet: bool = True) -> bvh.Motion:
-    """Generated ``quats (T, J, 4)`` at the model's rate -> a BVH Motion of the training
-    skeleton at ``fps_out`` (default the model's rate; 120 gives ``4 T`` frames).
+def to_motion(skel: skeleton.Skeleton, stats: Stats, fps: float, quats, *,
+              fps_out: float | None = None, filter_order: int = DEFAULT_FILTER_ORDER,
+              cutoff: float = DEFAULT_CUTOFF_HZ, root=None, in_place: bool = False,
+              lock_feet: bool = True) -> bvh.Motion:
+    """Generated ``quats (T, J, 4)`` at the model's rate ``fps`` -> a BVH Motion of its
+    training skeleton ``skel`` at ``fps_out`` (default ``fps``; 120 gives ``4 T`` frames
+    from 30); ``stats`` are the model's training statistics (:class:`dancejax.nn.stats.Stats`).
 
     Hemisphere continuity; optional slerp resampling; Euler angles in each joint's own
     channel order, continuous in time (:func:`continuous_euler`); then :func:`lowpass`
     on every rotation channel.
 
     The root: with ``root (T, 5)``, a travelling model's root output
-    (:class:`dancejax.nn.cell.Dance`), the dancer travels: the root path is integrated from
+    (:class:`dancejax.dance.generate.Dance`), the dancer travels: the root path is integrated from
     the predicted heading-frame velocity and height (:func:`root_path`, starting at the
     training clips' mean position and kept on the floor), low-pass filtered like the
     rotations, and, with ``lock_feet``, each foot the model says is planted is held where
@@ -156,13 +152,13 @@ def to_motion(loaded: checkpoint.Bundle, quats, *, fps_out: float | None = None,
     filter). Without ``root``, or with ``in_place``, the root stays at
     ``stats.root_mean``: the dancer dances on the spot.
     """
-    fps_in = float(loaded.config.fps)
+    fps_in = float(fps)
     fps_out = fps_in if fps_out is None else float(fps_out)
     if not (math.isfinite(fps_out) and fps_out > 0):
         raise SampleError(f"fps must be positive, got {fps_out!r}")
     check_filter(fps_out, filter_order, cutoff)
     q = np.asarray(quats, np.float32)
-    num = loaded.skeleton.num_joints
+    num = skel.num_joints
     if q.ndim != 3 or q.shape[1:] != (num, 4) or q.shape[0] < 1:
         raise ValueError(f"quats: expected (T >= 1, {num}, 4), got {q.shape}")
     if not np.all(np.isfinite(q)):
@@ -171,12 +167,12 @@ def to_motion(loaded: checkpoint.Bundle, quats, *, fps_out: float | None = None,
     travels = root is not None and not in_place
     if travels:
         root = np.asarray(root, np.float32)
-        if root.shape != (len(q), cell.ROOT_OUT):
-            raise ValueError(f"root: expected ({len(q)}, {model.ROOT_OUT}), got {root.shape}")
+        if root.shape != (len(q), ROOT_OUT):
+            raise ValueError(f"root: expected ({len(q)}, {ROOT_OUT}), got {root.shape}")
         contacts = root[:, 3:] > 0.0  # logit > 0: more likely planted than not
-        root = root_path(loaded, root, q)
+        root = root_path(stats, fps_in, root, q)
     else:
-        root = np.repeat(np.asarray(loaded.stats.root_mean, np.float32)[None], len(q), axis=0)
+        root = np.repeat(np.asarray(stats.root_mean, np.float32)[None], len(q), axis=0)
     if fps_out != fps_in:
         frames = max(1, math.floor(len(q) * fps_out / fps_in + 1e-9))
         root, q = skeleton.resample(root, q, fps_in, fps_out)
@@ -185,28 +181,28 @@ def to_motion(loaded: checkpoint.Bundle, quats, *, fps_out: float | None = None,
             root = np.concatenate([root, np.repeat(root[-1:], pad, axis=0)])
             q = np.concatenate([q, np.repeat(q[-1:], pad, axis=0)])
         root, q = root[:frames], q[:frames]
-    motion = skeleton.pose_to_motion(loaded.skeleton, root, q, 1.0 / fps_out)
-    values = continuous_euler(loaded.skeleton, motion.values)
-    _lowpass_columns(values, _rotation_columns(loaded.skeleton), fps_out, cutoff, filter_order)
+    motion = skeleton.pose_to_motion(skel, root, q, 1.0 / fps_out)
+    values = continuous_euler(skel, motion.values)
+    _lowpass_columns(values, _rotation_columns(skel), fps_out, cutoff, filter_order)
     if travels:
-        _lowpass_columns(values, _root_position_columns(loaded.skeleton), fps_out, cutoff,
-                         filter_order)
+        _lowpass_columns(values, _root_position_columns(skel), fps_out, cutoff, filter_order)
     motion = dataclasses.replace(motion, values=values)
     if travels and lock_feet:
         steps = np.minimum((np.arange(motion.num_frames) * fps_in / fps_out).astype(int),
                            len(contacts) - 1)
-        motion = _lock_planted_feet(loaded.skeleton, motion, contacts[steps])
+        motion = _lock_planted_feet(skel, motion, contacts[steps])
     return motion
 
 
-def root_path(loaded: checkpoint.Bundle, root_out, quats) -> np.ndarray:
+def root_path(stats: Stats, fps: float, root_out, quats) -> np.ndarray:
     """World root positions ``(T, 3)`` of a travelling model's root output ``(T, 5)`` and
-    its poses ``(T, J, 4)`` (their root rotations give the heading): the predicted
-    velocity integrated from the training clips' mean root position, with the floor's pull
-    (:func:`dancejax.motion.ground.integrate_root`), at the predicted height."""
-    feat = dataset.denormalize_root(np.asarray(root_out)[:, :3], loaded.stats)
-    return ground.integrate_root(feat, np.asarray(quats)[:, 0], loaded.fps,
-                                loaded.stats.root_mean).astype(np.float32)
+    its poses ``(T, J, 4)`` at ``fps`` (their root rotations give the heading): the
+    predicted velocity integrated from the training clips' mean root position
+    (``stats.root_mean``), with the floor's pull (:func:`dancejax.motion.ground.integrate_root`),
+    at the predicted height."""
+    feat = denormalize_root(np.asarray(root_out)[:, :3], stats)
+    return ground.integrate_root(feat, np.asarray(quats)[:, 0], fps,
+                                 stats.root_mean).astype(np.float32)
 
 
 def _root_position_columns(skel: skeleton.Skeleton) -> list[int]:

@@ -2,7 +2,7 @@
 
 Per song::
 
-    audio file --audio.features--> raw STFT magnitudes (T, A)
+    audio file --music_features.feature_stream--> raw STFT magnitudes (T, A)
       --dancejax.dance.generate (the one generation path: genre, seed pose, batched chunks)-->
       unit quaternions (T, J, 4)
       --dancejax.dance.post (hemisphere and Euler continuity, zero-phase Butterworth, root path)-->
@@ -35,33 +35,21 @@ from typing import NamedTuple
 
 import numpy as np
 
+from dancejax.core import paths
 from dancejax.motion import bvh, retarget, skeleton
-from dancejax.formats import gltf, page, video, viz
-from dancejax.audio import stft, music_features
-from dancejax.nn import checkpoint
-from dancejax.nn import precision as precision_lib
+from dancejax.formats import files, page, video, viz
+from dancejax.audio import decode, music_features
+from dancejax.nn import checkpoint, precision as precision_lib
 from dancejax.dance.generate import DEFAULT_CHUNK, choose_genres, generate_dances
-# The post-processing lives in dancejax.dance.post; its names stay here too, where callers of
-# sample_lib have always found them.
-from dancejax.dance.post import (DEFAULT_CUTOFF_HZ, DEFAULT_FILTER_ORDER, SampleError,
-                                 check_filter, continuous_euler, frozen_after, lowpass, root_path,
-                                 to_motion)
+from dancejax.dance.post import (DEFAULT_CUTOFF_HZ, DEFAULT_FILTER_ORDER, check_filter,
+                                 frozen_after, to_motion)
+from dancejax.dance.settings import SampleError, check_seed, check_temperature
 
-__all__ = ["DEFAULT_CUTOFF_HZ", "DEFAULT_FILTER_ORDER", "SampleError", "check_filter",
-           "continuous_euler", "frozen_after", "lowpass", "out_paths_for", "root_path",
-           "sample", "to_motion"]
+__all__ = ["Extras", "out_paths_for", "sample"]
 
 
 # ----------------------------------------------------------------------------------------
 # Files
-
-
-def _base(path: Path) -> str:
-    name = path.name
-    for suffix in (".bvh.gz", ".bvh", ".glb"):
-        if name.lower().endswith(suffix) and len(name) > len(suffix):
-            return name[:-len(suffix)]
-    return path.stem or name
 
 
 def out_paths_for(audio_paths: Sequence[str | os.PathLike], out_dir: str | os.PathLike
@@ -87,7 +75,7 @@ class Extras(NamedTuple):
 
 
 def _extras(out: Path, plot: bool, video_: bool, view: bool) -> Extras:
-    base = _base(out)
+    base = paths.stem(out, files.DANCE_SUFFIXES)
     suffix = ".mp4" if video.available() else ".gif"
     return Extras(out.with_name(base + ".png") if plot else None,
                   out.with_name(base + suffix) if video_ else None,
@@ -142,8 +130,8 @@ def sample(checkpoint_path: str | os.PathLike, audio_paths: Sequence[str | os.Pa
     ``<name>.html``, the dance in 3D in any browser with the song
     (:func:`dancejax.formats.page.write_page`), beside each dance. ``precision``: of the matrix
     products, "auto", "f32" or "bf16" (:mod:`dancejax.nn.precision`). ``rig``: a character
-    (``.bvh`` or skinned ``.glb``) the dance is put on (:mod:`dancejax.motion.retarget`; ``map_path``
-    its bone-map overrides, ``show_map`` logs the map).
+    (``.bvh`` or skinned ``.glb``) the dance is put on (:mod:`dancejax.motion.retarget`;
+    ``map_path`` its bone-map overrides, ``show_map`` logs the map).
     Everything that can be checked is checked before any computation (outputs, settings,
     checkpoint, genre, that each song opens); nothing is written if that fails. Returns
     every path written, in order.
@@ -152,9 +140,7 @@ def sample(checkpoint_path: str | os.PathLike, audio_paths: Sequence[str | os.Pa
     out_paths = [Path(p) for p in out_paths]
     extras = _check_request(audio_paths, out_paths, seed, fps, filter_order, cutoff,
                             Extras(plot, video, view), overwrite)
-    if not (isinstance(temperature, (int, float)) and math.isfinite(temperature)
-            and temperature >= 0):
-        raise SampleError(f"temperature must be a number >= 0, got {temperature!r}")
+    temperature = check_temperature(temperature)
     try:
         chosen, _ = precision_lib.resolve(precision)
     except ValueError as e:
@@ -184,8 +170,9 @@ def sample(checkpoint_path: str | os.PathLike, audio_paths: Sequence[str | os.Pa
     written: list[Path] = []
     for song, out, dance, extra, c in zip(audio_paths, out_paths, dances, extras, choices):
         name = loaded.genres[c.genre] if c.genre < len(loaded.genres) else "no genre"
-        motion = to_motion(loaded, dance.poses, fps_out=fps_out, filter_order=filter_order,
-                           cutoff=cutoff, root=dance.root, in_place=in_place)
+        motion = to_motion(loaded.skeleton, loaded.stats, loaded.fps, dance.poses,
+                           fps_out=fps_out, filter_order=filter_order, cutoff=cutoff,
+                           root=dance.root, in_place=in_place)
         if character is not None:
             motion = retarget.retarget(motion, character, how=how).motion
         meta = {"song": song.name, "genre": name, "seed": seed,
@@ -203,7 +190,7 @@ def _character(loaded: checkpoint.Bundle, name: str, rig, map_path, show_map: bo
     any computation: a rig that cannot be mapped is an error now, not after the dance."""
     if rig is None:
         return None, None
-    character = retarget.load_rig(rig)
+    character = files.load_rig(rig)
     how = retarget.plan(loaded.skeleton, character, map_path=map_path, dance_name=name)
     if show_map:
         log(how.shown)
@@ -219,19 +206,18 @@ def _check_request(audio_paths: list[Path], out_paths: list[Path], seed: int,
         raise SampleError("no song given")
     if len(audio_paths) != len(out_paths):
         raise SampleError(f"{len(audio_paths)} song(s) but {len(out_paths)} output path(s)")
-    if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed < 2**31:
-        raise SampleError(f"seed must be an integer in [0, 2**31), got {seed!r}")
+    check_seed(seed)
     extras = [_extras(o, bool(asked.plot), bool(asked.video), bool(asked.page))
               for o in out_paths]
     _check_writable(out_paths + [e for ex in extras for e in ex if e is not None], overwrite)
     for o in out_paths:  # an output of a type not written is an error before any work
-        gltf.check_suffix(o, gltf.WRITABLE, "output")
+        files.check_suffix(o, files.WRITABLE, "output")
     if fps is not None and not (math.isfinite(fps) and fps > 0):
         raise SampleError(f"fps must be positive, got {fps!r}")
     if fps is not None:
         check_filter(fps, filter_order, cutoff)
     for p in audio_paths:
-        stft.duration(p)  # opens each song (AudioError) before anything is computed
+        decode.duration(p)  # opens each song (AudioError) before anything is computed
     return extras
 
 
@@ -244,9 +230,9 @@ def _write_dance(loaded: checkpoint.Bundle, song: Path, out: Path, motion: bvh.M
     genre, seed, temperature, model), kept in a glb's ``asset.extras["dancejax"]``."""
     out.parent.mkdir(parents=True, exist_ok=True)
     if rig is None:
-        written = [gltf.write_dance(motion, out, overwrite=overwrite, meta=meta)]
+        written = [files.write_dance(motion, out, overwrite=overwrite, meta=meta)]
     else:  # onto the character's own glb (its mesh) where both are glb
-        written = [retarget.write(motion, rig, out, gltf.check_suffix(out, gltf.WRITABLE,
+        written = [files.write_rig(motion, rig, out, files.check_suffix(out, files.WRITABLE,
                                                                       "output"),
                                   overwrite=overwrite, meta=meta)]
     log(f"wrote {out} ({motion.num_frames} frames at {fps_out:g} fps, "

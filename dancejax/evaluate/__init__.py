@@ -1,9 +1,12 @@
 """Evaluate a model: ``python -m dancejax evaluate --checkpoint CKPT --data data``.
 
-The package's rooms: :mod:`~dancejax.evaluate.references` (the real motion a dance is
-measured against), :mod:`~dancejax.evaluate.scores` (the figures of one dance),
+The sub-package's modules: :mod:`~dancejax.evaluate.metrics` (the figures on joint
+positions), :mod:`~dancejax.evaluate.references` (the real motion a dance is measured
+against), :mod:`~dancejax.evaluate.scores` (the figures of one dance),
 :mod:`~dancejax.evaluate.pipeline` (the whole evaluation), :mod:`~dancejax.evaluate.report`
-(the table and the JSON) and ``__main__`` (the command line).
+(the table and the JSON), :mod:`~dancejax.evaluate.clip` (one clip against the real one)
+and ``__main__`` (the command line). This face hands on the names a caller of the
+evaluation needs.
 
 The model dances to each validation song (whole songs the training run held out, per
 genre; the split is recomputed from the checkpoint's config, so it is the training run's)
@@ -13,10 +16,12 @@ aligned table is printed and the same figures are written as JSON.
 
 What is measured, and on what:
 
-* **Positions.** Every figure is computed on joint positions from forward kinematics with
-  the root *pinned at the origin*: the model predicts joint rotations only (no root
-  translation), so real clips are measured without their root translation too. The root's
-  rotation (turning, spinning) is kept.
+* **Positions.** The body's figures are computed on joint positions from forward
+  kinematics with the root *pinned at the origin*, so that a model that travels
+  (``predict_root``) and one that dances on the spot are measured alike, and real clips
+  without their travel too; the root's rotation (turning, spinning) is kept. The floor's
+  figures (travel, skating, air, reach) use the root's own path: the one the dance's BVH
+  holds.
 * **The dance** is what ``sample.py`` writes (:func:`dancejax.dance.post.to_motion`: the
   low-pass filtered BVH), unless ``--raw``. Hip flips are always counted on the raw model
   output as well as on the dance (the filter smears a flip over a few frames, below the
@@ -32,12 +37,13 @@ What is measured, and on what:
 See ``README.md``, "Evaluating", for the columns and the goals.
 """
 
-from dancejax.evaluate.pipeline import (DEFAULT_CHECKPOINT, LONG_FRAMES, evaluate,
-                                        measured_dance)
+from dancejax.evaluate.pipeline import DEFAULT_CHECKPOINT, LONG_FRAMES, evaluate, measured_dance
 from dancejax.evaluate.references import (EvaluateError, GenreReference, References,
                                           build_references, pinned_positions)
 from dancejax.evaluate.report import COLUMNS, format_table, json_ready, table_rows
 from dancejax.evaluate.scores import Segment, Songs, figures, loudness, mean_pose, yardstick
+
+
 
 # The command line is dancejax/evaluate/__main__.py (``python -m dancejax evaluate``); it is
 # not imported here, so that running it as a program does not import it twice.

@@ -10,10 +10,11 @@ from pathlib import Path
 from typing import Sequence
 
 from dancejax.core import errors, io
+from dancejax.dance.post import DEFAULT_CUTOFF_HZ, DEFAULT_FILTER_ORDER
 from dancejax.evaluate.pipeline import DEFAULT_CHECKPOINT, LONG_FRAMES, evaluate
 from dancejax.evaluate.references import EvaluateError
 from dancejax.evaluate.report import format_table, json_ready
-from dancejax.dance.post import DEFAULT_CUTOFF_HZ, DEFAULT_FILTER_ORDER
+
 
 
 def _out_path(args: argparse.Namespace, default: str) -> Path:

@@ -14,11 +14,10 @@ from pathlib import Path
 
 from dancejax.core import io
 from dancejax.formats import viz
-from dancejax.nn import checkpoint
+from dancejax.nn import checkpoint, precision as precision_lib
 from dancejax.corpus import dataset as dataset_lib
-from dancejax.dance import generate, post
-from dancejax.nn import precision as precision_lib
-from dancejax.evaluate.pipeline import _check_match, measured
+from dancejax.dance import generate, post, settings
+from dancejax.evaluate.pipeline import check_match, measured
 from dancejax.evaluate.references import EvaluateError
 
 __all__ = ["find_clip", "plot_clip"]
@@ -55,13 +54,13 @@ def plot_clip(checkpoint_path: str | os.PathLike, data_root: str | os.PathLike, 
     cache = Path(cache_dir) if cache_dir else io.default_cache_dir()
     log(f"loading the corpus {data_root} (split of seed {loaded.config.seed})")
     dataset = dataset_lib.load_dataset(data_root, loaded.config, cache_dir=cache, progress=False)
-    _check_match(loaded, dataset, str(loaded.path))
+    check_match(loaded, dataset, str(loaded.path))
     example, split = find_clip(dataset, clip)
     graphdef = precision_lib.graphdef_for(loaded.graphdef, loaded.params, precision)
     dance = generate.predict_clip(graphdef, loaded.params, loaded.stats, example, max_frames)
     try:
         _, predicted = measured(loaded, dance.poses, raw, dance.root, filter_order, cutoff)
-    except post.SampleError as e:
+    except settings.SampleError as e:
         raise EvaluateError(str(e)) from None
     epoch = loaded.info.get("epoch")
     title = (f"{example.clip} ({split} clip, {example.genre}, music {example.song}): "

@@ -1,6 +1,7 @@
 """Evaluation figures for generated dance: pure NumPy functions on joint positions.
 
-Everything here takes joint world positions ``pos (T, J, 3)`` (from :func:`positions`) at a
+Everything here takes joint world positions ``pos (T, J, 3)`` (from
+:func:`dancejax.motion.skeleton.positions`) at a
 frame rate ``fps``, in the skeleton's units, with **Y up** (as in the BVH files), and
 returns plain NumPy values. Nothing here knows about models, checkpoints or the corpus;
 ``dancejax.evaluate`` puts the pieces together.
@@ -12,19 +13,24 @@ The figures and where they come from:
   per joint the average horizontal and vertical kinetic energy and the average energy
   expenditure, ``(3 J,)``. :func:`fid` (Fréchet distance) and :func:`diversity` (mean
   pairwise distance) on them, after :func:`zscore` by the real windows, are FID_k and Div_k.
-* :func:`joint_speed`, :func:`jerk`, :func:`hip_flips`, :func:`frozen_windows`.
+* :func:`dancejax.motion.beats.joint_speed`, :func:`jerk`, :func:`hip_flips`,
+  :func:`frozen_windows`.
 * :func:`laban_efforts`: Laban's four Effort factors, measured (Weight, Time, Space,
   Flow; after Larboulette & Gibet 2015, "A review of computable expressive descriptors of
   human motion", the thesis's future work).
 * :func:`canonical_windows` + :func:`novelty`: is a generated window a near-copy of a
   training window?
-* :func:`motion_beats` + :func:`beat_align_score`: Bailando's Beat Align Score.
-* :func:`classifier_features`, :func:`fit_classifier`, :func:`predict`,
-  :func:`leave_one_out_predictions`: a small motion-genre classifier (multinomial
-  logistic regression, full-batch gradient descent in NumPy).
+* Bailando's Beat Align Score: :func:`dancejax.motion.beats.motion_beats` and
+  :func:`~dancejax.motion.beats.beat_align_score`.
+* :func:`classifier_features`, :func:`leave_one_out_predictions`: a small motion-genre
+  classifier (:mod:`dancejax.core.classify`: multinomial logistic regression, full-batch
+  gradient descent in NumPy).
 
 Every division and square root guards its singular point (a still pose, a single window,
 an empty list): the figures stay finite, or are NaN only where the docstring says so.
+
+One concept, the figures of a dance on its joint positions, so one module of about 500
+lines: each figure is a few small pure functions, and they share the windows.
 """
 
 from __future__ import annotations
@@ -36,28 +42,21 @@ import scipy.linalg
 import scipy.ndimage
 import scipy.signal
 
-from dancejax.core.classify import Classifier, fit_classifier, predict, predict_proba, zscore_stats
+from dancejax.core.classify import fit_classifier, predict
 from dancejax.motion import ground
-from dancejax.motion.beats import beat_align_score, joint_speed, motion_beats
-from dancejax.motion import skeleton as skeleton_lib
+from dancejax.motion.beats import joint_speed
 
 __all__ = [
-    "Classifier", "NoveltyResult", "beat_align_score", "canonical_windows",
-    "classifier_features", "diversity", "fid", "fit_classifier", "frozen_windows",
-    "heading_angle", "hip_flips", "jerk", "joint_speed", "kinetic_features",
-    "leave_one_clip_out_accuracy", "leave_one_out_predictions", "motion_beats", "novelty",
-    "positions", "predict", "predict_proba", "typical_distance", "windows", "zscore",
-    "zscore_stats", "travel_speed", "max_distance", "foot_figures", "laban_efforts",
-    "EFFORTS", "end_effectors", "dance_efforts", "weighted_efforts",
+    "EFFORTS", "NoveltyResult", "canonical_windows", "classifier_features", "dance_efforts",
+    "diversity", "end_effectors", "fid", "foot_figures", "frozen_windows", "heading_angle",
+    "hip_flips", "jerk", "kinetic_features", "laban_efforts", "leave_one_clip_out_accuracy",
+    "leave_one_out_predictions", "max_distance", "novelty", "travel_speed",
+    "typical_distance", "weighted_efforts", "windows", "zscore",
 ]
 
 
-
 # ----------------------------------------------------------------------------------------
-# Positions and windows
-
-
-positions = skeleton_lib.positions  # joint world positions (T, J, 3), any length
+# Windows
 
 
 def windows(x: np.ndarray, length: int, stride: int) -> np.ndarray:

@@ -10,15 +10,14 @@ from typing import Any, Callable, Sequence
 import numpy as np
 
 from dancejax.core import io
-from dancejax.motion import ground, beats as beats_lib, skeleton
-from dancejax.audio import stft, recognizer
-from dancejax.nn import checkpoint
-from dancejax.corpus import dataset as dataset_lib
-from dancejax.dance import generate, post
-from dancejax.nn import precision as precision_lib
+from dancejax.motion import beats as beats_lib, ground, skeleton
+from dancejax.audio import decode, recognizer
+from dancejax.nn import checkpoint, precision as precision_lib
+from dancejax.corpus import clips, dataset as dataset_lib, files
+from dancejax.dance import generate, post, settings
 from dancejax.evaluate.references import EvaluateError, build_references
-from dancejax.evaluate.scores import (NOVELTY_FRAC, Segment, Songs, figures, loudness,
-                                      mean_pose, yardstick)
+from dancejax.evaluate.scores import (NOVELTY_FRAC, Segment, Songs, figures, loudness, mean_pose,
+                                      yardstick)
 
 DEFAULT_CHECKPOINT = Path(__file__).resolve().parents[2] / "models" / "default"
 # The long test: 11 minutes at 30 fps (the thesis's was 13,000 frames, 7.2 minutes): freezing,
@@ -54,11 +53,12 @@ def measured(loaded, quats: np.ndarray, raw: bool, root: np.ndarray | None = Non
     flags, travelling and with planted feet held where the model travels) unless ``raw``
     (the model's own output, its root path integrated)."""
     if raw:
-        path = (post.root_path(loaded, root, quats) if root is not None else
+        path = (post.root_path(loaded.stats, loaded.fps, root, quats) if root is not None else
                 np.repeat(np.asarray(loaded.stats.root_mean, np.float32)[None], len(quats), 0))
         return path, quats
     return skeleton.motion_to_pose(post.to_motion(
-        loaded, quats, root=root, filter_order=filter_order, cutoff=cutoff))
+        loaded.skeleton, loaded.stats, loaded.fps, quats, root=root, filter_order=filter_order,
+        cutoff=cutoff))
 
 
 class _Dances:
@@ -79,7 +79,7 @@ class _Dances:
         song_feats: dict[Path, np.ndarray] = {}
         for gid, path, is_long in keys:
             if path not in song_feats:
-                song_feats[path] = dataset_lib.song_features(path, fps, cache,
+                song_feats[path] = clips.song_features(path, fps, cache,
                                                       loaded.config.audio_features)
             f = song_feats[path]
             feats.append(f[np.arange(long_frames) % len(f)] if is_long else f)
@@ -124,7 +124,9 @@ def _generate(loaded: checkpoint.Bundle, by_genre: dict[str, list[Path]],
                    filt, sampling)
 
 
-def _check_match(loaded, dataset: dataset_lib.Dataset, where: str) -> None:
+def check_match(loaded, dataset: dataset_lib.Dataset, where: str) -> None:
+    """EvaluateError (naming ``where``) unless the model's genres and skeleton are the
+    corpus's."""
     if tuple(loaded.genres) != tuple(dataset.genres):
         raise EvaluateError(f"{where}: the model's genres ({', '.join(loaded.genres)}) are not "
                             f"the corpus's ({', '.join(dataset.genres)})")
@@ -169,12 +171,12 @@ def evaluate(checkpoint_path: str | os.PathLike, data_root: str | os.PathLike = 
     loaded = checkpoint.Bundle.load(checkpoint_path)
     try:  # the dances are measured at the model's rate
         post.check_filter(loaded.config.fps, filter_order, cutoff)
-    except post.SampleError as e:
+    except settings.SampleError as e:
         raise EvaluateError(str(e)) from None
     replica = checkpoint.Bundle.load(baseline_checkpoint) if baseline_checkpoint else None
     given = [Path(s) for s in songs or []]
     for p in given:
-        stft.duration(p)  # every song opens, before the long work
+        decode.duration(p)  # every song opens, before the long work
     log(f"loading the corpus {data_root} (split of seed {loaded.config.seed})")
     dataset = dataset_lib.load_dataset(data_root, loaded.config, cache_dir=cache, progress=progress)
     notes = _check_models(loaded, replica, dataset, data_root)
@@ -232,18 +234,18 @@ def _recognizer_figures(loaded: checkpoint.Bundle, dataset: dataset_lib.Dataset,
 def _check_models(loaded: checkpoint.Bundle, replica: checkpoint.Bundle | None,
                   dataset: dataset_lib.Dataset, data_root) -> list[str]:
     """Errors where a model does not fit the corpus; notes where the figures may mislead."""
-    _check_match(loaded, dataset, str(loaded.path))
+    check_match(loaded, dataset, str(loaded.path))
     notes = []
     if len(dataset.genres) < 2:
         notes.append(f"a model of one genre ({dataset.genres[0]}): no genre accuracy (the "
                      f"genre classifier needs two genres); the other figures compare with "
                      f"that genre's real clips as for any model")
     digest = loaded.info.get("data_digest")
-    if digest and digest != dataset_lib.data_digest(data_root):
+    if digest and digest != files.data_digest(data_root):
         notes.append(f"{data_root} is not the corpus this model was trained on (data digest "
                      f"differs): its validation split may not be held out")
     if replica is not None:
-        _check_match(replica, dataset, str(replica.path))
+        check_match(replica, dataset, str(replica.path))
         config = loaded.config
         if replica.config.seed != config.seed or (
                 replica.config.val_songs_per_genre, replica.config.val_clips_per_genre) != (
@@ -311,7 +313,7 @@ class _RealClips:
         own = (None if pts is None else
                ground.floor_height(pts[..., ground.UP].reshape(len(pts), -1)))
         return Segment(quats=ex.quats, raw_root=ex.quats[:, 0], music_beats=beats,
-                       root=ex.root, ground=own)
+                       root=ex.root, floor=own)
 
     def of_other_genres(self, g: str) -> list[dataset_lib.Example]:
         i = self.genres.index(g)
@@ -358,7 +360,7 @@ def _score_genre(g: str, paths: list[Path], refs, gen: _Dances, rep: _Dances | N
                                 clip=others[0].clip, genre=others[0].genre)
                            if others else "no validation clip of another genre")
     _add_beat_gain(rows, gen, gi, paths, by_genre, real.songs_info, refs)
-    extra = [(ex.clip, dataset_lib.take_of(Path(ex.clip)), ex.quats) for ex in same]
+    extra = [(ex.clip, files.take_of(Path(ex.clip)), ex.quats) for ex in same]
     return {"songs": [p.name for p in paths], "rows": rows,
             "genre_effect_deg": _genre_effect(gen, gi, paths, len(real.genres)),
             "real clips": yardstick(ref, extra, refs)}

@@ -10,10 +10,10 @@ from typing import Callable
 import numpy as np
 
 from dancejax.core import classify
-from dancejax.motion import ground, beats, skeleton
-from dancejax.corpus import dataset as dataset_lib
-from dancejax.evaluate import metrics
 from dancejax.core.errors import DancejaxError
+from dancejax.motion import beats, ground, skeleton
+from dancejax.corpus import dataset as dataset_lib, files
+from dancejax.evaluate import metrics
 
 WINDOW_S = 4.0  # classifier and kinetic-feature windows
 WINDOW_STRIDE_S = 2.0
@@ -56,7 +56,7 @@ class GenreReference:
     floors: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0))
 
     @property
-    def ground(self) -> float:
+    def floor(self) -> float:
         return float(np.median(self.floors)) if len(self.floors) else float("nan")
 
     def floor_without(self, take: str | None) -> tuple[float, float]:
@@ -142,7 +142,7 @@ def _frames(seconds: float, fps: float) -> int:
 
 def pinned_positions(skel: skeleton.Skeleton, quats: np.ndarray) -> np.ndarray:
     """``(T, J, 4)`` -> ``(T, J, 3)`` joint positions with the root at the origin."""
-    return metrics.positions(skel, np.zeros((len(quats), 3), np.float32), quats)
+    return skeleton.positions(skel, np.zeros((len(quats), 3), np.float32), quats)
 
 
 def _window_rows(pos: np.ndarray, fps: float, feature) -> np.ndarray:
@@ -178,7 +178,7 @@ def _genre_reference(name: str, gi: int, examples: list[dataset_lib.Example],
         skating.append(metrics.foot_figures(pts, fps, floors[-1])["skating"])
     return GenreReference(
         name=name, index=gi, clips=[ex.clip for ex in examples],
-        takes=[dataset_lib.take_of(Path(ex.clip)) for ex in examples], pos=pos,
+        takes=[files.take_of(Path(ex.clip)) for ex in examples], pos=pos,
         quats=[ex.quats for ex in examples], kin=kin,
         kin_stats=classify.zscore_stats(np.concatenate(kin)),
         speed_sums=np.array([[v.sum(), len(v)] for v in speeds]),

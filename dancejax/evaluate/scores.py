@@ -12,8 +12,10 @@ import numpy as np
 
 from dancejax.core import classify
 from dancejax.motion import beats as beats_lib
-from dancejax.audio import stft
+from dancejax.audio import decode, rhythm, stft
 from dancejax.evaluate import metrics
+
+
 
 # The references (``GenreReference``, ``References`` of dancejax.evaluate.references) come in
 # as arguments and cut every window themselves, so both sides are measured alike.
@@ -255,8 +257,8 @@ class Songs:
         """``(beats (K,) seconds, T frames at fps)``."""
         path = Path(path)
         if path not in self._beats:
-            y = stft.load(path)
-            self._beats[path] = (stft.beat_times(y), stft.num_frames(len(y), fps=self.fps))
+            y = decode.load(path)
+            self._beats[path] = (rhythm.beat_times(y), stft.num_frames(len(y), fps=self.fps))
         return self._beats[path]
 
     def looped_beats(self, path: Path, offset: int, frames: int) -> np.ndarray:

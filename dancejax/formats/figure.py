@@ -2,8 +2,8 @@
 where the floor is and where a camera should look.
 
 Shared by the glTF body mesh (:mod:`dancejax.formats.gltf`), the browser page
-(:mod:`dancejax.formats.page`) and the 3D video (:mod:`dancejax.formats.video`), so that all three show
-the same figure.
+(:mod:`dancejax.formats.page`) and the 3D video (:mod:`dancejax.formats.video`), so that all
+three show the same figure.
 
 A figure has ``P = J + S`` *points*: the J joints, then the S End Sites in
 ``Skeleton.end_sites`` order. A *bone* is a segment between two points: from each joint's
@@ -24,6 +24,8 @@ import math
 from typing import Any, NamedTuple
 
 import numpy as np
+
+
 
 # A skeleton comes in as a dancejax.motion.skeleton.Skeleton (names, parents, offsets, end_sites
 # are all that is read): this module is geometry on plain arrays, below the skeleton.

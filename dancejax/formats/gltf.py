@@ -32,10 +32,11 @@ precision (Euler angles are recomputed, so the numbers need not be the file's).
 
 Every problem with a file raises :class:`GltfError`, one line naming the file.
 
-And dance files by their name: :func:`read_dance` and :func:`write_dance` take ``.bvh``,
-``.bvh.gz`` or ``.glb`` (:func:`check_suffix`; a name of another type is a
-:class:`ConvertError` before any work), for ``python -m dancejax convert``, the page and
-``sample.py --out``.
+A dance file is read or written by its name (``.bvh``, ``.bvh.gz`` or ``.glb``) in
+:mod:`dancejax.formats.files`.
+
+One concept, the glTF 2.0 format in and out (the body, nodes, skin, animation and binary
+chunk written; the same read back), so one module despite its length.
 """
 
 from __future__ import annotations
@@ -47,13 +48,12 @@ from pathlib import Path
 
 import numpy as np
 
-from dancejax.core import io
-from dancejax.motion import bvh, skeleton
-from dancejax.formats import figure
+from dancejax.core import io, paths
 from dancejax.core.errors import DancejaxError
+from dancejax.motion import bvh, npquat, skeleton
+from dancejax.formats import figure
 
-__all__ = ["READABLE", "UNIT_SCALE", "WRITABLE", "ConvertError", "GltfError", "check_suffix",
-           "read_dance", "read_motion", "read_positions", "read_rig", "write_dance", "write_glb",
+__all__ = ["UNIT_SCALE", "GltfError", "read_motion", "read_positions", "read_rig", "write_glb",
            "write_onto"]
 
 UNIT_SCALE = 0.01  # the top node's scale: file units (cm) -> glTF metres
@@ -311,8 +311,8 @@ def _animation(g, packer, motion: bvh.Motion, skel: skeleton.Skeleton,
 
 
 def _stem(path: Path) -> str:
-    name = path.name
-    return name[:-4] if name.lower().endswith(".glb") else path.stem or "dance"
+    """The name the glb gives its scene and animation: the file's, without ``.glb``."""
+    return paths.stem(path, (".glb",)) or "dance"
 
 
 def write_glb(motion: bvh.Motion, path: str | os.PathLike, *, overwrite: bool = False,
@@ -503,23 +503,7 @@ class _Doc:
         a, b = values[i0], values[i1]
         if path != "rotation":
             return a + u * (b - a)
-        return _slerp(a, b, u[:, 0])
-
-
-def _slerp(a, b, u):
-    """Unit quaternions ``a, b (T, 4)``, fractions ``u (T,)``: the shortest-arc slerp."""
-    dot = np.sum(a * b, -1)
-    b = np.where(dot[:, None] < 0, -b, b)
-    dot = np.abs(dot)
-    theta = np.arctan2(np.linalg.norm(a - b * dot[:, None], axis=-1), dot)
-    sin = np.sin(theta)
-    # A guard: for nearly equal quaternions (sin ~ 0) the weights tend to (1 - u, u).
-    small = sin < 1e-9
-    safe = np.where(small, 1.0, sin)
-    wa = np.where(small, 1 - u, np.sin((1 - u) * theta) / safe)
-    wb = np.where(small, u, np.sin(u * theta) / safe)
-    out = wa[:, None] * a + wb[:, None] * b
-    return out / np.maximum(np.linalg.norm(out, axis=-1, keepdims=True), 1e-30)
+        return npquat.slerp(a, b, u[:, 0])
 
 
 def _matrices(t, r, s) -> np.ndarray:
@@ -708,42 +692,3 @@ def _bvh_channels(nodes, order: list[int], root_pos: np.ndarray) -> tuple[list, 
 # ----------------------------------------------------------------------------- by name
 
 
-READABLE = (".bvh", ".bvh.gz", ".glb")
-WRITABLE = (".bvh", ".bvh.gz", ".glb")
-
-
-class ConvertError(DancejaxError, ValueError):
-    """A file name whose type is not known. ``source: cause``."""
-
-    def __init__(self, source, cause: str):
-        super().__init__(f"{os.fspath(source)}: {cause}")
-
-
-def _suffix(path: str | os.PathLike) -> str:
-    name = Path(os.fspath(path)).name.lower()
-    return next((s for s in (".bvh.gz", ".bvh", ".glb") if name.endswith(s)), "")
-
-
-def check_suffix(path: str | os.PathLike, known: tuple[str, ...], what: str) -> str:
-    """``path``'s dance type (``".bvh"``, ``".bvh.gz"`` or ``".glb"``), or ConvertError
-    when it is not one of ``known``."""
-    suffix = _suffix(path)
-    if suffix not in known:
-        raise ConvertError(path, f"unknown {what} type; use {', '.join(known)}")
-    return suffix
-
-
-def read_dance(path: str | os.PathLike) -> bvh.Motion:
-    """A ``.bvh``, ``.bvh.gz`` or ``.glb`` file as a :class:`dancejax.motion.bvh.Motion`."""
-    if check_suffix(path, READABLE, "input") == ".glb":
-        return read_motion(path)
-    return bvh.read(path)
-
-
-def write_dance(motion: bvh.Motion, path: str | os.PathLike, *,
-                overwrite: bool = False, meta: dict | None = None) -> Path:
-    """``motion`` to ``path`` in the type its name says (``.glb``, ``.bvh``, ``.bvh.gz``);
-    ``meta`` goes into a glb's ``asset.extras["dancejax"]`` (BVH has no place for it)."""
-    if check_suffix(path, WRITABLE, "output") == ".glb":
-        return write_glb(motion, path, overwrite=overwrite, meta=meta)
-    return bvh.write(motion, path, overwrite=overwrite)

@@ -35,9 +35,9 @@ from pathlib import Path
 import numpy as np
 
 from dancejax.core import io
+from dancejax.core.errors import DancejaxError
 from dancejax.motion import bvh, skeleton
 from dancejax.formats import figure
-from dancejax.core.errors import DancejaxError
 
 __all__ = ["AUDIO_TYPES", "MAX_FPS", "PAGE_SUFFIXES", "THREE_VERSION", "ViewError",
            "audio_type", "check_page_path", "decode_pose", "encode_pose", "page_html",

@@ -30,9 +30,9 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from dancejax.core import errors, io
+from dancejax.core.errors import DancejaxError
 from dancejax.motion import bvh, skeleton
 from dancejax.formats import figure
-from dancejax.core.errors import DancejaxError
 
 if TYPE_CHECKING:
     from PIL import Image

@@ -3,7 +3,7 @@ window of motion with music whose beats fall on its own.
 
 Kinematic beats are the local minima of a dance's (smoothed) joint speed, after Bailando:
 the moments a movement stops or turns. Music beats come from librosa's beat tracker
-(:func:`dancejax.audio.stft.beat_times`). NumPy and SciPy only.
+(:func:`dancejax.audio.rhythm.beat_times`). NumPy and SciPy only.
 
 The corpus's motion was not danced to its music (CMU recorded none), so nothing in a clip
 follows a song's beat; :func:`align` chooses, for a window of motion, where in a song and

@@ -20,6 +20,9 @@ one) and the cause, e.g. ``clip.bvh:57: expected 132 values, got 131``.
 
 Not detectable: a file cut inside the very last number of the last frame still has the
 right number of values on every line, and is read with that last number shortened.
+
+One concept, the BVH format (read, and its exact inverse written), so one module despite
+its length.
 """
 
 from __future__ import annotations

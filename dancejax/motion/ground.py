@@ -1,10 +1,13 @@
-"""The dancer on a floor: root travel in the dancer's own heading frame, foot contacts, and
+"""The ground under the dancer: root travel in the dancer's own heading frame, foot contacts, and
 planted feet that stay where they are (two-bone IK).
 
 Conventions: Y is up (as in the BVH files), positions in the skeleton's units, quaternions
 wxyz ``(..., 4)`` (:mod:`dancejax.motion.quat`); the *heading* of a root rotation is its twist
-about Y, ``2 atan2(y, w)``. NumPy only, on plain arrays (a skeleton enters as its parents
-and offsets), so that the data pipeline, sampling and the metrics can all use it.
+about Y, ``2 atan2(y, w)``. Plain arrays in and out (a skeleton enters as its parents and
+offsets), so that the data pipeline, sampling and the metrics can all use it: the root
+features and the floor in NumPy; the IK's quaternion products through
+:mod:`dancejax.motion.quat` (``jax.numpy``, a few calls over all frames at once, not per
+frame), read back as NumPy arrays.
 
 * :func:`root_features` / :func:`integrate_root`: the root's horizontal velocity in the
   heading frame (forward = the heading-frame +Z, side = +X) and its height, per frame, and

@@ -18,8 +18,11 @@ Every function accepts arbitrary leading batch shapes (broadcasting where two ar
 meet), NumPy or JAX arrays, and works under ``jax.jit`` and ``jax.grad``. Every division,
 square root and arctangent has a NaN-safe branch ("double ``where``": the unsafe input is
 replaced *before* the operation, so neither the value nor the gradient of the branch that
-is thrown away can be NaN), and ``tests/test_quat.py`` differentiates through each
+is thrown away can be NaN), and ``tests/motion/test_quat.py`` differentiates through each
 singular point.
+
+One concept, quaternion math (wxyz, as :mod:`dancejax` states it), so one module despite
+its length; :mod:`dancejax.motion.npquat` has the few operations in NumPy.
 """
 
 from __future__ import annotations

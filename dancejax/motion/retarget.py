@@ -5,7 +5,9 @@
 
 The **rig** is a BVH (its hierarchy, and its first frame as the rest pose) or a glTF
 ``.glb`` with a skin (its joints' rest TRS; a ``.glb`` output keeps its meshes, skins and
-materials, :func:`dancejax.formats.gltf.write_onto`). The output has exactly the rig's joints,
+materials, :func:`dancejax.formats.gltf.write_onto`; the files are read and written by
+:func:`dancejax.formats.files.load_rig` and :func:`~dancejax.formats.files.write_rig`, the
+command is :mod:`dancejax.apps.retarget`). The output has exactly the rig's joints,
 names, hierarchy, offsets and channel order; joints the dance does not drive (fingers,
 twist bones, props) keep their rest rotation.
 
@@ -33,6 +35,9 @@ foot_contacts`) is held, by the two-bone IK of :func:`dancejax.motion.ground.loc
 legs, where the dance's foot is, scaled.
 
 Quaternions are wxyz, ``(..., 4)``, as everywhere in dancejax.
+
+One concept, retargeting (the bone map found, the motion carried), so one module despite
+its length; the rig's files are :mod:`dancejax.formats.files`'.
 """
 
 from __future__ import annotations
@@ -47,13 +52,11 @@ from typing import NamedTuple
 
 import numpy as np
 
-from dancejax.motion import bvh, ground, quat, skeleton
-from dancejax.formats import gltf
 from dancejax.core.errors import DancejaxError
+from dancejax.motion import bvh, ground, npquat, quat, skeleton
 
 __all__ = ["Plan", "RetargetError", "Retargeted", "Rig", "Roles", "bone_map", "find_roles",
-           "format_map", "load_rig", "plan", "retarget", "retarget_file", "rig_of_motion",
-           "write"]
+           "format_map", "plan", "retarget", "rig_of_motion"]
 
 UP = np.array([0.0, 1.0, 0.0])  # BVH's and glTF's world up
 _SKIP = ("twist", "roll")  # helper bones that are not in a limb's chain
@@ -103,16 +106,6 @@ def rig_of_motion(motion: bvh.Motion, path: str = "<rig>", up=UP) -> Rig:
                np.asarray(root[0], np.float64), _unit(np.asarray(up, np.float64)), path)
 
 
-def load_rig(path: str | os.PathLike) -> Rig:
-    """A ``.bvh``/``.bvh.gz`` or a skinned ``.glb`` character (BvhError/GltfError when it
-    cannot be read)."""
-    name = os.fspath(path)
-    if gltf.check_suffix(name, gltf.READABLE, "rig") == ".glb":
-        motion, up = gltf.read_rig(name)
-        return rig_of_motion(motion, name, up)
-    return rig_of_motion(bvh.read(name), name)
-
-
 # ----------------------------------------------------------------------------------------
 # Small geometry (NumPy, float64)
 
@@ -122,29 +115,6 @@ def _unit(v: np.ndarray) -> np.ndarray:
     return v / np.where(n > 1e-12, n, 1.0)
 
 
-# The few quaternion products here in NumPy float64 (dancejax.motion.quat's, wxyz): eager jax
-# would compile a program for every new shape, seconds per rig for microseconds of work.
-
-
-def _mul(a, b) -> np.ndarray:
-    """Hamilton product ``a b`` of ``(..., 4)`` wxyz quaternions (as :func:`quat.mul`)."""
-    a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
-    aw, av = a[..., :1], a[..., 1:]
-    bw, bv = b[..., :1], b[..., 1:]
-    return np.concatenate([aw * bw - np.sum(av * bv, -1, keepdims=True),
-                           aw * bv + bw * av + np.cross(av, bv)], axis=-1)
-
-
-def _conj(q) -> np.ndarray:
-    return np.asarray(q, np.float64) * np.array([1.0, -1.0, -1.0, -1.0])
-
-
-def _rotate(q, v) -> np.ndarray:
-    """``v (..., 3)`` rotated by unit ``q (..., 4)`` (as :func:`quat.rotate`)."""
-    q, v = np.asarray(q, np.float64), np.asarray(v, np.float64)
-    u = q[..., 1:]
-    t = 2.0 * np.cross(u, v)
-    return v + q[..., :1] * t + np.cross(u, t)
 
 
 def _arc(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -162,7 +132,7 @@ def _globals(parents: Sequence[int], local: np.ndarray) -> np.ndarray:
     """Local rotations ``(..., J, 4)`` -> world rotations ``(..., J, 4)`` (parents first)."""
     g = np.empty_like(local, dtype=np.float64)
     for j, p in enumerate(parents):
-        g[..., j, :] = local[..., j, :] if p < 0 else _mul(g[..., p, :], local[..., j, :])
+        g[..., j, :] = local[..., j, :] if p < 0 else npquat.mul(g[..., p, :], local[..., j, :])
     return g
 
 
@@ -603,15 +573,17 @@ def _carry_rotations(src: Rig, rig: Rig, mapping: dict[int, int],
     for t, p in enumerate(rig.skeleton.parents):
         if t in mapping:
             s = mapping[t]
-            turn = _mul(_mul(w, _mul(g_s[:, s], _conj(rest_s[s]))), _conj(w))
+            turn = npquat.mul(npquat.mul(w, npquat.mul(g_s[:, s], npquat.conj(rest_s[s]))),
+                              npquat.conj(w))
             arc = np.array([1.0, 0, 0, 0])
             if t in tips_t and s in tips_s:
-                arc = _arc(tips_t[t] - pos_t[t], _rotate(w, tips_s[s] - pos_s[s]))
-            world[:, t] = _mul(turn, _mul(arc, rest_t[t]))
-            local[:, t] = world[:, t] if p < 0 else _mul(_conj(world[:, p]), world[:, t])
+                arc = _arc(tips_t[t] - pos_t[t], npquat.rotate(w, tips_s[s] - pos_s[s]))
+            world[:, t] = npquat.mul(turn, npquat.mul(arc, rest_t[t]))
+            local[:, t] = (world[:, t] if p < 0
+                           else npquat.mul(npquat.conj(world[:, p]), world[:, t]))
         else:
             local[:, t] = rig.rest[t]
-            world[:, t] = local[:, t] if p < 0 else _mul(world[:, p], local[:, t])
+            world[:, t] = local[:, t] if p < 0 else npquat.mul(world[:, p], local[:, t])
     return np.asarray(skeleton.make_continuous(local.astype(np.float32)), np.float64)
 
 
@@ -630,7 +602,7 @@ class _Placement(NamedTuple):
 
     def map(self, p: np.ndarray) -> np.ndarray:
         """``(T, 3)`` dance points -> ``(T, 3)`` rig points."""
-        d = np.array(_rotate(self.w, (p - self.start_s) * self.scale))
+        d = np.array(npquat.rotate(self.w, (p - self.start_s) * self.scale))
         d -= np.outer(d @ self.up, self.up)
         height = self.floor_t + self.scale * (p @ UP - self.floor_s)
         base = self.start_t - np.dot(self.start_t, self.up) * self.up
@@ -655,76 +627,11 @@ def _plant(rig: Rig, roles: Roles, root: np.ndarray, q: np.ndarray, contacts: np
         np.float64)
     roots = [j for j, p in enumerate(skel.parents) if p < 0]
     upright = q.copy()
-    upright[:, roots] = _mul(turn, q[:, roots])
+    upright[:, roots] = npquat.mul(turn, q[:, roots])
     chains = [(o[f"upper_leg.{s}"], o[f"lower_leg.{s}"], o[f"foot.{s}"]) for s in "lr"]
-    at = _rotate(turn, ankles)
-    planted = ground.lock_feet(skel.parents, upright, _rotate(turn, pos), chains, contacts,
-                              at=at, ground=floor_t)
+    at = npquat.rotate(turn, ankles)
+    planted = ground.lock_feet(skel.parents, upright, npquat.rotate(turn, pos), chains, contacts,
+                              at=at, floor=floor_t)
     planted = np.asarray(planted, np.float64)
     planted[:, roots] = q[:, roots]
     return planted
-
-
-# ----------------------------------------------------------------------------------------
-# Files
-
-
-def retarget_file(dance_path: str | os.PathLike, rig_path: str | os.PathLike,
-                  out: str | os.PathLike, *, map_path: str | os.PathLike | None = None,
-                  overwrite: bool = False, meta: dict | None = None) -> tuple[Path, str]:
-    """Read a dance and a rig, write the rig's dance to ``out`` (``.bvh``, ``.bvh.gz`` or
-    ``.glb``; a glb rig's meshes go into a glb output); returns the path and the map as
-    :func:`format_map` prints it. Nothing is written when anything fails."""
-    suffix = gltf.check_suffix(out, gltf.WRITABLE, "output")
-    if not overwrite and (Path(out).exists() or Path(out).is_symlink()):
-        raise FileExistsError(17, "file exists; pass --overwrite to replace it", os.fspath(out))
-    rig = load_rig(rig_path)
-    dance = gltf.read_dance(dance_path)
-    done = retarget(dance, rig, how=plan(skeleton.Skeleton.from_motion(dance), rig,
-                                         map_path=map_path, dance_name=os.fspath(dance_path)))
-    return write(done.motion, rig, out, suffix, overwrite=overwrite, meta=meta), done.plan.shown
-
-
-def write(motion: bvh.Motion, rig: Rig, out: str | os.PathLike, suffix: str, *,
-          overwrite: bool = False, meta: dict | None = None) -> Path:
-    """The rig's dance to ``out``: onto the rig's own glb (its meshes kept) when both are
-    glb, else as :func:`dancejax.formats.gltf.write_dance` writes any dance."""
-    if suffix == ".glb" and gltf.check_suffix(rig.path, gltf.READABLE, "rig") == ".glb":
-        return gltf.write_onto(rig.path, motion, out, overwrite=overwrite, meta=meta)
-    return gltf.write_dance(motion, out, overwrite=overwrite, meta=meta)
-
-
-def main(argv: list[str] | None = None) -> int:
-    import argparse
-
-    from dancejax.core import errors
-
-    p = argparse.ArgumentParser(prog="python -m dancejax retarget",
-                                description="Put a dance on another character's rig.")
-    p.add_argument("dance", metavar="DANCE", help="the dance: .bvh, .bvh.gz or .glb")
-    p.add_argument("--rig", required=True, metavar="CHARACTER",
-                   help="the character: a .bvh (first frame = rest pose) or a skinned .glb")
-    p.add_argument("--out", required=True, metavar="OUT", help=".bvh, .bvh.gz or .glb")
-    p.add_argument("--map", metavar="FILE.json", default=None,
-                   help='bone map overrides: {"rig joint": "dance joint" or null}')
-    p.add_argument("--show-map", action="store_true", help="print the bone map used")
-    p.add_argument("--overwrite", action="store_true", help="replace an existing OUT")
-    p.add_argument("--debug", action="store_true", help="show tracebacks")
-    args = p.parse_args(argv)
-
-    def command(a):
-        path, shown = retarget_file(a.dance, a.rig, a.out, map_path=a.map,
-                                    overwrite=a.overwrite)
-        if a.show_map:
-            print(shown)
-        print(f"wrote {path}")
-
-    return errors.run(command, args)
-
-
-if __name__ == "__main__":
-    import sys
-
-    from dancejax.core import entry
-
-    sys.exit(entry.program(main))

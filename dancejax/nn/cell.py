@@ -1,4 +1,5 @@
-"""The thesis network in Flax NNX: audio MLP -> LSTM stack A -> LSTM stack B -> quaternions.
+"""The one-step cell of the thesis network, in Flax NNX: audio MLP -> LSTM stack A ->
+LSTM stack B -> quaternions (:mod:`dancejax.nn.unroll` scans it over a window or a song).
 
 Per frame ``t`` (thesis sizes in brackets)::
 
@@ -14,138 +15,65 @@ Per frame ``t`` (thesis sizes in brackets)::
              frame, dancejax.nn.mixture, and pose_t is a draw from it, keyed per frame)
 
 The audio MLP does not depend on the recurrence, so :meth:`DanceModel.encode` runs it
-over all frames at once, outside the scan. :meth:`DanceModel.step` is one step of the
-recurrence and :meth:`DanceModel.__call__` unrolls it with ``jax.lax.scan``, carrying the
-LSTM states and the last prediction (acLSTM: the model is fed its own previous pose).
+over all frames at once, outside the scan; :meth:`DanceModel.step` is one step of the
+recurrence. Building, splitting and merging a model (:func:`init`, :func:`abstract`,
+:func:`split`, :func:`merge`) and the per-example PRNG keys the cell and its unroll draw
+from (:func:`per_example`, :func:`split_keys`, :func:`fold_in`, :func:`bernoulli`) are here
+too.
 
-Which pose is fed into step ``t`` (see :func:`feed_mask`): ``t = 0`` gets the seed pose;
-``t > 0`` gets either the ground truth ``target_poses[:, t-1]`` or the model's own
-``pred[:, t-1]``, chosen per step and per batch element by PRNG keys (teacher forcing
-with probability ``teacher_forcing``) or by the deterministic acLSTM schedule of
-``condition_length`` ground-truth frames alternating with as many own-output frames.
-
-Shapes: B batch, T frames, A = audio_dim, E = encoder_sizes[-1], J = num_joints.
+Shapes: B batch, A = audio_dim, E = encoder_sizes[-1], J = num_joints.
 """
 
 from __future__ import annotations
 
-import dataclasses
 import math
-from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 from flax import nnx
 
-from dancejax.motion import quat
-from dancejax.nn import mixture, recurrence
-from dancejax.nn.recurrence import Carry  # model.Carry, as always
 from dancejax.core.config import Config
+from dancejax.motion import quat
+from dancejax.nn import mixture
+from dancejax.nn.recurrence import Carry
 
 Array = jax.Array
-
-
-@dataclasses.dataclass(frozen=True)
-class Stats:
-    """What a model runs with besides its parameters: statistics of its training split
-    (computed by :func:`dancejax.corpus.dataset.compute_stats`, saved with every checkpoint).
-
-    audio_mean, audio_std: (A,) of log1p(features); root_mean, root_std: (3,);
-    seed_poses: (G, J, 4) a real starting pose per genre (first frame of its first training
-    clip) used to start generation.
-    """
-
-    audio_mean: np.ndarray
-    audio_std: np.ndarray
-    root_mean: np.ndarray
-    root_std: np.ndarray
-    seed_poses: np.ndarray
-
-
-class FinalState(NamedTuple):
-    """What an unroll ends with; feed it to the next chunk to continue seamlessly."""
-
-    carry: Carry  # LSTM states after the last frame
-    pose: Array  # (B, J, 4) the last predicted pose: the next chunk's seed_pose
-    root: Array | None = None  # (B, 3) the last root features, for a model that travels
-
 
 ROOT_OUT = 5  # per frame: root features (side, forward velocity, height; normalised) + 2
 #               contact logits (left, right), for a model with config.predict_root
 
 
-def feed_mask(key: Array | None, num_steps: int, batch_size: int,
-              teacher_forcing: float | Array, condition_length: int) -> Array:
-    """Which steps are fed the ground-truth previous pose rather than the model's own.
-
-    Args:
-      key: PRNG key; step ``t`` draws from ``fold_in(key, t)``. Unused (may be None)
-        when ``condition_length > 0``.
-      num_steps: T. batch_size: B.
-      teacher_forcing: probability of ground truth per (step, batch element), used when
-        ``condition_length == 0``. May be traced.
-      condition_length: N > 0 selects the acLSTM schedule: ground truth when
-        ``(t // N) % 2 == 0``, i.e. N ground-truth frames, N own-output frames, ...
-        Must be a Python int.
-
-    Returns:
-      ``(T, B)`` bool, True = feed ground truth. Row 0 is irrelevant to the model (step 0
-      is always fed the seed pose).
-    """
-    if condition_length < 0:
-        raise ValueError(f"condition_length must not be negative, got {condition_length}")
-    if condition_length > 0:
-        t = jnp.arange(num_steps)
-        row = (t // condition_length) % 2 == 0
-        return jnp.broadcast_to(row[:, None], (num_steps, batch_size))
-    if key is None:
-        raise ValueError("feed_mask needs a key when condition_length == 0")
-    keys = jax.vmap(lambda t: jax.random.fold_in(key, t))(jnp.arange(num_steps))
-    return jax.vmap(lambda k: jax.random.bernoulli(k, teacher_forcing, (batch_size,)))(keys)
-
-
-def _per_example(key: Array | None) -> bool:
+def per_example(key: Array | None) -> bool:
     """Whether ``key`` is a batch of typed keys ``(B,)``, one per example."""
     return key is not None and jnp.ndim(key) == 1
 
 
-def _split(key: Array, num: int = 2) -> tuple[Array, ...]:
+def split_keys(key: Array, num: int = 2) -> tuple[Array, ...]:
     """``num`` keys from one, or ``num`` ``(B,)`` batches from a batch (each example's own
     split)."""
-    if _per_example(key):
+    if per_example(key):
         parts = jax.vmap(lambda k: jax.random.split(k, num))(key)
         return tuple(parts[:, i] for i in range(num))
     return tuple(jax.random.split(key, num))
 
 
-def _fold_in(key: Array, t: Array) -> Array:
-    return (jax.vmap(jax.random.fold_in, in_axes=(0, None))(key, t) if _per_example(key)
+def fold_in(key: Array, t: Array) -> Array:
+    """``fold_in(key, t)`` of one key, or of each key of a ``(B,)`` batch."""
+    return (jax.vmap(jax.random.fold_in, in_axes=(0, None))(key, t) if per_example(key)
             else jax.random.fold_in(key, t))
 
 
-def _bernoulli(key: Array, p, shape: tuple[int, ...]) -> Array:
+def bernoulli(key: Array, p, shape: tuple[int, ...]) -> Array:
     """``(B, ...)`` draws: from one key, or row b from key b of a ``(B,)`` batch, exactly as
     that example would draw its ``(1, ...)`` alone."""
-    if _per_example(key):
+    if per_example(key):
         return jax.vmap(lambda k: jax.random.bernoulli(k, p, (1, *shape[1:]))[0])(key)
     return jax.random.bernoulli(key, p, shape)
 
 
-def _fed(prev_pred: Array, prev_root, x: dict, training: bool, travels: bool):
-    """What one step of an unroll is fed: ``(pose (B, J, 4), root features (B, 3) or
-    ())``, the ground truth where the step's teacher-forcing mask says so (training), else
-    the model's own previous output."""
-    if not training:
-        return prev_pred, prev_root
-    fed = jnp.where(x["mask"][:, None, None], x["gt"], prev_pred)
-    if travels:
-        prev_root = jnp.where(x["mask"][:, None], x["gt_root"], prev_root)
-    return fed, prev_root
-
-
 class DanceModel(nnx.Module):
-    """Music-to-dance network; every size comes from the :class:`Config`."""
+    """The music-to-dance network as a one-step cell (:meth:`step`); every size comes
+    from the :class:`Config`. :mod:`dancejax.nn.unroll` scans it."""
 
     def __init__(self, config: Config, *, rngs: nnx.Rngs):
         self.config = config
@@ -185,8 +113,6 @@ class DanceModel(nnx.Module):
                                     for _ in range(config.lstm_a_layers)])
             self.film_b = nnx.List([film(config.lstm_b_size)
                                     for _ in range(config.lstm_b_layers)])
-
-    # --- pieces -----------------------------------------------------------------------
 
     def encode(self, audio: Array) -> Array:
         """Audio features ``(..., A)`` -> embeddings ``(..., E)``: Dense + ReLU per layer."""
@@ -271,7 +197,7 @@ class DanceModel(nnx.Module):
         x, new_a = self._stack(self.lstm_a, carry.a, x, genre_emb, "film_a", first=True)
         rate = self.config.dropout
         if dropout_key is not None and rate > 0.0:
-            keep = _bernoulli(dropout_key, 1.0 - rate, x.shape)
+            keep = bernoulli(dropout_key, 1.0 - rate, x.shape)
             x = jnp.where(keep, x / (1.0 - rate), 0.0)
         x, new_b = self._stack(self.lstm_b, carry.b, x, genre_emb, "film_b", first=False)
         if mode == "every_layer":
@@ -296,7 +222,7 @@ class DanceModel(nnx.Module):
             loc = loc + fed.astype(loc.dtype)
         if key is None:  # only the mode needs no randomness
             key = jax.random.key(0)
-        if _per_example(key):
+        if per_example(key):
             x = jax.vmap(lambda kk, lg, lc, sc: mixture.sample(kk, lg, lc, sc, temperature))(
                 key, logits, loc, scale)
         else:
@@ -334,277 +260,6 @@ class DanceModel(nnx.Module):
             new.append(state)
         return x, new
 
-    # --- the unroll -------------------------------------------------------------------
-
-    def __call__(self, audio: Array, seed_pose: Array, target_poses: Array | None = None, *,
-                 key: Array | None = None, genre: Array | None = None,
-                 teacher_forcing: float | Array | None = None,
-                 condition_length: int | None = None, deterministic: bool = False,
-                 carry: Carry | None = None) -> tuple[Array, FinalState]:
-        """``(poses (B, T, J, 4), FinalState)``: :meth:`unroll` without the root output."""
-        poses, _, final = self.unroll(audio, seed_pose, target_poses, key=key, genre=genre,
-                                      teacher_forcing=teacher_forcing,
-                                      condition_length=condition_length,
-                                      deterministic=deterministic, carry=carry)
-        return poses, final
-
-    def unroll(self, audio: Array, seed_pose: Array, target_poses: Array | None = None, *,
-               key: Array | None = None, genre: Array | None = None,
-               teacher_forcing: float | Array | None = None,
-               condition_length: int | None = None, deterministic: bool = False,
-               carry: Carry | None = None, seed_root: Array | None = None,
-               target_root: Array | None = None, backward: str = "autodiff",
-               temperature: float | Array = 1.0, start: int | Array = 0
-               ) -> tuple[Array, Array | None, FinalState]:
-        """Unroll over T frames with ``jax.lax.scan``; step t predicts frame t.
-
-        Args:
-          audio: ``(B, T, A)`` audio features.
-          seed_pose: ``(B, J, 4)`` the pose fed into step 0 (the frame before the window).
-          target_poses: ``(B, T, J, 4)`` ground truth, or None for generation.
-          key: PRNG key, split once into ``tf_key`` (teacher-forcing draws, see
-            :func:`feed_mask`) and ``dropout_key`` (``fold_in(dropout_key, t)`` per step).
-            Needed in training unless neither randomness is used. Or ``(B,)`` keys, one
-            per example: each example then draws exactly what it would draw unrolled
-            alone (batch 1) with its key, so a batch's result does not depend on how it
-            is split (training's semantics, :func:`dancejax.training.loop.make_steps`).
-          genre: ``(B,) int32`` when ``config.genre_embedding > 0``; else ignored.
-          teacher_forcing / condition_length: default to the config's values.
-            ``condition_length`` must be a Python int.
-          deterministic: True, or ``target_poses`` None, means generation: no dropout and
-            always the model's own previous output.
-          carry: LSTM states to start from (default zeros), e.g. ``FinalState.carry`` of
-            the previous chunk.
-          seed_root, target_root: for a model that travels (``config.predict_root``), the
-            root features ``(B, 3)`` fed into step 0 (default zeros: still, at the mean
-            height) and ``(B, T, 3)`` the true ones (fed where the true pose is).
-          backward: how training differentiates the recurrence: "autodiff" (default: JAX's
-            own reverse of the scan) or "custom" (:mod:`dancejax.nn.recurrence`: the weight
-            gradients as one product each after the backward scan). Same values and,
-            within float rounding, the same gradients; only the speed differs
-            (BENCHMARKS.md).
-          temperature: a mixture head's sampling temperature (:func:`dancejax.nn.mixture.sample`;
-            training draws at 1). start: the index of the first frame (a chunk's offset in
-            its song): frame ``t`` draws from ``fold_in(sample_key, t)``, so a song danced
-            in chunks draws the noise it draws in one piece. A mixture head's key is split
-            into three (teacher forcing, dropout, sampling) in training and is the sampling
-            key in generation (default ``jax.random.key(0)``).
-
-        Teacher forcing: the thesis says the ground truth "replaces the hidden state" of
-        the second LSTM, which cannot be meant literally (that state has 500 units, a pose
-        172 numbers). We feed the ground-truth previous pose in place of the predicted one
-        as the input of stack A, as acLSTM does.
-
-        Returns:
-          ``(poses (B, T, J, 4), root (B, T, 5) or None, FinalState)``; unrolling T frames
-          at once equals unrolling them in chunks that each start from the previous
-          FinalState.
-        """
-        poses, roots, _, final = self._unroll(
-            audio, seed_pose, target_poses, key=key, genre=genre, teacher_forcing=teacher_forcing,
-            condition_length=condition_length, deterministic=deterministic, carry=carry,
-            seed_root=seed_root, target_root=target_root, backward=backward,
-            temperature=temperature, start=start, want_nll=False)
-        return poses, roots, final
-
-    def unroll_likelihood(self, audio: Array, seed_pose: Array, target_poses: Array, *,
-                          key: Array, genre: Array | None = None,
-                          seed_root: Array | None = None, target_root: Array | None = None
-                          ) -> tuple[Array, Array | None, Array]:
-        """A mixture head in training: :meth:`unroll` fed as in training (teacher forcing,
-        dropout, its own draws fed back) that also scores every true frame:
-        ``(poses (B, T, J, 4) drawn, root (B, T, 5) or None, nll (B, T))``, ``nll`` from
-        :meth:`frame_nll` under the mixture of the step that predicts the frame."""
-        if not self.mixture:
-            raise ValueError("unroll_likelihood needs a model with head 'mixture'")
-        poses, roots, nll, _ = self._unroll(
-            audio, seed_pose, target_poses, key=key, genre=genre, teacher_forcing=None,
-            condition_length=None, deterministic=False, carry=None, seed_root=seed_root,
-            target_root=target_root, backward="autodiff", temperature=1.0, start=0,
-            want_nll=True)
-        return poses, roots, nll
-
-    def _unroll(self, audio, seed_pose, target_poses, *, key, genre, teacher_forcing,
-                condition_length, deterministic, carry, seed_root, target_root, backward,
-                temperature, start, want_nll):
-        """:meth:`unroll`, and the per-frame NLL ``(B, T)`` where ``want_nll`` (else None)."""
-        bsz, num_steps = self._check_shapes(audio, seed_pose, target_poses)
-        training = (not deterministic) and target_poses is not None
-        use_dropout = training and self.config.dropout > 0.0
-        tf_key, dropout_key, sample_key, hide_key = self._split_key(
-            key, training, use_dropout, teacher_forcing, condition_length)
-        emb = self.encode(audio)  # (B, T, E), all frames at once, outside the scan
-        genre_emb = self.embed_genre(genre, bsz)
-        if carry is None:
-            carry = self.init_carry(bsz)
-        travels = bool(self.root_out)
-        if travels and seed_root is None:
-            seed_root = jnp.zeros((bsz, 3), self.head.kernel.dtype)
-        xs: dict[str, Any] = {"t": jnp.arange(num_steps) + start,
-                              "emb": jnp.swapaxes(emb, 0, 1)}
-        if training:
-            xs["gt"], xs["mask"] = self._teacher_feed(tf_key, seed_pose, target_poses,
-                                                      teacher_forcing, condition_length)
-            if travels:
-                if target_root is None:
-                    raise ValueError("a model that travels needs target_root in training")
-                prev = jnp.concatenate([seed_root[:, None], target_root[:, :-1]], axis=1)
-                xs["gt_root"] = jnp.swapaxes(prev, 0, 1)  # (T, B, 3)
-        if hide_key is not None:  # pose dropout: which steps do not see the fed pose
-            xs["hide"] = (jax.vmap(lambda k: feed_mask(k, num_steps, 1,
-                                                       self.config.pose_dropout, 0)[:, 0],
-                                   out_axes=1)(hide_key) if _per_example(hide_key)
-                          else feed_mask(hide_key, num_steps, bsz, self.config.pose_dropout, 0))
-        if want_nll:  # the true frame each step predicts, to score it
-            xs["target"] = jnp.swapaxes(target_poses, 0, 1)
-            if travels:
-                xs["target_root"] = jnp.swapaxes(target_root, 0, 1)
-
-        if backward not in ("custom", "autodiff"):
-            raise ValueError(f"backward must be 'custom' or 'autodiff', got {backward!r}")
-        if self.mixture:
-            return self._unroll_mixture(xs, carry, seed_pose, seed_root, genre_emb,
-                                        dropout_key if use_dropout else None, training,
-                                        sample_key, temperature)
-        keep_key = dropout_key if use_dropout else None
-        if training and backward == "custom":
-            poses, roots, final = self._unroll_custom(xs, carry, seed_pose, seed_root,
-                                                      genre_emb, keep_key, bsz)
-        else:
-            poses, roots, final = self._unroll_autodiff(xs, carry, seed_pose, seed_root,
-                                                        genre_emb, keep_key, training)
-        return poses, roots, None, final
-
-    def _unroll_mixture(self, xs, carry, seed_pose, seed_root, genre_emb, dropout_key,
-                        training, sample_key, temperature):
-        """:meth:`unroll` of a mixture head: each step's draw is its output and what the
-        next step is fed (without a gradient through the feedback); with ``xs["target"]``
-        each true frame is scored too."""
-        travels = bool(self.root_out)
-
-        def body(state, x):
-            lstm, prev_pred, prev_root = state
-            fed, fed_root = _fed(prev_pred, prev_root, x, training, travels)
-            dk = _fold_in(dropout_key, x["t"]) if dropout_key is not None else None
-            seen = jnp.where(x["hide"][:, None, None], 0.0, fed) if "hide" in x else fed
-            lstm, h = self.hidden(lstm, x["emb"], seen, genre_emb, dropout_key=dk,
-                                  prev_root=fed_root)
-            sk = _fold_in(sample_key, x["t"]) if sample_key is not None else None
-            pose, root, params = self.draw(self.head(h), sk, temperature, fed)
-            nll = (self.frame_nll(params, fed, x["target"], x.get("target_root"))
-                   if "target" in x else ())
-            fed_next = jax.lax.stop_gradient(pose)
-            fed_root_next = jax.lax.stop_gradient(root[:, :3]) if travels else prev_root
-            return (lstm, fed_next, fed_root_next), (pose, root if travels else (), nll)
-
-        dtype = self.head.kernel.dtype
-        init = (carry, seed_pose.astype(dtype), seed_root if travels else ())
-        (carry, last, last_root), (poses, roots, nll) = jax.lax.scan(body, init, xs)
-        final = FinalState(carry=carry, pose=last, root=last_root if travels else None)
-        roots = jnp.swapaxes(roots, 0, 1) if travels else None
-        nll = jnp.swapaxes(nll, 0, 1) if "target" in xs else None
-        return jnp.swapaxes(poses, 0, 1), roots, nll, final
-
-    def _unroll_autodiff(self, xs, carry, seed_pose, seed_root, genre_emb, dropout_key,
-                         training):
-        """:meth:`unroll` with ``jax.lax.scan`` over :meth:`step` (JAX differentiates it)."""
-        travels = bool(self.root_out)
-
-        # The body closes over `self` and only reads its parameters: no NNX state changes
-        # inside the scan, so it works under nnx.jit / nnx.grad and jax.jit of nnx.merge.
-        def body(state, x):
-            lstm, prev_pred, prev_root = state
-            fed, fed_root = _fed(prev_pred, prev_root, x, training, travels)
-            dk = _fold_in(dropout_key, x["t"]) if dropout_key is not None else None
-            lstm, pose, root = self.step(lstm, x["emb"], fed, genre_emb, dropout_key=dk,
-                                         prev_root=fed_root)
-            if not travels:
-                return (lstm, pose, prev_root), (pose, ())
-            return (lstm, pose, root[:, :3]), (pose, root)
-
-        dtype = self.head.kernel.dtype  # float32, or float64 in a gradient check
-        init = (carry, seed_pose.astype(dtype), seed_root if travels else ())
-        (carry, last, last_root), (poses, roots) = jax.lax.scan(body, init, xs)
-        final = FinalState(carry=carry, pose=last, root=last_root if travels else None)
-        roots = jnp.swapaxes(roots, 0, 1) if travels else None
-        return jnp.swapaxes(poses, 0, 1), roots, final
-
-    def _unroll_custom(self, xs, carry, seed_pose, seed_root, genre_emb, dropout_key, bsz):
-        """:meth:`unroll` in training through :func:`dancejax.nn.recurrence.unroll`."""
-        travels = bool(self.root_out)
-        static = recurrence.Static(conditioning=self.conditioning, num_joints=self.num_joints,
-                                   travels=travels, dropout=float(self.config.dropout),
-                                   training=True)
-        params = nnx.to_pure_dict(nnx.state(self, nnx.Param))
-        w = {k: params[k] for k in ("lstm_a", "lstm_b", "head", "film_a", "film_b")
-             if k in params}
-        steps = {k: v for k, v in xs.items() if k != "t"}
-        if dropout_key is not None:  # the masks DanceModel.step draws, step by step
-            shape = (bsz, self.config.lstm_a_size)
-            rate = self.config.dropout
-            steps["keep"] = jax.vmap(lambda t: _bernoulli(
-                _fold_in(dropout_key, t), 1.0 - rate, shape))(xs["t"])
-        init = (carry, seed_pose.astype(self.head.kernel.dtype), seed_root if travels else ())
-        (carry, last, last_root), (poses, roots) = recurrence.unroll(
-            static, w, genre_emb, init, steps)
-        final = FinalState(carry=carry, pose=last, root=last_root if travels else None)
-        roots = jnp.swapaxes(roots, 0, 1) if travels else None
-        return jnp.swapaxes(poses, 0, 1), roots, final
-
-    def _schedule(self, teacher_forcing, condition_length) -> tuple[Any, int, bool]:
-        """``(tf, n, tf_is_const)``: the feeding settings, defaulting to the config's; a
-        keyed draw is only needed for a probability strictly between 0 and 1."""
-        tf = self.config.teacher_forcing if teacher_forcing is None else teacher_forcing
-        n = self.config.condition_length if condition_length is None else condition_length
-        return tf, n, isinstance(tf, (int, float)) and tf in (0.0, 1.0)
-
-    def _split_key(self, key, training, use_dropout, teacher_forcing, condition_length):
-        """``(tf_key, dropout_key, sample_key, hide_key)`` from ``key``; None where not
-        needed. A pose head splits it in two (no sample key); a mixture head in three in
-        training (four with ``config.pose_dropout``: the pose-dropout draws), and samples
-        from ``key`` itself in generation."""
-        _, n, tf_is_const = self._schedule(teacher_forcing, condition_length)
-        need_tf_key = training and n == 0 and not tf_is_const
-        if (use_dropout or need_tf_key or (training and self.mixture)) and key is None:
-            raise ValueError("training (target_poses given, deterministic=False) needs a key "
-                             "for dropout / teacher-forcing / sampling draws")
-        if self.mixture and not training:
-            return None, None, key, None
-        if key is None:
-            return None, None, None, None
-        if self.mixture and self.config.pose_dropout > 0:
-            return _split(key, 4)
-        if self.mixture:
-            return (*_split(key, 3), None)
-        return (*_split(key), None, None)
-
-    def _teacher_feed(self, tf_key, seed_pose, target_poses, teacher_forcing,
-                      condition_length) -> tuple[Array, Array]:
-        """``(gt (T, B, J, 4), mask (T, B))``: the ground-truth previous pose of each step
-        (frame t-1; step 0 sees the seed anyway) and whether it is fed (:func:`feed_mask`)."""
-        bsz, num_steps = target_poses.shape[:2]
-        tf, n, tf_is_const = self._schedule(teacher_forcing, condition_length)
-        if n == 0 and tf_is_const:
-            mask = jnp.full((num_steps, bsz), bool(tf))
-        else:
-            mask = (jax.vmap(lambda k: feed_mask(k, num_steps, 1, tf, n)[:, 0], out_axes=1)(
-                tf_key) if _per_example(tf_key) else feed_mask(tf_key, num_steps, bsz, tf, n))
-        prev_gt = jnp.concatenate([seed_pose[:, None], target_poses[:, :-1]], axis=1)
-        return jnp.swapaxes(prev_gt, 0, 1), mask
-
-    def _check_shapes(self, audio, seed_pose, target_poses) -> tuple[int, int]:
-        cfg = self.config
-        j = self.num_joints
-        if audio.ndim != 3 or audio.shape[-1] != cfg.audio_dim:
-            raise ValueError(f"audio must be (B, T, {cfg.audio_dim}), got {audio.shape}")
-        bsz, num_steps = audio.shape[:2]
-        if seed_pose.shape != (bsz, j, 4):
-            raise ValueError(f"seed_pose must be ({bsz}, {j}, 4), got {seed_pose.shape}")
-        if target_poses is not None and target_poses.shape != (bsz, num_steps, j, 4):
-            raise ValueError(f"target_poses must be ({bsz}, {num_steps}, {j}, 4), "
-                             f"got {target_poses.shape}")
-        return bsz, num_steps
-
 
 # --- building, splitting, generating --------------------------------------------------
 
@@ -629,117 +284,6 @@ def split(model: DanceModel) -> tuple[nnx.GraphDef, dict]:
 def merge(graphdef: nnx.GraphDef, params: dict) -> DanceModel:
     """The model with these parameters (works on traced values inside jit)."""
     return nnx.merge(graphdef, nnx.State(params))
-
-
-class Dance(NamedTuple):
-    """A generated dance: ``poses (T, J, 4)`` and, for a model that travels, ``root
-    (T, 5)``: per frame its root features (normalised, ``dancejax.corpus.dataset.normalize_root``)
-    and the left and right foot's contact logits; None otherwise."""
-
-    poses: np.ndarray
-    root: np.ndarray | None = None
-
-
-def unroll_chunk(graphdef, params, audio, audio_stats, pose, carry, genre, root=None,
-                  draw=None):
-    """One chunk ``(B, C, A)`` -> the poses and the final state (and, for a model that
-    travels, its root output; ``root`` continues the previous chunk's). With
-    ``audio_stats = (mean, std)`` the chunk is raw STFT magnitudes, normalised here as
-    ``dancejax.corpus.dataset.normalize_audio`` does (in the compiled program: one fused pass on
-    every core instead of three single-threaded NumPy ones). ``draw = (keys (B,), start,
-    temperature)`` for a mixture head: each song's key, the chunk's first frame."""
-    if audio_stats is not None:
-        mean, std = audio_stats
-        audio = (jnp.log1p(audio.astype(jnp.float32)) - mean) / std
-    net = merge(graphdef, params)
-    keys, start, temperature = (None, 0, 1.0) if draw is None else draw
-    if not net.root_out:
-        return net.unroll(audio, pose, genre=genre, deterministic=True, carry=carry, key=keys,
-                          start=start, temperature=temperature)[::2]
-    poses, roots, final = net.unroll(audio, pose, genre=genre, deterministic=True,
-                                     carry=carry, seed_root=root, key=keys, start=start,
-                                     temperature=temperature)
-    return (poses, roots), final
-
-
-unroll_chunk_jit = jax.jit(unroll_chunk, static_argnums=0)
-
-
-def generate(graphdef: nnx.GraphDef, params: dict, audio, seed_pose, *,
-             genre: Array | None = None, chunk_size: int | None = None,
-             audio_stats: tuple[Any, Any] | None = None, key: Array | None = None,
-             temperature: float = 1.0) -> list:
-    """Dance for B songs at once: always the model's own previous output, no dropout.
-
-    Args:
-      graphdef, params: from :func:`init`, :func:`split` or a loaded checkpoint.
-      audio: B arrays ``(T_i, A)`` (a ``(B, T, A)`` array is B of them), NumPy or jax;
-        normalised features, or raw magnitudes with ``audio_stats``.
-      seed_pose: ``(B, J, 4)`` the pose fed into the first step.
-      genre: ``(B,)`` int, for a model with a genre embedding.
-      chunk_size: frames per compiled scan (None: the longest song in one). Every chunk
-        is zero-padded to this size (the model is causal, so padding cannot change the
-        frames kept), so one shape serves every length, and the LSTM states and last pose
-        carry from chunk to chunk: the result equals one unrolled scan (up to float
-        rounding), and only one chunk of features is on the device at a time.
-      audio_stats: ``(mean (A,), std (A,))`` to normalise raw features chunk by chunk.
-      key, temperature: a mixture head's sampling (:func:`dancejax.nn.mixture.sample`): every
-        song draws from ``key`` (default ``jax.random.key(0)``), frame ``t`` from
-        ``fold_in(key, t)``, so the chunking and the batch change nothing; temperature 0
-        is the mode (no randomness). A pose head ignores both.
-
-    Returns:
-      per song a :class:`Dance`: ``(T_i, J, 4)`` float32 NumPy unit quaternions and, for a
-      model that travels, its root output ``(T_i, 5)``; song ``i`` alone gives the same
-      frames as song ``i`` in a batch (up to float rounding).
-    """
-    feats = list(audio)
-    if not feats:
-        raise ValueError("audio holds no song")
-    lengths = [int(np.shape(f)[0]) for f in feats]
-    total = max(lengths)
-    chunk = total if chunk_size is None else chunk_size
-    if isinstance(chunk, bool) or not isinstance(chunk, int) or chunk < 1:
-        raise ValueError(f"chunk_size must be a positive int, got {chunk_size!r}")
-    bsz = len(feats)
-    num_joints = seed_pose.shape[-2]
-    net = merge(graphdef, params)
-    carry, travels = net.init_carry(bsz), bool(net.root_out)
-    pose = jnp.asarray(seed_pose)
-    root = jnp.zeros((bsz, 3), jnp.float32) if travels else None
-    # Raw features travel as they are (float16 from data.song_features: half the bytes).
-    dtype = np.float16 if all(np.asarray(f[:1]).dtype == np.float16 for f in feats) else (
-        np.float32)
-    buf = np.zeros((bsz, chunk, np.shape(feats[0])[1]), dtype)
-    out = np.empty((bsz, total, num_joints, 4), np.float32)
-    out_root = np.empty((bsz, total, ROOT_OUT), np.float32) if travels else None
-    draws = None
-    if net.mixture:
-        if not (isinstance(temperature, (int, float)) and math.isfinite(temperature)
-                and temperature >= 0):
-            raise ValueError(f"temperature must be a number >= 0, got {temperature!r}")
-        keys = jnp.broadcast_to(jax.random.key(0) if key is None else key, (bsz,))
-        temp = jnp.asarray(temperature, jnp.float32)
-    for start in range(0, total, chunk):
-        if net.mixture:
-            draws = (keys, jnp.asarray(start, jnp.int32), temp)
-        buf[:] = 0.0  # past a song's end: padding, never kept (the model is causal)
-        for b, f in enumerate(feats):
-            piece = np.asarray(f[start:start + chunk])
-            buf[b, :len(piece)] = piece
-        kept = min(chunk, total - start)
-        if travels:
-            (poses, roots), (carry, pose, root) = unroll_chunk_jit(
-                graphdef, params, buf, audio_stats, pose, carry, genre, root, draws)
-            out_root[:, start:start + kept] = np.asarray(roots[:, :kept])
-        else:
-            poses, (carry, pose, _) = unroll_chunk_jit(graphdef, params, buf, audio_stats,
-                                                        pose, carry, genre, None, draws)
-        out[:, start:start + kept] = np.asarray(poses[:, :kept])
-    if bsz == 1:  # the one song is the whole buffer: no copy (a 1-hour dance is 74 MB)
-        return [Dance(out[0], None if out_root is None else out_root[0])]
-    return [Dance(out[b, :n].copy(), None if out_root is None else out_root[b, :n].copy())
-            for b, n in enumerate(lengths)]
 
 
 def count_params(model: DanceModel) -> int:

@@ -1,4 +1,5 @@
-"""Checkpoints: Orbax arrays plus a JSON ``meta`` that alone rebuilds the model.
+"""A trained model as one value (:class:`Bundle`), and the folders it is saved in: Orbax
+arrays plus a JSON ``meta`` that alone rebuilds the model.
 
 Layout of a workdir (one step directory per saved epoch; all are kept)::
 
@@ -19,7 +20,9 @@ half the size); loading casts them back to the float32 the model computes in.
 A trained model is one value, a :class:`Bundle`: config, skeleton, statistics, genres,
 info and parameters. ``Bundle.load(path)`` reads any of the folders above (restoring the
 arrays into the structure the config describes), ``save``/``export`` write the
-params-only folder; training saves its full state per epoch with :class:`Checkpointer`.
+params-only folder; training saves its full state per epoch with
+:class:`dancejax.training.checkpointer.Checkpointer`, through this module's folder rules
+(:func:`is_complete`, :func:`complete_epochs`, :func:`read_meta`).
 
 Incomplete checkpoints. Orbax 0.12 writes a step into ``<epoch>.orbax-checkpoint-tmp``,
 writes ``commit_success.txt`` into it and then renames it to ``<epoch>`` (an atomic rename
@@ -31,19 +34,18 @@ listed, restored or loaded.
 Every failure a user can cause (missing path, not a checkpoint, corrupt or invalid meta,
 missing epoch, existing export folder) raises :class:`CheckpointError` with a one-line
 message that names the path.
+
+One concept, a trained model's saved form (its meta checked, its arrays restored, its
+folders resolved), so one module of about 500 lines.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import functools
-import hashlib
 import json
 import os
 import re
-import shutil
-import threading
-import time
 from pathlib import Path
 from typing import Any
 
@@ -53,14 +55,17 @@ import numpy as np
 import orbax.checkpoint as ocp
 from flax import nnx
 
-from dancejax.core import config as config_lib
-from dancejax.core import io
-from dancejax.audio import recognizer
-from dancejax.nn import cell
+from dancejax.core import config as config_lib, errors, io
 from dancejax.core.config import Config
-from dancejax.nn.cell import Stats
 from dancejax.core.errors import DancejaxError
 from dancejax.motion.skeleton import Skeleton
+from dancejax.audio import recognizer
+from dancejax.nn import cell
+from dancejax.nn.stats import Stats
+
+__all__ = ["Bundle", "CheckpointError", "CHECKPOINTS_DIR", "META_FILE", "STATS_KEYS",
+           "STORAGE_DTYPES", "absolute", "check_epoch", "checked_meta", "complete_epochs",
+           "is_complete", "read_meta"]
 
 CHECKPOINTS_DIR = "checkpoints"
 STATE_ITEM = "state"  # full training state, in <workdir>/checkpoints/<epoch>/
@@ -85,33 +90,31 @@ class CheckpointError(DancejaxError, ValueError):
     """A checkpoint that cannot be written, found or read; the message names the path."""
 
 
-def _one_line(e: BaseException) -> str:
-    text = " ".join(str(e).split()) or type(e).__name__
-    return text if len(text) <= 300 else text[:297] + "..."
-
-
-def _abspath(path: str | os.PathLike) -> Path:
-    # Orbax needs absolute paths; a relative one fails late, in a background thread.
+def absolute(path: str | os.PathLike) -> Path:
+    """``path`` made absolute (``~`` expanded): Orbax needs absolute paths, and a relative
+    one fails late, in a background thread."""
     return Path(os.path.abspath(os.path.expanduser(os.fspath(path))))
 
 
-def _check_epoch(epoch: Any) -> int:
+def check_epoch(epoch: Any) -> int:
+    """``epoch``, a non-negative int; CheckpointError otherwise."""
     if isinstance(epoch, bool) or not isinstance(epoch, (int, np.integer)) or epoch < 0:
         raise CheckpointError(f"epoch must be a non-negative int, got {epoch!r}")
     return int(epoch)
 
 
-def _is_complete(step_dir: Path) -> bool:
+def is_complete(step_dir: Path) -> bool:
     """True for a committed checkpoint folder (see the module docstring)."""
     return (TMP_SUFFIX not in step_dir.name and step_dir.is_dir()
             and (step_dir / COMMIT_FILE).is_file())
 
 
-def _complete_epochs(root: Path) -> list[int]:
+def complete_epochs(root: Path) -> list[int]:
+    """The complete epochs in a checkpoints folder ``root``, ascending."""
     if not root.is_dir():
         return []
     return sorted(int(p.name) for p in root.iterdir()
-                  if _EPOCH_NAME.fullmatch(p.name) and _is_complete(p))
+                  if _EPOCH_NAME.fullmatch(p.name) and is_complete(p))
 
 
 # --- meta -------------------------------------------------------------------------------
@@ -123,7 +126,7 @@ def _json_ready(value: Any, what: str) -> Any:
         return json.loads(json.dumps(value, allow_nan=False))
     except (TypeError, ValueError) as e:
         where = f"meta {what}" if what else "meta"
-        raise CheckpointError(f"{where} is not JSON-ready: {_one_line(e)}") from None
+        raise CheckpointError(f"{where} is not JSON-ready: {errors.one_line(e, 300)}") from None
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -132,7 +135,7 @@ class Bundle:
 
     config: the run's Config (it alone builds the network); skeleton: the training
     skeleton; stats: the training split's normalisation statistics and seed poses
-    (:class:`dancejax.nn.cell.Stats`); genres: the G genre names (genre id = index); info:
+    (:class:`dancejax.nn.stats.Stats`); genres: the G genre names (genre id = index); info:
     free-form JSON (epoch, data digest, ...); params: a pure nested dict of arrays with
     the structure of :func:`dancejax.nn.cell.init`'s, or None for the meta alone; path:
     where it was loaded from (for messages), or None; recognizer: the music-genre
@@ -164,7 +167,7 @@ class Bundle:
         """The model's structure (rebuilt from the config, never stored)."""
         return cell.abstract(self.config)[0]
 
-    def cell(self) -> cell.DanceModel:
+    def model(self) -> cell.DanceModel:
         """The network with these parameters."""
         if self.params is None:
             raise CheckpointError(f"{self.path or 'bundle'}: has no parameters")
@@ -218,7 +221,7 @@ class Bundle:
         try:
             config = config_lib.loads(json.dumps(meta["config"]), "meta config")
         except (config_lib.ConfigError, TypeError, ValueError) as e:
-            raise CheckpointError(_one_line(e)) from None
+            raise CheckpointError(errors.one_line(e, 300)) from None
         skel = _parse_skeleton(meta["skeleton"], config)
         genres = meta["genres"]
         if (not isinstance(genres, list) or not genres
@@ -246,7 +249,7 @@ class Bundle:
             try:
                 recog = recognizer.Recognizer.from_dict(meta["recognizer"])
             except ValueError as e:
-                raise CheckpointError(f"meta recognizer: {_one_line(e)}") from None
+                raise CheckpointError(f"meta recognizer: {errors.one_line(e, 300)}") from None
             if recog.genres != tuple(genres):
                 raise CheckpointError(f"meta recognizer: its genres {list(recog.genres)} are "
                                       f"not the model's {genres}")
@@ -266,9 +269,9 @@ class Bundle:
         damaged checkpoint, a bad meta, arrays that belong to another model or skeleton.
         """
         where = os.fspath(path)
-        ckpt = _resolve(_abspath(path))
+        ckpt = _resolve(absolute(path))
         try:
-            bundle = cls.from_meta(_read_meta(ckpt), path=Path(where))
+            bundle = cls.from_meta(read_meta(ckpt), path=Path(where))
         except CheckpointError as e:
             raise CheckpointError(f"{where}: {e}") from None
         items = [i for i in (PARAMS_ITEM, STATE_ITEM) if (ckpt / i).is_dir()]
@@ -294,7 +297,7 @@ class Bundle:
             raise CheckpointError(f"{path}: nothing to save (the bundle has no parameters)")
         if dtype is not None:
             return self.stored_as(dtype).save(path, overwrite=overwrite)
-        path = _abspath(path)
+        path = absolute(path)
         meta = self.meta()
         _check_export_target(path, overwrite)
         try:
@@ -308,7 +311,7 @@ class Bundle:
                         PARAMS_ITEM: ocp.args.StandardSave(self.params),
                         META_ITEM: ocp.args.JsonSave(meta)}))
         except Exception as e:
-            raise CheckpointError(f"{path}: export failed ({_one_line(e)})") from e
+            raise CheckpointError(f"{path}: export failed ({errors.one_line(e, 300)})") from e
         return path
 
     def export(self, path: str | os.PathLike, *, overwrite: bool = False,
@@ -352,7 +355,7 @@ def _parse_skeleton(raw: Any, config: Config) -> Skeleton:
     try:
         skel = Skeleton.from_dict(raw)
     except ValueError as e:
-        raise CheckpointError(f"bad skeleton in meta ({_one_line(e)})") from None
+        raise CheckpointError(f"bad skeleton in meta ({errors.one_line(e, 300)})") from None
     if skel.num_joints != config.num_joints:
         raise CheckpointError(f"its skeleton has {skel.num_joints} joints but its model was "
                               f"built for {config.num_joints}")
@@ -369,7 +372,7 @@ def _parse_stats(raw: Any) -> dict[str, np.ndarray]:
             arr = np.asarray(raw[name], dtype=np.float64)  # ragged or non-numeric -> error
         except (TypeError, ValueError) as e:
             raise CheckpointError(f"meta stats {name!r}: not a numeric array "
-                                  f"({_one_line(e)})") from None
+                                  f"({errors.one_line(e, 300)})") from None
         if not np.all(np.isfinite(arr)):
             raise CheckpointError(f"meta stats {name!r}: has non-finite values")
         # float32 -> Python float -> JSON -> float64 -> float32 is exact.
@@ -377,7 +380,7 @@ def _parse_stats(raw: Any) -> dict[str, np.ndarray]:
     return stats
 
 
-def _read_meta(ckpt_dir: Path) -> dict[str, Any]:
+def read_meta(ckpt_dir: Path) -> dict[str, Any]:
     """The validated meta JSON of one checkpoint folder (a step folder or an export)."""
     path = ckpt_dir / META_ITEM / META_FILE
     try:
@@ -386,7 +389,7 @@ def _read_meta(ckpt_dir: Path) -> dict[str, Any]:
         raise CheckpointError(f"{path}: missing; {ckpt_dir} is not a dancejax "
                               f"checkpoint") from None
     except (OSError, UnicodeDecodeError) as e:
-        raise CheckpointError(f"{path}: unreadable ({_one_line(e)})") from None
+        raise CheckpointError(f"{path}: unreadable ({errors.one_line(e, 300)})") from None
     try:
         meta = json.loads(text)
     except json.JSONDecodeError as e:
@@ -398,151 +401,11 @@ def _read_meta(ckpt_dir: Path) -> dict[str, Any]:
     return meta
 
 
-def _checked_meta(meta: Any) -> dict[str, Any]:
+def checked_meta(meta: Any) -> dict[str, Any]:
+    """``meta`` as pure JSON, checked to rebuild a :class:`Bundle`; CheckpointError if not."""
     meta = _json_ready(meta, "")
     Bundle.from_meta(meta)
     return meta
-
-
-# --- training checkpoints ---------------------------------------------------------------
-
-
-class Checkpointer:
-    """All epochs of one run, under ``<workdir>/checkpoints/<epoch>/``.
-
-    Saves are synchronous from the caller's view: :meth:`save` returns once the epoch is
-    committed on disk. Use as a context manager, or call :meth:`close`.
-    """
-
-    def __init__(self, workdir: str | os.PathLike):
-        self.workdir = _abspath(workdir)
-        self.directory = self.workdir / CHECKPOINTS_DIR
-        try:
-            self.directory.mkdir(parents=True, exist_ok=True)
-        except OSError as e:
-            raise CheckpointError(f"{self.directory}: cannot create ({_one_line(e)})") from None
-        # cleanup_tmp_directories stays False: another process (a sampler, a second
-        # Checkpointer) must never delete a save that is in progress. Orbax removes a stale
-        # tmp folder of the same epoch itself before it saves that epoch again.
-        options = ocp.CheckpointManagerOptions(max_to_keep=None, create=True,
-                                               cleanup_tmp_directories=False)
-        self._manager = ocp.CheckpointManager(
-            self.directory, options=options,
-            item_handlers={STATE_ITEM: ocp.StandardCheckpointHandler(),
-                           META_ITEM: ocp.JsonCheckpointHandler(META_FILE)})
-
-    def __enter__(self) -> "Checkpointer":
-        return self
-
-    def __exit__(self, *exc: Any) -> None:
-        self.close()
-
-    def close(self) -> None:
-        """Waits for any save in flight and releases Orbax's threads."""
-        self._manager.close()
-
-    def reload(self) -> None:
-        """Re-read the checkpoint folder (after checkpoints were moved away by hand)."""
-        self._manager.reload()
-
-    def step_dir(self, epoch: int) -> Path:
-        """The folder of ``epoch`` (complete or not)."""
-        return self.directory / str(_check_epoch(epoch))
-
-    def epochs(self) -> list[int]:
-        """Complete checkpoints only, ascending (re-read from disk on every call)."""
-        return _complete_epochs(self.directory)
-
-    def latest(self) -> int | None:
-        """The highest complete epoch, or None."""
-        epochs = self.epochs()
-        return epochs[-1] if epochs else None
-
-    def save(self, epoch: int, state: Any, meta: dict[str, Any]) -> Path:
-        """Save ``state`` (a pytree of arrays) and ``meta`` (:meth:`Bundle.meta`) as
-        ``epoch``; returns the step folder once it is committed.
-
-        Raises CheckpointError if the epoch exists already, the meta is invalid or the save
-        fails (a full disk, say). A failed save leaves nothing behind: its writer threads are
-        waited for and its partial folder is removed; earlier epochs are never touched.
-        """
-        epoch = _check_epoch(epoch)
-        step_dir = self.step_dir(epoch)
-        meta = _checked_meta(meta)
-        if step_dir.exists():
-            state_word = "exists already" if _is_complete(step_dir) else (
-                "exists but is incomplete; remove it to save again")
-            raise CheckpointError(f"{step_dir}: epoch {epoch} {state_word}")
-        args = ocp.args.Composite(**{STATE_ITEM: ocp.args.StandardSave(state),
-                                     META_ITEM: ocp.args.JsonSave(meta)})
-        threads_before = set(threading.enumerate())
-        try:
-            # force: save even when a higher epoch exists (Orbax would skip it silently).
-            saved = self._manager.save(epoch, args=args, force=True)
-            self._manager.wait_until_finished()
-        except Exception as e:  # Orbax raises many types, some from its commit thread
-            self._discard_failed_save(epoch, threads_before)
-            raise CheckpointError(f"{step_dir}: save failed ({_one_line(e)})") from e
-        if not saved or not _is_complete(step_dir):
-            self._discard_failed_save(epoch, threads_before)
-            raise CheckpointError(f"{step_dir}: save of epoch {epoch} did not complete")
-        return step_dir
-
-    def _discard_failed_save(self, epoch: int, threads_before: set[threading.Thread],
-                             timeout_s: float = 60.0) -> None:
-        """After a failed save of ``epoch``: wait for the save's writer threads, then remove
-        what it wrote. When one item fails, Orbax raises at once while the threads writing
-        the other items go on (measured with orbax-checkpoint 0.12: ~0.1 s for a small
-        state); removing the folder under them would race. The folders are this save's
-        own: ``save`` refused to start when the epoch's folder existed."""
-        deadline = time.monotonic() + timeout_s
-        for thread in set(threading.enumerate()) - threads_before:
-            while True:
-                try:
-                    thread.join(max(deadline - time.monotonic(), 0.0))
-                    break
-                except RuntimeError:  # started but not yet running: join() refuses it
-                    if time.monotonic() >= deadline:
-                        break
-                    time.sleep(0.01)
-        for leftover in (self.directory / f"{epoch}{TMP_SUFFIX}", self.step_dir(epoch)):
-            if leftover.is_dir() and not _is_complete(leftover):
-                shutil.rmtree(leftover, ignore_errors=True)
-
-    def meta(self, epoch: int) -> dict[str, Any]:
-        """The validated meta of a complete ``epoch`` (no arrays are read)."""
-        epoch = _check_epoch(epoch)
-        if epoch not in self.epochs():
-            raise CheckpointError(f"{self.step_dir(epoch)}: no complete checkpoint for "
-                                  f"epoch {epoch}")
-        return _read_meta(self.step_dir(epoch))
-
-    def restore(self, epoch: int, target: Any = None) -> tuple[Any, dict[str, Any]]:
-        """``(state, meta)`` of ``epoch``, bit for bit.
-
-        ``target``: a pytree like the saved state, of concrete arrays or
-        ``jax.ShapeDtypeStruct``; structure, dtypes (and shardings, if given) come back as
-        in it. Without a target, nested dicts of arrays as Orbax's metadata describes them.
-        """
-        epoch = _check_epoch(epoch)
-        epochs = self.epochs()
-        step_dir = self.step_dir(epoch)
-        if epoch not in epochs:
-            available = ", ".join(map(str, epochs)) or "none"
-            raise CheckpointError(f"{step_dir}: no complete checkpoint for epoch {epoch}; "
-                                  f"available epochs: {available}")
-        meta = _read_meta(step_dir)
-        if target is None:
-            item = ocp.args.StandardRestore()
-        else:
-            item = ocp.args.StandardRestore(jax.tree.map(ocp.utils.to_shape_dtype_struct,
-                                                         target))
-        try:
-            restored = self._manager.restore(epoch,
-                                             args=ocp.args.Composite(**{STATE_ITEM: item}))
-        except Exception as e:  # structure mismatch, corrupt array files, ...
-            raise CheckpointError(f"{step_dir}: restore failed ({_one_line(e)})") from e
-        return restored[STATE_ITEM], meta
 
 
 # --- inference export and loading --------------------------------------------------------
@@ -586,7 +449,7 @@ def _resolve(path: Path) -> Path:
         what = "empty folder" if not names else "no meta, no epoch folders"
         raise CheckpointError(f"{path}: not a checkpoint, checkpoints folder or workdir "
                               f"({what})")
-    epochs = _complete_epochs(root)
+    epochs = complete_epochs(root)
     if not epochs:
         raise CheckpointError(f"{root}: no complete checkpoint in this checkpoints folder")
     return root / str(epochs[-1])
@@ -619,7 +482,7 @@ def _restore_params(item_dir: Path, target: dict, from_state: bool, where: str) 
     except CheckpointError:
         raise
     except Exception as e:  # Orbax raises many types for a damaged folder
-        raise CheckpointError(f"{item_dir}: cannot read arrays ({_one_line(e)})") from e
+        raise CheckpointError(f"{item_dir}: cannot read arrays ({errors.one_line(e, 300)})") from e
     finally:
         handler.close()
     params = restored["params"] if from_state else restored
@@ -660,31 +523,3 @@ def _check_saved_shapes(saved: dict[str, tuple[int, ...]], target: dict,
     if extra:
         raise CheckpointError(f"{where}: unexpected parameter(s) {', '.join(extra[:3])}: the "
                               f"arrays do not match the checkpoint's config")
-
-
-# --- digests ------------------------------------------------------------------------------
-
-
-def params_digest(tree: Any) -> str:
-    """sha256 hex of a pytree's arrays: leaves in sorted key-path order, each hashed as its
-    key path, dtype name, shape and contiguous little-endian bytes.
-
-    Independent of dict insertion order and of device; changes with any bit of any leaf.
-    Key paths count, so compare like with like: plain nested dicts (e.g. from
-    ``nnx.State.to_pure_dict()`` or :func:`load`), not an ``nnx.State`` against a dict.
-    """
-    leaves = jax.tree_util.tree_flatten_with_path(tree)[0]
-    h = hashlib.sha256()
-    for key, leaf in sorted(((jax.tree_util.keystr(p), x) for p, x in leaves),
-                            key=lambda kv: kv[0]):
-        arr = np.ascontiguousarray(np.asarray(leaf))
-        if arr.dtype.byteorder == ">":
-            arr = arr.astype(arr.dtype.newbyteorder("<"))
-        header = json.dumps([key, arr.dtype.name, list(arr.shape)])
-        h.update(len(header).to_bytes(8, "little") + header.encode())
-        h.update(arr.tobytes())
-    return h.hexdigest()
-
-
-__all__ = ["Bundle", "CheckpointError", "Checkpointer", "params_digest", "CHECKPOINTS_DIR",
-           "META_FILE", "STATS_KEYS", "STORAGE_DTYPES"]

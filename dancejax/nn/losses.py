@@ -28,8 +28,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from dancejax.motion import quat, skeleton
 from dancejax.core.config import LOSSES
+from dancejax.motion import quat, skeleton
 
 Array = jax.Array
 

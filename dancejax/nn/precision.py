@@ -6,7 +6,7 @@
   stay float32 in the checkpoint and are cast inside the compiled program, once per call
   (the cast is loop-invariant). On hardware with native bf16 matrix units this is about
   twice as fast for the same dance: on the bundled model the bf16 dance stays within 0.1°
-  mean and 1.5° max of the f32 one over a 3-minute song (``tests/test_precision.py``).
+  mean and 1.5° max of the f32 one over a 3-minute song (``tests/nn/test_precision.py``).
 * ``auto`` (the default of ``sample.py``): ``bf16`` where the hardware has native bf16
   matrix units (AMX-BF16 or AVX512-BF16 on x86; bf16 tensor cores on a GPU of compute
   capability 8.0 or newer; any TPU), ``f32`` elsewhere, where bf16 is emulated and only

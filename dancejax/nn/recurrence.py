@@ -13,9 +13,10 @@ each kernel ``dW = sum_t x_t^T dZ_t`` is one ``(I, T*B) @ (T*B, O)`` product and
 ``db = sum_t dZ_t``.
 
 The forward is the same arithmetic as :meth:`DanceModel.step` in the same order, so the
-values are those of ``DanceModel.unroll(..., backward="autodiff")``; ``tests/test_recurrence``
-checks values and gradients against it on every preset's structure, with and without
-teacher forcing and dropout, and against finite differences (``jax.test_util.check_grads``).
+values are those of ``dancejax.nn.unroll.unroll(..., backward="autodiff")``;
+``tests/nn/test_recurrence`` checks values and gradients against it on every preset's
+structure, with and without teacher forcing and dropout, and against finite differences
+(``jax.test_util.check_grads``).
 
 Shapes: T steps, B batch, J joints; ``w`` the recurrence's parameters (``lstm_a``,
 ``lstm_b``, ``head`` and, with FiLM, ``film_a``/``film_b``: pure dicts as

@@ -1,7 +1,8 @@
 """Export a training checkpoint as a small, self-contained inference model (parameters,
 config, skeleton and statistics; no optimizer state):
 
-    python -m dancejax export --checkpoint runs/mine [--epoch N] --out models/mine [--dtype bfloat16]
+    python -m dancejax export --checkpoint runs/mine [--epoch N] --out models/mine \
+        [--dtype bfloat16]
 
 ``sample.py --checkpoint models/mine`` and ``python -m dancejax evaluate`` then use it.
 A model saved before the music-genre recognizer existed (so ``sample.py`` without
@@ -20,10 +21,11 @@ import os
 import sys
 from pathlib import Path
 
-from dancejax.core import io, errors
+from dancejax.core import errors, io
 from dancejax.nn import checkpoint
-from dancejax.corpus import dataset
-from dancejax.training import loop
+from dancejax.corpus import dataset, files
+from dancejax.training import checkpointer, loop
+
 
 
 class ExportError(errors.DancejaxError, ValueError):
@@ -40,12 +42,12 @@ def with_recognizer(bundle: checkpoint.Bundle, data_root: str | os.PathLike, *,
     ``data_root`` must be the corpus the model was trained on (its data digest)."""
     data_root = Path(data_root)
     want = bundle.info.get("data_digest")
-    if want is not None and dataset.data_digest(data_root) != want:
+    if want is not None and files.data_digest(data_root) != want:
         raise ExportError(f"{data_root}: not the corpus this model was trained on (its data "
                           f"digest differs from the model's {str(want)[:12]}...)")
     config = bundle.config if augment is None else bundle.config.replace(
         recognizer_augment=augment)
-    corpus = dataset.discover(data_root)
+    corpus = files.discover(data_root)
     if dataset.select_genres(corpus, config.genres) != tuple(bundle.genres):
         raise ExportError(f"{data_root}: its genres {list(corpus.genres)} are not the "
                           f"model's {list(bundle.genres)}")
@@ -65,7 +67,7 @@ def export_model(source: str | Path, out: str | Path, *, epoch: int | None = Non
     music-genre recognizer (:func:`with_recognizer`)."""
     source = Path(source)
     if epoch is not None:
-        source = checkpoint.Checkpointer(source).step_dir(epoch)
+        source = checkpointer.Checkpointer(source).step_dir(epoch)
     bundle = checkpoint.Bundle.load(source)
     if recognizer_data is not None:
         bundle = with_recognizer(bundle, recognizer_data, augment=recognizer_augment,

@@ -24,12 +24,12 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
-from dancejax.core import io
-from dancejax.nn import checkpoint
-from dancejax.corpus import dataset as dataset_lib
-from dancejax.core import config as config_lib
+from dancejax.core import config as config_lib, io
 from dancejax.core.config import Config
 from dancejax.core.errors import DancejaxError
+from dancejax.nn import checkpoint
+from dancejax.corpus import dataset as dataset_lib
+from dancejax.training import checkpointer
 
 __all__ = ["TrainError", "append_history", "check_fresh", "check_resume_corpus", "check_writable",
            "read_history", "resume_config", "set_aside_later_epochs", "write_run_files"]
@@ -88,7 +88,7 @@ def check_resume_corpus(workdir: Path, epoch: int, dataset: dataset_lib.Dataset,
                         data_root: str | os.PathLike) -> None:
     """A resumed run must be fed the corpus it was trained on: the same skeleton (joint
     names and hierarchy) and the same genres as its checkpoint of ``epoch``."""
-    with checkpoint.Checkpointer(workdir) as ckpt:
+    with checkpointer.Checkpointer(workdir) as ckpt:
         run = checkpoint.Bundle.from_meta(ckpt.meta(epoch))
     names, corpus_names = list(run.skeleton.names), list(dataset.skeleton.names)
     where = f"{data_root}: does not match the run in {workdir}"
@@ -115,7 +115,7 @@ def resume_config(workdir: Path, *, resume_from: int | None = None, epochs: int 
     if not cfg_path.exists():
         raise TrainError(f"{workdir}: nothing to resume (no config.json)")
     run_config = config_lib.read(cfg_path)
-    saved = checkpoint.Checkpointer(workdir).epochs()
+    saved = checkpointer.Checkpointer(workdir).epochs()
     if not saved:
         raise TrainError(f"{workdir}: nothing to resume (no complete checkpoint)")
     start = saved[-1] if resume_from is None else resume_from
@@ -129,7 +129,7 @@ def resume_config(workdir: Path, *, resume_from: int | None = None, epochs: int 
     return run_config, start
 
 
-def set_aside_later_epochs(workdir: Path, ckpt: checkpoint.Checkpointer, epoch: int,
+def set_aside_later_epochs(workdir: Path, ckpt: checkpointer.Checkpointer, epoch: int,
                            log: Callable[[str], None]) -> None:
     """Restarting from ``epoch`` makes later checkpoints another timeline: move them (and the
     history) to ``workdir/discarded/<time>/`` rather than delete or overwrite them."""
@@ -152,7 +152,7 @@ def check_fresh(workdir: Path, config: Config, *, force: bool) -> None:
     ``force``, which clears the old checkpoints, samples and history first."""
     cfg_path = workdir / "config.json"
     has_ckpt = (workdir / "checkpoints").exists() and bool(
-        checkpoint.Checkpointer(workdir).epochs())
+        checkpointer.Checkpointer(workdir).epochs())
     if not force:
         if has_ckpt or (cfg_path.exists() and cfg_path.read_text() != config_lib.dumps(config)):
             raise TrainError(f"{workdir}: holds another run (config.json or checkpoints); use "

@@ -14,7 +14,7 @@ from conftest import make_bvh_text, make_song
 from shared import export_random_model, tiny_skeleton
 
 from dancejax.motion import bvh
-from dancejax.audio import stft, numba_cache, recognizer
+from dancejax.audio import decode, stft, numba_cache, recognizer
 from dancejax.nn import checkpoint
 from dancejax.dance import generate
 
@@ -33,20 +33,20 @@ def _stereo_song(path, seconds=4.0, sr=44100, seed=0):
 def test_block_decoding_equals_decoding_whole(tmp_path, monkeypatch, block):
     """soundfile's blocks, downmixed and resampled as a stream, are the samples of the
     one-shot decode + resample, whatever the block size (44.1 kHz stereo wav and ogg)."""
-    monkeypatch.setattr(stft, "_DECODE_BLOCK", block)
+    monkeypatch.setattr(decode, "_DECODE_BLOCK", block)
     for name in ("s.wav", "s.ogg"):
         path = _stereo_song(tmp_path / name)
-        y, sr = stft._decode(str(path))
-        whole = stft._resample(y, sr, stft.SAMPLE_RATE)
-        np.testing.assert_array_equal(stft.load(path), whole)
+        y, sr = decode._decode(str(path))
+        whole = decode.resample(y, sr, decode.SAMPLE_RATE)
+        np.testing.assert_array_equal(decode.load(path), whole)
 
 
 def test_block_decoding_at_the_native_rate(tmp_path, monkeypatch):
-    monkeypatch.setattr(stft, "_DECODE_BLOCK", 777)
+    monkeypatch.setattr(decode, "_DECODE_BLOCK", 777)
     path = tmp_path / "16k.wav"
-    make_song(path, 2.0, seed=1, sr=stft.SAMPLE_RATE)
-    y, _ = stft._decode(str(path))
-    np.testing.assert_array_equal(stft.load(path), y)
+    make_song(path, 2.0, seed=1, sr=decode.SAMPLE_RATE)
+    y, _ = decode._decode(str(path))
+    np.testing.assert_array_equal(decode.load(path), y)
 
 
 def test_feature_slices_equal_the_whole_array(tmp_path):
@@ -80,11 +80,11 @@ def test_one_stft_feeds_every_recognizer_feature():
     librosa = numba_cache.librosa()
 
     rng = np.random.default_rng(0)
-    sr = stft.SAMPLE_RATE
+    sr = decode.SAMPLE_RATE
     t = np.arange(12 * sr) / sr
     y = (0.3 * np.sin(2 * np.pi * 440 * t) + 0.05 * rng.standard_normal(len(t))
          ).astype(np.float32)
-    f = recognizer._frame_features(y, sr)
+    f = recognizer.frame_features(y, sr)
     hop = recognizer.HOP
     n = f["mfcc"].shape[1]
     np.testing.assert_array_equal(f["mfcc"], librosa.feature.mfcc(
@@ -102,7 +102,7 @@ def test_a_long_song_is_heard_piece_by_piece_with_the_whole_songs_windows():
     level does not change (nothing for a piece's own scaling to differ on) the same rows
     to float rounding; a song up to ``whole_s`` is analysed whole."""
     rng = np.random.default_rng(1)
-    sr = stft.SAMPLE_RATE
+    sr = decode.SAMPLE_RATE
     t = np.arange(100 * sr) / sr
     y = 0.2 * np.sin(2 * np.pi * 440 * t) + 0.05 * rng.standard_normal(len(t))
     for start in range(0, len(y), sr // 2):
@@ -145,5 +145,5 @@ def test_a_failing_block_writer_leaves_no_file(tmp_path, monkeypatch):
 
 def test_jax_is_not_needed_for_the_stream():
     """A SongFeatures is plain NumPy (decoding and the STFT happen outside JAX)."""
-    x = stft.SongFeatures(np.zeros(stft.SAMPLE_RATE, np.float32), 30.0)
+    x = stft.SongFeatures(np.zeros(decode.SAMPLE_RATE, np.float32), 30.0)
     assert isinstance(x[0:2], np.ndarray) and not isinstance(x[0:2], jax.Array)

@@ -11,13 +11,13 @@ from conftest import build_corpus
 
 from dancejax.core import config
 from dancejax.motion import bvh
-from dancejax.audio import stft as stft_lib, music_features
+from dancejax.audio import decode, stft as stft_lib, music_features
 from dancejax.nn import checkpoint
-from dancejax.corpus import dataset
+from dancejax.corpus import clips
 from dancejax.dance import sampling
 from dancejax.training import loop
 
-SR = stft_lib.SAMPLE_RATE
+SR = decode.SAMPLE_RATE
 MEL, ONSET, CHROMA, BEAT = (slice(0, 64), 64, slice(65, 77), slice(77, 80))
 
 
@@ -80,7 +80,7 @@ def test_feature_dim_and_unknown_kind():
 def test_silent_song_gives_finite_features_and_warns(tmp_path):
     path = tmp_path / "silence.wav"
     sf.write(path, np.zeros(3 * SR, np.float32), SR)
-    with pytest.warns(stft_lib.SilentAudioWarning):
+    with pytest.warns(decode.SilentAudioWarning):
         f = music_features.features(path, kind="compact")
     assert f.shape[1] == 80 and np.isfinite(f).all()
     assert np.all(f[:, 79] == 0.0)  # no beats, no tempo
@@ -90,11 +90,11 @@ def test_the_cache_keeps_each_kind_apart(tmp_path):
     path = tmp_path / "song.wav"
     y, _ = _clicks_and_tone(6.0)
     sf.write(path, y, SR)
-    stft = dataset.song_features(path, 30.0, tmp_path / "cache")
-    compact = dataset.song_features(path, 30.0, tmp_path / "cache", "compact")
+    stft = clips.song_features(path, 30.0, tmp_path / "cache")
+    compact = clips.song_features(path, 30.0, tmp_path / "cache", "compact")
     assert stft.shape[1] == 6150 and compact.shape[1] == 80
     assert len(list((tmp_path / "cache").glob("features-*.npz"))) == 2
-    again = dataset.song_features(path, 30.0, tmp_path / "cache", "compact")
+    again = clips.song_features(path, 30.0, tmp_path / "cache", "compact")
     np.testing.assert_array_equal(again, compact)
     np.testing.assert_array_equal(
         compact, music_features.features(path, kind="compact").astype(np.float16))

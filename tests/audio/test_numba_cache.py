@@ -142,7 +142,7 @@ def test_a_run_killed_while_compiling_leaves_a_cache_the_next_run_completes(tmp_
     ends, so the next run waits for it (one line), then checks the folder: ready."""
     script = _stand_in(tmp_path, monkeypatch, _SLOW_WARMUP)
     folder = tmp_path / "root" / "f"
-    code = ("import sys\nfrom dancejax import numba_cache\n"
+    code = ("import sys\nfrom dancejax.audio import numba_cache\n"
             "numba_cache._WARMUP = (sys.argv[2],)\nnumba_cache.ensure_ready(sys.argv[1])\n")
     first = subprocess.Popen([sys.executable, "-c", code, str(folder), str(script)],
                              stderr=subprocess.PIPE, text=True)
@@ -188,10 +188,10 @@ def test_signal_message_names_the_signal():
 
 
 def test_a_crash_in_native_code_is_never_silent():
-    """Every entry point runs through cli.program: a segmentation fault prints the Python
+    """Every entry point runs through entry.program: a segmentation fault prints the Python
     frames it happened in (faulthandler), not just a dead process."""
-    code = ("import ctypes\nfrom dancejax import cli\n"
-            "def main():\n    ctypes.string_at(0)\n    return 0\ncli.program(main)\n")
+    code = ("import ctypes\nfrom dancejax.core import entry\n"
+            "def main():\n    ctypes.string_at(0)\n    return 0\nentry.program(main)\n")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                        timeout=120, env=dict(os.environ, JAX_PLATFORMS="cpu"))
     assert r.returncode == -signal.SIGSEGV

@@ -35,13 +35,13 @@ def fitted(songs, cache):
 
 
 def test_window_features_shape(songs, tmp_path):
-    from dancejax.audio import stft
+    from dancejax.audio import decode
 
-    y = stft.load(songs["fast"][2])  # 16 s: windows at 0 and 5 s
+    y = decode.load(songs["fast"][2])  # 16 s: windows at 0 and 5 s
     x = recognizer.window_features(y)
     assert x.shape == (2, recognizer.FEATURE_DIM) and np.all(np.isfinite(x))
     short = make_genre_song(tmp_path / "short.wav", 4.0, fast=False, seed=1)
-    assert recognizer.window_features(stft.load(short)).shape == (1, recognizer.FEATURE_DIM)
+    assert recognizer.window_features(decode.load(short)).shape == (1, recognizer.FEATURE_DIM)
 
 
 def test_hears_the_genre_of_an_unheard_song(fitted, tmp_path):
@@ -54,10 +54,10 @@ def test_hears_the_genre_of_an_unheard_song(fitted, tmp_path):
 
 
 def test_json_round_trip_is_exact(fitted, songs):
-    from dancejax.audio import stft
+    from dancejax.audio import decode
 
     again = recognizer.Recognizer.from_dict(json.loads(json.dumps(fitted.to_dict())))
-    y = stft.load(songs["slow"][0])
+    y = decode.load(songs["slow"][0])
     np.testing.assert_array_equal(again.window_probabilities(y),
                                   fitted.window_probabilities(y))
     assert again.info == fitted.info

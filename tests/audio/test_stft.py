@@ -14,10 +14,10 @@ import soundfile as sf
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from dancejax.audio import stft, numba_cache
-from dancejax.audio.stft import AudioError
+from dancejax.audio import decode, rhythm, stft, numba_cache
+from dancejax.audio.decode import AudioError
 
-SR = stft.SAMPLE_RATE
+SR = decode.SAMPLE_RATE
 DATA = Path(__file__).resolve().parents[2] / "data"  # the bundled corpus (copied from ../shared/data)
 FORMATS = {"wav": ("WAV", "PCM_16"), "flac": ("FLAC", "PCM_16"), "ogg": ("OGG", "VORBIS")}
 
@@ -49,7 +49,7 @@ def expected_frames(seconds: str, fps: float) -> int:
 
 
 def test_constants():
-    assert (stft.SAMPLE_RATE, stft.N_FFT, stft.STFT_PER_FRAME) == (16000, 2048, 6)
+    assert (decode.SAMPLE_RATE, stft.N_FFT, stft.STFT_PER_FRAME) == (16000, 2048, 6)
     assert (stft.N_BINS, stft.FEATURE_DIM) == (1025, 6150)
 
 
@@ -114,9 +114,9 @@ def test_shape_and_frame_count(tmp_path, fmt, sr, channels, seconds):
     rng = np.random.default_rng(0)
     data = 0.1 * rng.standard_normal((n, channels)).astype(np.float32)
     path = write(tmp_path / f"x.{fmt}", data, sr)
-    y = stft.load(path)
+    y = decode.load(path)
     assert y.shape == (int(Fraction(seconds) * SR),) and y.dtype == np.float32
-    assert stft.duration(path) == pytest.approx(float(Fraction(seconds)), abs=1e-9)
+    assert decode.duration(path) == pytest.approx(float(Fraction(seconds)), abs=1e-9)
     for fps in (30.0, 25.0, 24.0, 60.0):
         x = stft.features(path, fps=fps)
         assert x.shape == (expected_frames(seconds, fps), stft.FEATURE_DIM)
@@ -128,7 +128,7 @@ def test_stereo_is_averaged(tmp_path):
     left_only = stft.features(write(tmp_path / "l.wav", np.stack([x, 0 * x], 1), 44100))
     mono = stft.features(write(tmp_path / "m.wav", x, 44100))
     np.testing.assert_allclose(left_only, 0.5 * mono, atol=0.05)
-    with pytest.warns(stft.SilentAudioWarning):  # the two channels cancel out
+    with pytest.warns(decode.SilentAudioWarning):  # the two channels cancel out
         cancel = stft.features(write(tmp_path / "c.flac", np.stack([x, -x], 1), 44100))
     assert np.abs(cancel).max() < 1e-3 * np.abs(mono).max()
 
@@ -199,12 +199,12 @@ def test_click_at_a_known_time(tmp_path):
 
 def test_silence_gives_finite_zeros(tmp_path):
     path = write(tmp_path / "silence.ogg", np.zeros(2 * 44100), 44100)
-    with pytest.warns(stft.SilentAudioWarning, match=r"silence\.ogg: audio is silent"):
+    with pytest.warns(decode.SilentAudioWarning, match=r"silence\.ogg: audio is silent"):
         x = stft.features(path)
     assert x.shape == (60, 6150) and np.isfinite(x).all() and np.abs(x).max() < 1e-6
-    y = stft.load(path)
-    assert np.all(stft.onset_strength(y) == 0)
-    np.testing.assert_array_equal(stft.beat_phase(y), np.zeros(60, np.float32))
+    y = decode.load(path)
+    assert np.all(rhythm.onset_strength(y) == 0)
+    np.testing.assert_array_equal(rhythm.beat_phase(y), np.zeros(60, np.float32))
 
 
 # --------------------------------------------------------------------------------------
@@ -229,7 +229,7 @@ def _bad_files(tmp: Path) -> dict[str, Path]:
 
 def test_every_bad_file_raises_audio_error_naming_it(tmp_path):
     for name, path in _bad_files(tmp_path).items():
-        for fn in (stft.load, stft.features, stft.duration):
+        for fn in (decode.load, stft.features, decode.duration):
             with pytest.raises(AudioError) as info:
                 fn(path)
             msg = str(info.value)
@@ -250,7 +250,7 @@ def test_error_messages_say_why(tmp_path):
     for name, cause in causes.items():
         with pytest.raises(AudioError, match=cause):
             stft.features(bad[name])
-    if stft.shutil.which("ffmpeg") is None:
+    if decode.shutil.which("ffmpeg") is None:
         with pytest.raises(AudioError, match="needs ffmpeg.*convert it to wav"):
             stft.features(bad["fake.m4a"])
 
@@ -270,7 +270,7 @@ def test_truncated_data_never_raises_another_type(tmp_path):
 
 def test_shorter_than_one_frame(tmp_path):
     path = write(tmp_path / "ten.wav", np.full(10, 0.1), 16000)
-    assert stft.load(path).shape == (10,)  # loading is fine; there is no frame to make
+    assert decode.load(path).shape == (10,)  # loading is fine; there is no frame to make
     with pytest.raises(AudioError, match=r"ten\.wav: audio is too short"):
         stft.features(path)
     with pytest.raises(AudioError, match="too short"):
@@ -313,7 +313,7 @@ def test_onset_and_beat_extras():
         i = round(c * sr)
         y[i : i + 200] = np.hanning(200) * np.sin(np.arange(200) * 1.3)
     n_frames = stft.num_frames(-(-len(y) * SR // sr), SR, fps)  # samples once at 16 kHz
-    onset = stft.onset_strength(y, fps, sr=sr)
+    onset = rhythm.onset_strength(y, fps, sr=sr)
     assert onset.shape == (n_frames,) == (240,) and onset.dtype == np.float32
     assert np.all(onset >= 0)
     at_click = np.floor(clicks * fps).astype(int)
@@ -321,10 +321,10 @@ def test_onset_and_beat_extras():
     for d in (-1, 0, 1, 2):
         near[np.clip(at_click + d, 0, n_frames - 1)] = True
     assert onset[near].max() > 0 and onset[~near].max() < 0.2 * onset[near].max()
-    beats = stft.beat_times(y, sr=sr)
+    beats = rhythm.beat_times(y, sr=sr)
     assert len(beats) >= 8
     np.testing.assert_allclose(np.median(np.diff(beats)), 0.5, atol=0.03)
-    phase = stft.beat_phase(y, fps, sr=sr)
+    phase = rhythm.beat_phase(y, fps, sr=sr)
     assert phase.shape == (240,) and phase.dtype == np.float32
     assert np.all((phase >= 0) & (phase < 1))
 
@@ -333,7 +333,7 @@ def test_real_song():
     path = DATA / "salsa" / "music" / "kmacleod_Mariachi_Snooze.ogg"
     if not path.exists():
         pytest.skip(f"real music not found at {path}")
-    seconds = stft.duration(path)
+    seconds = decode.duration(path)
     assert 40.5 < seconds < 41.0
     start = time.perf_counter()
     x = stft.features(path)
@@ -354,7 +354,7 @@ def test_m4a_decodes_through_audioread_as_librosa_would(tmp_path):
     m4a = tmp_path / "tone.m4a"
     subprocess.run(["ffmpeg", "-loglevel", "error", "-i", str(wav), "-c:a", "aac", str(m4a)],
                    check=True)
-    y, sr = stft._decode(str(m4a))
+    y, sr = decode._decode(str(m4a))
     want, want_sr = numba_cache.librosa().load(str(m4a), sr=None, mono=True)
     assert sr == want_sr and y.dtype == np.float32
     np.testing.assert_allclose(y, want, atol=1e-6)

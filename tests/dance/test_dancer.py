@@ -13,7 +13,7 @@ import scipy.signal
 import soundfile as sf
 
 from dancejax.motion import skeleton
-from dancejax.audio import stft, music_features
+from dancejax.audio import decode, stft, music_features
 from dancejax.nn import checkpoint, cell
 from dancejax.dance import dancer, generate, post
 from dancejax.core.config import get_config
@@ -78,7 +78,7 @@ def test_streaming_equals_offline(bundle, clip, live, sizes):
 
 
 def test_a_16khz_mono_song_needs_no_resampler(bundle, tmp_path, live):
-    y = stft.load(SONG)[16000 * 10:16000 * 12]
+    y = decode.load(SONG)[16000 * 10:16000 * 12]
     path = tmp_path / "mono16k.wav"
     sf.write(path, y, 16000, subtype="FLOAT")
     frames = stream(live, y, 16000, [700])
@@ -159,7 +159,7 @@ def test_reset_and_a_second_song_give_the_first_songs_dance(bundle, clip):
 
 
 def test_lookahead_is_the_features_wait(bundle, live):
-    y = stft.load(SONG)[:16000 * 2]
+    y = decode.load(SONG)[:16000 * 2]
     frames = stream(live, y, 16000, [160])  # 10-ms blocks at 16 kHz: no resampler
     ahead = frames.lookahead[:-5]
     # A frame needs its 33-ms chunk and ~61 ms past it: 94 ms, plus up to one block.

@@ -14,79 +14,24 @@ import math
 import re
 import subprocess
 import sys
-from fractions import Fraction
 from pathlib import Path
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 import pytest
-import scipy.signal
-import soundfile as sf
 
-from conftest import make_bvh_text, make_song
-from shared import GENRES, export_random_model, make_bundle, tiny_skeleton
-from dancejax.motion import bvh, quat, skeleton
-from dancejax.audio import stft
-from dancejax.nn import checkpoint
-from dancejax.corpus import dataset
-from dancejax.dance import post as post_lib, sampling
-from dancejax.training import loop
-from dancejax.dance import generate as generation
-from dancejax.nn import cell
-from dancejax.nn.checkpoint import Bundle
 from dancejax.core.config import get_config
-from dancejax.nn.cell import generate
+from dancejax.motion import bvh, skeleton
+from dancejax.audio import stft
+from dancejax.nn import cell, checkpoint
+from dancejax.nn.checkpoint import Bundle
+from dancejax.corpus import clips
+from dancejax.dance import generate as generation, post as post_lib, sampling, settings
+from dancejax.training import checkpointer
+
+from shared import GENRES, expected_frames, export_random_model, tiny_skeleton
 
 REPO = Path(__file__).resolve().parents[2]
-
-
-@pytest.fixture(scope="module")
-def models(tmp_path_factory):
-    """An exported model, the same saved as a training workdir, and one with a genre
-    embedding."""
-    root = tmp_path_factory.mktemp("models")
-    skel, root_pos, pose = tiny_skeleton()
-    plain = export_random_model(root / "plain", skel, pose, root_pos)
-    config = get_config("tiny", num_joints=skel.num_joints, num_genres=2,
-                        audio_dim=stft.FEATURE_DIM)
-    _, state = loop.create_state(config, jax.random.key(0))
-    with checkpoint.Checkpointer(root / "workdir") as ckpt:
-        ckpt.save(3, state, make_bundle(skel, config, pose, root_pos).meta())
-    genre = export_random_model(root / "genre", skel, pose, root_pos, init_seed=1,
-                                genre_embedding=4)
-    return {"plain": plain, "workdir": root / "workdir", "genre": genre}
-
-
-@pytest.fixture(scope="module")
-def loaded(models):
-    return Bundle.load(models["plain"])
-
-
-@pytest.fixture(scope="module")
-def loaded_genre(models):
-    return Bundle.load(models["genre"])
-
-
-@pytest.fixture(scope="module")
-def songs(tmp_path_factory):
-    """wav songs of 1.0, 2.5 and 3.3 s (22.05 kHz, so resampled to 16 kHz)."""
-    root = tmp_path_factory.mktemp("songs")
-    out = {}
-    for i, seconds in enumerate((1.0, 2.5, 3.3)):
-        out[seconds] = root / f"song{i}.wav"
-        make_song(out[seconds], seconds, seed=i)
-    return out
-
-
-def expected_frames(path: Path, fps: int = 30) -> int:
-    """floor(duration * fps) in exact arithmetic (3.3 * 30 is 98.99999... in floats)."""
-    info = sf.info(str(path))
-    return math.floor(Fraction(info.frames, info.samplerate) * fps)
-
-
-def random_features(rng, frames: int) -> np.ndarray:
-    return rng.gamma(1.0, 3.0, size=(frames, stft.FEATURE_DIM)).astype(np.float16)
 
 
 # ----------------------------------------------------------------------------------------
@@ -98,12 +43,12 @@ def test_load_model_export_and_workdir(models, loaded):
     assert loaded.genres == GENRES and not loaded.has_genre_embedding
     _, fresh = cell.init(loaded.config, jax.random.key(0))
     assert jax.tree.structure(loaded.params) == jax.tree.structure(fresh)
-    assert checkpoint.params_digest(jax.device_get(loaded.params)) == \
-        checkpoint.params_digest(jax.device_get(fresh))
+    assert checkpointer.params_digest(jax.device_get(loaded.params)) == \
+        checkpointer.params_digest(jax.device_get(fresh))
     from_run = Bundle.load(models["workdir"])  # full training state, latest epoch
     assert from_run.info == {"note": "test"}
-    assert checkpoint.params_digest(jax.device_get(from_run.params)) == \
-        checkpoint.params_digest(jax.device_get(fresh))
+    assert checkpointer.params_digest(jax.device_get(from_run.params)) == \
+        checkpointer.params_digest(jax.device_get(fresh))
     # the step folder and the checkpoints folder mean the same checkpoint
     for p in (models["workdir"] / "checkpoints", models["workdir"] / "checkpoints" / "3"):
         assert Bundle.load(p).config == from_run.config
@@ -134,172 +79,8 @@ def test_load_model_rejects_another_skeleton(tmp_path):
 # Generation
 
 
-def test_batching_equals_each_song_alone(loaded, loaded_genre):
-    rng = np.random.default_rng(0)
-    feats = [random_features(rng, n) for n in (23, 40, 7)]
-    for model, genres in ((loaded, [0, 0, 0]), (loaded_genre, [1, 0, 1])):
-        together = generation.generate_poses(model, feats, genre_ids=genres, chunk_size=16)
-        for f, g, q in zip(feats, genres, together):
-            alone = generation.generate_poses(model, [f], genre_ids=[g], chunk_size=16)[0]
-            assert q.shape == (len(f), 4, 4)
-            np.testing.assert_allclose(q, alone, atol=2e-5)
-            np.testing.assert_allclose(np.linalg.norm(q, axis=-1), 1.0, atol=1e-5)
-    # the genre embedding changes the dance
-    a, b = (generation.generate_poses(loaded_genre, feats[:1], genre_ids=[g])[0]
-            for g in (0, 1))
-    assert not np.allclose(a, b, atol=1e-3)
-
-
-@pytest.mark.parametrize("which", ["plain", "genre"])
-def test_chunked_generation_equals_one_scan(which, loaded, loaded_genre):
-    model = loaded if which == "plain" else loaded_genre
-    rng = np.random.default_rng(1)
-    feats = random_features(rng, 150)
-    genre = 1
-    reference = generate(model.graphdef, model.params,
-                         [dataset.normalize_audio(feats, model.stats)],
-                         jnp.asarray(model.stats.seed_poses[genre][None]),
-                         genre=jnp.asarray([genre], jnp.int32))[0].poses
-    for chunk in ((1, 7, 1024) if which == "plain" else (7,)):
-        got = generation.generate_poses(model, [feats], genre_ids=[genre], chunk_size=chunk)[0]
-        np.testing.assert_allclose(got, np.asarray(reference), atol=2e-5, err_msg=str(chunk))
-
-
-def test_one_compiled_chunk_shape_for_every_length(loaded):
-    rng = np.random.default_rng(2)
-    generation.generate_poses(loaded, [random_features(rng, 5)], chunk_size=32)
-    before = cell.unroll_chunk_jit._cache_size()
-    for n in (1, 31, 33, 100):
-        out = generation.generate_poses(loaded, [random_features(rng, n)], chunk_size=32)
-        assert out[0].shape == (n, 4, 4)
-    assert cell.unroll_chunk_jit._cache_size() == before
-
-
-def test_seed_picks_the_seed_pose(loaded):
-    stored = loaded.stats.seed_poses[1]
-    np.testing.assert_array_equal(generation.seed_pose(loaded, 1, 0), stored)
-    jittered = generation.seed_pose(loaded, 1, 7)
-    np.testing.assert_array_equal(jittered, generation.seed_pose(loaded, 1, 7))
-    angle = np.degrees(np.asarray(quat.geodesic_angle(jittered, stored)))
-    assert np.all(angle > 0.01) and np.all(angle < 20)
-    feats = [random_features(np.random.default_rng(3), 20)]
-    a, b = (generation.generate_poses(loaded, feats, seed=s)[0] for s in (0, 7))
-    assert not np.allclose(a, b)
-    np.testing.assert_array_equal(a, generation.generate_poses(loaded, feats, seed=0)[0])
-
-
-def test_generate_poses_bad_input(loaded):
-    with pytest.raises(ValueError, match="expected"):
-        generation.generate_poses(loaded, [np.zeros((4, 10))])
-    with pytest.raises(ValueError, match="genre_ids"):
-        generation.generate_poses(loaded, [np.zeros((4, stft.FEATURE_DIM))], genre_ids=[2])
-    with pytest.raises(ValueError, match="chunk_size"):
-        generation.generate_poses(loaded, [np.zeros((4, stft.FEATURE_DIM))], chunk_size=0)
-
-
-def test_frozen_after():
-    t = np.arange(300) / 30
-    moving = np.asarray(quat.from_euler(np.stack([40 * np.sin(2 * t), 0 * t, 0 * t], -1),
-                                        "ZXY"))[:, None]
-    assert post_lib.frozen_after(moving, 30) is None
-    stops = moving.copy()
-    stops[90:] = stops[90]  # still from 3 s on (the 1-s moving average blurs it a little)
-    assert post_lib.frozen_after(stops, 30) == pytest.approx(3.0, abs=0.6)
-
-
 # ----------------------------------------------------------------------------------------
 # The filter and Euler continuity
-
-
-def test_lowpass_step_response_is_zero_phase_butterworth():
-    x = np.zeros((90, 1))
-    x[45:] = 1.0
-    y = post_lib.lowpass(x, 30.0, cutoff=6.0, order=2)[:, 0]
-    # exactly scipy's zero-phase Butterworth of that order
-    b, a = scipy.signal.butter(2, 6.0, fs=30.0)
-    np.testing.assert_allclose(y, scipy.signal.filtfilt(b, a, x[:, 0], padlen=15), atol=1e-9)
-    # zero phase: symmetric about the step, half way at the step
-    np.testing.assert_allclose(y[45:] - 1.0, -y[:45][::-1], atol=1e-9)
-    assert 0.0 < y[44] < 0.5 < y[45] < 1.0
-    # smooth: no steps left, the overshoot of order 2 only, settled far from the step
-    assert np.max(np.abs(np.diff(y))) < 0.45  # a 1.0 step spread over several frames
-    overshoot = y.max() - 1.0
-    assert 0.0 <= overshoot < 0.06
-    np.testing.assert_allclose(y[:30], 0.0, atol=1e-3)
-    np.testing.assert_allclose(y[-30:], 1.0, atol=1e-3)
-    # a higher order cuts sharper and rings more; a lower cutoff smooths more
-    y4 = post_lib.lowpass(x, 30.0, cutoff=6.0, order=4)[:, 0]
-    assert y4.max() - 1.0 > overshoot
-    assert np.max(np.diff(post_lib.lowpass(x, 30.0, cutoff=2.0)[:, 0])) < np.max(np.diff(y))
-
-
-def test_lowpass_off_short_clips_and_bad_settings():
-    x = np.random.default_rng(0).normal(size=(50, 3))
-    np.testing.assert_array_equal(post_lib.lowpass(x, 30.0, cutoff=0.0), x)
-    np.testing.assert_array_equal(post_lib.lowpass(x, 30.0, cutoff=6.0, order=0), x)
-    for n in (1, 2, 3, 10):  # shorter than sosfiltfilt's default padding
-        y = post_lib.lowpass(x[:n], 30.0)
-        assert y.shape == (n, 3) and np.all(np.isfinite(y))
-    np.testing.assert_allclose(post_lib.lowpass(np.full((5, 2), 7.0), 30.0), 7.0)
-    with pytest.raises(post_lib.SampleError, match="below half the frame rate"):
-        post_lib.lowpass(x, 30.0, cutoff=15.0)
-    with pytest.raises(post_lib.SampleError, match="cutoff"):
-        post_lib.check_filter(30.0, 2, -1.0)
-    with pytest.raises(post_lib.SampleError, match="order"):
-        post_lib.check_filter(30.0, -1, 6.0)
-
-
-def _joint_quats(loaded, joint: int, angles: np.ndarray, order: str) -> np.ndarray:
-    q = np.zeros((len(angles), loaded.skeleton.num_joints, 4), np.float32)
-    q[..., 0] = 1.0
-    q[:, joint] = np.asarray(quat.from_euler(angles.astype(np.float32), order))
-    return q
-
-
-@pytest.mark.parametrize("case", ["through 180 deg", "through gimbal lock"])
-def test_no_jumps_in_euler_after_filtering(loaded, case):
-    n = 60
-    ramp = np.linspace(0.0, 1.0, n)
-    if case == "through 180 deg":  # Hips (ZYX): its Z angle from 150 to 210 degrees
-        joint, order = 0, "ZYX"
-        angles = np.stack([150 + 60 * ramp, 10 + 0 * ramp, -20 + 0 * ramp], -1)
-    else:  # Spine (ZXY): its middle (X) angle from 60 to 120 degrees, through 90
-        joint, order = 1, "ZXY"
-        angles = np.stack([20 + 0 * ramp, 60 + 60 * ramp, 30 + 0 * ramp], -1)
-    q = _joint_quats(loaded, joint, angles, order)
-    motion = post_lib.to_motion(loaded, q)  # 6 Hz, order 2
-    cols = [loaded.skeleton.channel_slices[joint].start + i
-            for i, c in enumerate(loaded.skeleton.channels[joint]) if c.endswith("rotation")]
-    got = motion.values[:, cols]
-    assert np.max(np.abs(np.diff(got, axis=0))) < 1.5  # 1 degree per frame, no jumps
-    # a linear ramp passes a zero-phase low-pass unchanged: the very same rotations
-    back = np.asarray(quat.from_euler(got.astype(np.float32), order))
-    angle = np.degrees(np.asarray(quat.geodesic_angle(back, q[:, joint])))
-    assert angle.max() < 0.05
-    # and the values are the ramp itself (up to whole turns)
-    np.testing.assert_allclose(post_lib._wrap(got - angles), 0.0, atol=0.05)
-
-
-def test_to_motion_frames_root_and_fps(loaded):
-    rng = np.random.default_rng(4)
-    q = generation.generate_poses(loaded, [random_features(rng, 31)])[0]
-    m30 = post_lib.to_motion(loaded, q)
-    assert m30.num_frames == 31 and m30.frame_time == pytest.approx(1 / 30)
-    assert m30.names == loaded.skeleton.names and m30.channels == loaded.skeleton.channels
-    root_cols = [m30.channels[0].index(c) for c in ("Xposition", "Yposition", "Zposition")]
-    np.testing.assert_allclose(m30.values[:, root_cols],
-                               np.repeat(loaded.stats.root_mean[None], 31, 0), atol=1e-6)
-    m120 = post_lib.to_motion(loaded, q, fps_out=120)
-    assert m120.num_frames == 4 * 31 and m120.frame_time == pytest.approx(1 / 120)
-    # every 4th frame of the 120 fps clip is (close to) the 30 fps clip
-    _, q30 = skeleton.motion_to_pose(m30)
-    _, q120 = skeleton.motion_to_pose(m120)
-    angle = np.degrees(np.asarray(quat.geodesic_angle(q120[::4], q30)))
-    assert np.median(angle) < 2.0
-    raw = post_lib.to_motion(loaded, q, cutoff=0)  # unfiltered: the model's own rotations
-    _, qr = skeleton.motion_to_pose(raw)
-    assert np.degrees(np.asarray(quat.geodesic_angle(qr, q))).max() < 0.05
-    assert post_lib.to_motion(loaded, q[:1]).num_frames == 1
 
 
 # ----------------------------------------------------------------------------------------
@@ -373,7 +154,7 @@ def test_glb_out_and_an_unknown_type_is_refused_before_any_work(models, songs, t
 def test_existing_output_needs_overwrite(models, songs, tmp_path):
     out = tmp_path / "d.bvh"
     out.write_text("keep me")
-    with pytest.raises(post_lib.SampleError, match="exists; pass --overwrite"):
+    with pytest.raises(settings.SampleError, match="exists; pass --overwrite"):
         sampling.sample(models["plain"], [songs[1.0]], [out], log=lambda s: None)
     assert out.read_text() == "keep me"
     sampling.sample(models["plain"], [songs[1.0]], [out], overwrite=True, log=lambda s: None)
@@ -518,11 +299,12 @@ def test_heard_line_and_genre_of_each_song(heard_model, tmp_path, capsys):
                  str(songs["fast"]), "--out-dir", str(tmp_path / "d")]) == 0
     out = capsys.readouterr().out
     assert "dancing indian (slow.wav)" in out and "dancing salsa (fast.wav)" in out
-    feats = [dataset.song_features(songs[k], 30, None) for k in ("slow", "fast")]
+    feats = [clips.song_features(songs[k], 30, None) for k in ("slow", "fast")]
     want = generation.generate_poses(loaded, feats, genre_ids=[0, 1])
     for name, q in zip(("slow", "fast"), want):
         got = skeleton.motion_to_pose(bvh.read(tmp_path / "d" / f"{name}.bvh"))[1]
-        expect = skeleton.motion_to_pose(post_lib.to_motion(loaded, q))[1]
+        expect = skeleton.motion_to_pose(post_lib.to_motion(loaded.skeleton, loaded.stats,
+                                                            loaded.fps, q))[1]
         np.testing.assert_allclose(np.abs(np.sum(got * expect, -1)), 1.0, atol=1e-4)
 
 
@@ -586,9 +368,10 @@ def test_a_travelling_model_moves_the_root_and_in_place_keeps_it(tmp_path, songs
                                                   0), atol=1e-4)
     assert np.ptp(r_go[:, 0]) + np.ptp(r_go[:, 2]) > 1e-3  # it travels
     # the path is the model's root output integrated (then low-pass filtered)
-    feats = dataset.song_features(song, 30, None)
+    feats = clips.song_features(song, 30, None)
     (dance,) = generation.generate_dances(loaded, [feats])
-    want = post_lib.root_path(loaded, dance.root, skeleton.make_continuous(dance.poses))
+    want = post_lib.root_path(loaded.stats, loaded.fps, dance.root,
+                              skeleton.make_continuous(dance.poses))
     np.testing.assert_allclose(r_go[:, [0, 2]], post_lib.lowpass(want, 30.0)[:, [0, 2]],
                                atol=1e-2)
     np.testing.assert_allclose(np.abs(np.sum(q_go * q_still, -1)), 1.0, atol=1e-4)  # same poses

@@ -9,6 +9,7 @@ from scipy.spatial.transform import Rotation
 from conftest import make_bvh_text
 from dancejax.core import classify
 from dancejax.motion import bvh, beats as beats_lib, quat
+from dancejax.motion import skeleton as sk
 from dancejax.evaluate import metrics
 from dancejax.motion import skeleton as sk
 
@@ -44,12 +45,12 @@ def test_positions_match_forward_kinematics_any_length(skel):
         q = Rotation.random(n * skel.num_joints, random_state=1).as_quat(scalar_first=True)
         q = q.reshape(n, skel.num_joints, 4).astype(np.float32)
         root = rng.normal(size=(n, 3)).astype(np.float32)
-        pos = metrics.positions(skel, root, q)
+        pos = sk.positions(skel, root, q)
         assert pos.shape == (n, skel.num_joints, 3) and pos.dtype == np.float32
         ref = np.asarray(sk.forward_kinematics(skel, root, q))
         np.testing.assert_allclose(pos, ref, atol=1e-4)
     with pytest.raises(ValueError, match="quats"):
-        metrics.positions(skel, np.zeros((2, 3)), np.zeros((2, 3, 4)))
+        sk.positions(skel, np.zeros((2, 3)), np.zeros((2, 3, 4)))
 
 
 def test_windows_shape_and_content():

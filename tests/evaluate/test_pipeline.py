@@ -9,7 +9,7 @@ import pytest
 
 from dancejax import evaluate
 from dancejax.nn import checkpoint
-from dancejax.corpus import dataset as dataset_lib
+from dancejax.corpus import dataset as dataset_lib, files
 from dancejax.evaluate.__main__ import main as evaluate_main
 
 LONG = 150  # frames of the frozen test (13000 in real use)
@@ -107,7 +107,7 @@ def test_cli_bad_checkpoint_is_one_line(tmp_path, corpus, capsys):
 
 
 def test_songs_genre_from_folder_and_unknown_genre(workdir, corpus, cache, tmp_path, capsys):
-    parts = dataset_lib.split(dataset_lib.discover(corpus), checkpoint.Bundle.load(workdir).config)
+    parts = dataset_lib.split(files.discover(corpus), checkpoint.Bundle.load(workdir).config)
     (trained,), (held_out,) = parts["salsa"]["train_songs"], parts["salsa"]["val_songs"]
     res = evaluate.evaluate(workdir, corpus, songs=[trained, held_out], long_frames=0,
                             cache_dir=cache)

@@ -154,7 +154,7 @@ def test_sampling_holds_the_planted_feet_of_a_travelling_dance():
     import jax
 
     from dancejax.nn import cell
-    from dancejax.corpus import dataset
+    from dancejax.nn import stats as stats_lib
     from dancejax.dance import post
     from dancejax.nn.checkpoint import Bundle
     from dancejax.core.config import get_config
@@ -162,7 +162,7 @@ def test_sampling_holds_the_planted_feet_of_a_travelling_dance():
     skel = leg_skeleton()
     t = 90
     config = get_config("tiny", num_joints=7, num_genres=1, audio_dim=8, predict_root=True)
-    stats = dataset.Stats(audio_mean=np.zeros(8, np.float32), audio_std=np.ones(8, np.float32),
+    stats = stats_lib.Stats(audio_mean=np.zeros(8, np.float32), audio_std=np.ones(8, np.float32),
                        root_mean=np.array([0.0, 78.0, 0.0], np.float32),
                        root_std=np.array([40.0, 4.0, 30.0], np.float32),
                        seed_poses=np.tile([1.0, 0, 0, 0], (1, 7, 1)).astype(np.float32))
@@ -174,11 +174,11 @@ def test_sampling_holds_the_planted_feet_of_a_travelling_dance():
         q[:, knee] = quat.from_axis_angle(np.tile([1.0, 0, 0], (t, 1)), bend)
         q[:, hip] = quat.from_axis_angle(np.tile([1.0, 0, 0], (t, 1)), -bend / 2)
     root = np.zeros((t, cell.ROOT_OUT), np.float32)
-    root[:, 1] = 20.0 / float(dataset.root_scale(stats)[1])  # 20 units/s forward
+    root[:, 1] = 20.0 / float(stats_lib.root_scale(stats)[1])  # 20 units/s forward
     root[:, 2] = (74.0 - 78.0) / 4.0  # 74 units high
     root[:, 3:] = -5.0  # no foot planted ...
     root[20:45, 3] = 5.0  # ... but the left one from 20 to 44 (a step: 17 units of travel)
-    motion = post.to_motion(bundle, q, root=root)
+    motion = post.to_motion(bundle.skeleton, bundle.stats, bundle.fps, q, root=root)
     r, q_out = skeleton.motion_to_pose(motion)
     assert r[-1, 2] - r[0, 2] == pytest.approx(20.0 * (t - 1) / 30.0, rel=0.05)
     pos = skeleton.positions(skel, r, q_out)
@@ -188,6 +188,6 @@ def test_sampling_holds_the_planted_feet_of_a_travelling_dance():
     for a, b in ((1, 2), (2, 3)):
         np.testing.assert_allclose(np.linalg.norm(pos[:, a] - pos[:, b], axis=1), 40.0,
                                    atol=1e-2)
-    still = post.to_motion(bundle, q, root=root, in_place=True)
+    still = post.to_motion(bundle.skeleton, bundle.stats, bundle.fps, q, root=root, in_place=True)
     np.testing.assert_allclose(skeleton.motion_to_pose(still)[0], np.tile(stats.root_mean,
                                                                           (t, 1)), atol=1e-4)

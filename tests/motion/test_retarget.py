@@ -19,6 +19,7 @@ import rigs
 from shared import BLENDER_GLTF_PREAMBLE
 
 from dancejax.motion import bvh, ground, quat, retarget, skeleton
+from dancejax.apps import retarget as retarget_lib
 from dancejax.formats import gltf
 
 REPO = Path(__file__).resolve().parents[2]
@@ -148,7 +149,8 @@ def test_feet_are_planted_where_the_dances_are(dance, rest):
     leg_length = 0.0
     for side in "lr":
         a, b, c = (sk.names.index(names[f"{side}{p}"]) for p in ("Thigh", "Shin", "Foot"))
-        leg_length += (np.linalg.norm(got[0, a] - got[0, b]) + np.linalg.norm(got[0, b] - got[0, c]))
+        leg_length += (np.linalg.norm(got[0, a] - got[0, b]) + np.linalg.norm(got[0, b] - got[0,
+                                                                                              c]))
     leg_length /= 2
     for leg, (js, jt) in enumerate(feet):
         on = _held(done.contacts[:, leg])
@@ -245,7 +247,7 @@ def test_glb_rig_keeps_its_mesh_and_skin(dance, glb_rig, tmp_path):
     import pygltflib
 
     rig_path, sk, names = glb_rig
-    out, shown = retarget.retarget_file(_dance_file(dance, tmp_path), rig_path,
+    out, shown = retarget_lib.retarget_file(_dance_file(dance, tmp_path), rig_path,
                                         tmp_path / "out.glb")
     a, b = pygltflib.GLTF2().load(str(rig_path)), pygltflib.GLTF2().load(str(out))
     assert len(b.meshes) == len(a.meshes) == 1
@@ -259,7 +261,7 @@ def test_glb_rig_keeps_its_mesh_and_skin(dance, glb_rig, tmp_path):
     errors = limb_errors(dance, back, names)
     assert max(errors.values()) <= 3.0, errors
     # The same dance as a BVH output: the same rotations.
-    bvh_out, _ = retarget.retarget_file(_dance_file(dance, tmp_path), rig_path,
+    bvh_out, _ = retarget_lib.retarget_file(_dance_file(dance, tmp_path), rig_path,
                                         tmp_path / "out.bvh")
     _, qa = skeleton.motion_to_pose(back)
     _, qb = skeleton.motion_to_pose(bvh.read(bvh_out))
@@ -291,7 +293,7 @@ print("DANCEJAX " + json.dumps({"bones": len(arm.data.bones), "meshes": len(mesh
                     reason="blender is not installed (apt-get install blender python3-numpy)")
 def test_blender_imports_the_retargeted_character(dance, glb_rig, tmp_path):
     rig_path, sk, _ = glb_rig
-    out, _ = retarget.retarget_file(_dance_file(dance, tmp_path), rig_path,
+    out, _ = retarget_lib.retarget_file(_dance_file(dance, tmp_path), rig_path,
                                     tmp_path / "danced.glb")
     script = tmp_path / "import.py"
     script.write_text(BLENDER_SCRIPT)
@@ -381,7 +383,7 @@ def test_glb_rig_under_a_turned_armature(dance, rest, tmp_path):
     doc.save(str(path))
     motion, up = gltf.read_rig(path)
     np.testing.assert_allclose(up, [0.0, 0.0, 1.0], atol=1e-6)
-    out, _ = retarget.retarget_file(_dance_file(dance, tmp_path), path, tmp_path / "out.glb")
+    out, _ = retarget_lib.retarget_file(_dance_file(dance, tmp_path), path, tmp_path / "out.glb")
     world = gltf.read_positions(out)  # (T, J, 3) in the scene, armature applied
     src = _positions(dance)
     for limb, (a, b) in rigs.limb_pairs().items():

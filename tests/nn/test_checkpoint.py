@@ -16,10 +16,12 @@ import optax
 import pytest
 
 from dancejax.nn import checkpoint as ck
-from dancejax.nn import cell
-from dancejax.nn.checkpoint import Bundle, CheckpointError, Checkpointer
+from dancejax.training import checkpointer
+from dancejax.nn import cell, unroll
+from dancejax.nn.checkpoint import Bundle, CheckpointError
+from dancejax.training.checkpointer import Checkpointer
 from dancejax.core.config import get_config
-from dancejax.corpus.dataset import Stats
+from dancejax.nn.stats import Stats
 from dancejax.motion.skeleton import Skeleton
 
 A, J, G = 6, 3, 2
@@ -244,7 +246,8 @@ def test_bundle_loaded_from_checkpoint_equals_saved(run):
         np.testing.assert_array_equal(getattr(bundle.stats, name),
                                       getattr(make_stats(), name))
     assert_trees_equal(bundle.params, make_state(2)["params"])  # the model's own structure
-    poses, _ = bundle.model()(jnp.zeros((1, 3, A)), jnp.tile(jnp.eye(4)[0], (1, J, 1)),
+    poses, _ = unroll.unroll_poses(bundle.model(), jnp.zeros((1, 3, A)), jnp.tile(jnp.eye(4)[0],
+                                                                                  (1, J, 1)),
                               genre=None, deterministic=True)
     assert poses.shape == (1, 3, J, 4)
 
@@ -297,14 +300,15 @@ def test_save_load_round_trip_and_overwrite(tmp_path):
     assert back.meta() == bundle.meta()
     assert_trees_equal(jax.tree.map(np.asarray, back.params),
                        jax.tree.map(np.asarray, bundle.params))
-    assert ck.params_digest(back.params) == ck.params_digest(bundle.params)
+    assert checkpointer.params_digest(back.params) == checkpointer.params_digest(bundle.params)
 
     with pytest.raises(CheckpointError, match="overwrite=True") as e:
         bundle.save(out)
     assert str(out) in str(e.value)
     new = bundle.replace(params=jax.tree.map(lambda x: x + 1, bundle.params))
     new.save(out, overwrite=True)
-    assert ck.params_digest(Bundle.load(out).params) == ck.params_digest(new.params)
+    assert (checkpointer.params_digest(Bundle.load(out).params)
+            == checkpointer.params_digest(new.params))
     assert sorted(p.name for p in tmp_path.iterdir()) == ["bundle"]
 
     other = tmp_path / "not-a-checkpoint"
@@ -329,11 +333,13 @@ def test_load_step_dir_checkpoints_folder_and_workdir(run):
     root = run / "checkpoints"
     b4 = Bundle.load(root / "4")
     assert b4.info["epoch"] == 4
-    assert ck.params_digest(b4.params) == ck.params_digest(make_state(4)["params"])
+    assert (checkpointer.params_digest(b4.params)
+            == checkpointer.params_digest(make_state(4)["params"]))
     for where in (run, root, os.path.relpath(run)):
         bundle = Bundle.load(where)
         assert bundle.info["epoch"] == 6
-        assert ck.params_digest(bundle.params) == ck.params_digest(make_state(6)["params"])
+        assert (checkpointer.params_digest(bundle.params)
+                == checkpointer.params_digest(make_state(6)["params"]))
 
 
 def test_load_arrays_of_another_model_names_the_parameter(tmp_path):
@@ -418,24 +424,25 @@ def test_load_damaged_arrays_is_checkpoint_error(tmp_path, run):
 
 def test_params_digest():
     p = {"a": np.arange(6, dtype=np.float32).reshape(2, 3), "b": {"c": np.int32(3)}}
-    d = ck.params_digest(p)
-    assert len(d) == 64 and d == ck.params_digest(jax.tree.map(jnp.asarray, p))
-    assert ck.params_digest({"b": {"c": np.int32(3)}, "a": p["a"]}) == d  # insertion order
+    d = checkpointer.params_digest(p)
+    assert len(d) == 64 and d == checkpointer.params_digest(jax.tree.map(jnp.asarray, p))
+    assert checkpointer.params_digest({"b": {"c": np.int32(3)},
+                                       "a": p["a"]}) == d  # insertion order
     bumped = p["a"].copy()
     bumped[1, 2] = np.nextafter(bumped[1, 2], np.float32(np.inf))  # one ulp
-    assert ck.params_digest({**p, "a": bumped}) != d
-    assert ck.params_digest({**p, "a": p["a"].astype(np.float64)}) != d  # dtype counts
-    assert ck.params_digest({**p, "a": p["a"].reshape(3, 2)}) != d  # shape counts
-    assert ck.params_digest({"x": p["a"], "b": p["b"]}) != d  # key paths count
+    assert checkpointer.params_digest({**p, "a": bumped}) != d
+    assert checkpointer.params_digest({**p, "a": p["a"].astype(np.float64)}) != d  # dtype counts
+    assert checkpointer.params_digest({**p, "a": p["a"].reshape(3, 2)}) != d  # shape counts
+    assert checkpointer.params_digest({"x": p["a"], "b": p["b"]}) != d  # key paths count
     big_endian = p["a"].astype(">f4")
-    assert ck.params_digest({**p, "a": big_endian}) == d  # bytes are little-endian
+    assert checkpointer.params_digest({**p, "a": big_endian}) == d  # bytes are little-endian
 
 
 _KILLED_MID_SAVE = """
 import os, signal, sys
 import jax.numpy as jnp
 from orbax.checkpoint._src.path import atomicity
-from dancejax.nn.checkpoint import Checkpointer
+from dancejax.training.checkpointer import Checkpointer
 sys.path.insert(0, {tests!r})
 from test_checkpoint import make_meta_for, make_state
 

@@ -17,7 +17,7 @@ from conftest import shared_data_or_skip
 from dancejax.core import config
 from dancejax.motion import skeleton
 from dancejax.nn import losses
-from dancejax.corpus import dataset
+from dancejax.corpus import clips
 
 FPS = 30.0
 S45 = math.sin(math.pi / 4)
@@ -174,7 +174,7 @@ def test_effort_scale_on_real_dance():
     """The documented scale: mean effort ~1 rad/s, laban of a frozen pose ~1 vs mse ~0.1."""
     root = shared_data_or_skip()
     clip = sorted((root / "salsa" / "motion").glob("*.bvh*"))[0]
-    _, _, q = dataset.load_motion(clip, FPS)
+    _, _, q = clips.load_motion(clip, FPS)
     q = q[None, :300]  # (1, 300, 43, 4): 10 s
     frozen = np.repeat(q[:, :1], q.shape[1], axis=1)
     effort = float(jnp.mean(_effort(q, FPS)))

@@ -12,7 +12,8 @@ from flax import nnx
 
 from dancejax.core import config as config_lib
 from dancejax.nn import mixture
-from dancejax.nn import cell
+from dancejax.nn import cell, unroll
+from dancejax.dance import generate
 from dancejax.core.config import ConfigError, get_config
 from dancejax.nn.cell import DanceModel
 
@@ -42,7 +43,7 @@ def net():
 
 def dances(m, audio, seed, **kwargs) -> np.ndarray:
     graphdef, params = cell.split(m)
-    out = cell.generate(graphdef, params, np.asarray(audio), seed,
+    out = generate.generate(graphdef, params, np.asarray(audio), seed,
                              genre=jnp.arange(len(seed)) % 2, **kwargs)
     return np.stack([d.poses for d in out])
 
@@ -182,7 +183,7 @@ def test_chunks_and_batches_draw_what_one_piece_draws(net, data):
     np.testing.assert_allclose(dances(net, audio, seed, key=jax.random.key(4), chunk_size=3),
                                whole, atol=1e-5)
     graphdef, params = cell.split(net)
-    (alone,) = cell.generate(graphdef, params, np.asarray(audio[1:2]), seed[1:2],
+    (alone,) = generate.generate(graphdef, params, np.asarray(audio[1:2]), seed[1:2],
                                   genre=jnp.array([1]), key=jax.random.key(4))
     np.testing.assert_allclose(alone.poses, whole[1], atol=1e-5)
 
@@ -190,10 +191,10 @@ def test_chunks_and_batches_draw_what_one_piece_draws(net, data):
 def test_sampling_compiles_once_per_chunk_size(net, data):
     audio, seed, _ = data
     dances(net, audio, seed, key=jax.random.key(0), chunk_size=4)
-    before = cell.unroll_chunk_jit._cache_size()
+    before = generate.unroll_chunk_jit._cache_size()
     for k, t in ((1, 1.0), (2, 0.5), (3, 0.0)):
         dances(net, audio, seed, key=jax.random.key(k), temperature=t, chunk_size=4)
-    assert cell.unroll_chunk_jit._cache_size() == before
+    assert generate.unroll_chunk_jit._cache_size() == before
 
 
 def test_per_example_keys_draw_what_each_example_draws_alone(data):
@@ -203,10 +204,10 @@ def test_per_example_keys_draw_what_each_example_draws_alone(data):
     m = DanceModel(mix_config(dropout=0.5, teacher_forcing=0.5), rngs=nnx.Rngs(5))
     keys = jax.vmap(jax.random.fold_in, in_axes=(None, 0))(jax.random.key(9), jnp.arange(B))
     genre = jnp.arange(B) % 2
-    poses, _, nll = m.unroll_likelihood(audio, seed, target, key=keys, genre=genre)
+    poses, _, nll = unroll.unroll_likelihood(m, audio, seed, target, key=keys, genre=genre)
     assert nll.shape == (B, T) and bool(jnp.all(jnp.isfinite(nll)))
     for b in range(B):
-        p1, _, n1 = m.unroll_likelihood(audio[b:b + 1], seed[b:b + 1], target[b:b + 1],
+        p1, _, n1 = unroll.unroll_likelihood(m, audio[b:b + 1], seed[b:b + 1], target[b:b + 1],
                                         key=keys[b:b + 1], genre=genre[b:b + 1])
         np.testing.assert_allclose(p1[0], poses[b], atol=1e-5)
         np.testing.assert_allclose(n1[0], nll[b], rtol=1e-5, atol=1e-5)
@@ -277,13 +278,13 @@ def test_pose_dropout_hides_the_fed_pose_from_the_network(data):
     def draws(rate, truth):
         m = DanceModel(mix_config(dropout=0.0, teacher_forcing=1.0, pose_dropout=rate,
                                   mixture_residual=False), rngs=nnx.Rngs(4))
-        return m.unroll_likelihood(audio, seed, truth, key=keys, genre=genre)[0]
+        return unroll.unroll_likelihood(m, audio, seed, truth, key=keys, genre=genre)[0]
 
     np.testing.assert_allclose(draws(1.0, target), draws(1.0, other), atol=1e-6)
     assert float(jnp.abs(draws(0.5, target) - draws(0.5, other)).max()) > 1e-3
     m = DanceModel(mix_config(pose_dropout=0.5), rngs=nnx.Rngs(4))
-    both = m.unroll_likelihood(audio, seed, target, key=keys, genre=genre)[0]
-    alone = m.unroll_likelihood(audio[:1], seed[:1], target[:1], key=keys[:1],
+    both = unroll.unroll_likelihood(m, audio, seed, target, key=keys, genre=genre)[0]
+    alone = unroll.unroll_likelihood(m, audio[:1], seed[:1], target[:1], key=keys[:1],
                                 genre=genre[:1])[0]
     np.testing.assert_allclose(alone[0], both[0], atol=1e-5)
     with pytest.raises(ConfigError, match="pose_dropout"):

@@ -100,12 +100,12 @@ def test_sample_precision_flag(tmp_path):
 
 
 def test_every_entry_point_keeps_compiled_programs(tmp_path):
-    """``entry.program`` (``cli.program``: the ``__main__`` of train.py, sample.py and
-    every ``python -m dancejax.*`` command) turns the persistent compilation cache on, in
+    """``entry.program`` (the ``__main__`` of train.py, sample.py and every
+    ``python -m dancejax COMMAND``) turns the persistent compilation cache on, in
     ``$DANCEJAX_CACHE/jax``, before running; ``main()`` alone does not."""
-    code = ("import jax, sys; from dancejax import cli; "
+    code = ("import jax, sys; from dancejax.core import entry; "
             "print(jax.config.jax_compilation_cache_dir); "
-            "cli.program(lambda: print(jax.config.jax_compilation_cache_dir) or 0)")
+            "entry.program(lambda: print(jax.config.jax_compilation_cache_dir) or 0)")
     env = {k: v for k, v in __import__("os").environ.items()
            if k != "JAX_COMPILATION_CACHE_DIR"}
     env["DANCEJAX_CACHE"] = str(tmp_path)
@@ -114,6 +114,8 @@ def test_every_entry_point_keeps_compiled_programs(tmp_path):
     before, after = r.stdout.split()
     assert before == "None" and after == str(tmp_path / "jax")
     for script in (REPO / "train.py", REPO / "sample.py"):
-        assert "cli.program(main)" in script.read_text()
-    for module in ("data", "convert", "export", "view", "live", "evaluate/__main__"):
+        assert "entry.program(main)" in script.read_text()
+    for module in ("corpus/summary", "apps/convert", "training/export", "apps/view",
+                   "apps/live", "apps/retarget", "evaluate/__main__"):
         assert "entry.program(main)" in (REPO / "dancejax" / f"{module}.py").read_text()
+    assert "entry.program(" in (REPO / "dancejax" / "__main__.py").read_text()

@@ -12,7 +12,7 @@ import pytest
 from jax.test_util import check_grads
 
 from dancejax.motion import quat
-from dancejax.nn import cell
+from dancejax.nn import cell, unroll
 from dancejax.core.config import PRESETS, get_config
 
 J, A, B, T = 3, 8, 2, 6
@@ -39,7 +39,7 @@ def _loss(graphdef, c, backward, inputs, key):
 
     def loss(params, audio):
         net = cell.merge(graphdef, params)
-        poses, roots, final = net.unroll(audio, seed, target, key=key, genre=genre,
+        poses, roots, final = unroll.unroll(net, audio, seed, target, key=key, genre=genre,
                                          target_root=root, backward=backward)
         w = jnp.arange(1, T + 1, dtype=poses.dtype)[None, :, None, None]
         out = jnp.sum((poses - target) ** 2 * w) + jnp.sum(final.carry.b[-1][0] ** 2)
@@ -87,11 +87,11 @@ def test_same_forward_values_in_training():
     graphdef, params = cell.init(c, jax.random.key(0))
     audio, seed, target, root, genre = _inputs(c)
     net = cell.merge(graphdef, params)
-    outs = [net.unroll(audio, seed, target, key=jax.random.key(1), genre=genre, backward=b)
+    outs = [unroll.unroll(net, audio, seed, target, key=jax.random.key(1), genre=genre, backward=b)
             for b in ("custom", "autodiff")]
     np.testing.assert_array_equal(outs[0][0], outs[1][0])
     with pytest.raises(ValueError, match="backward"):
-        net.unroll(audio, seed, target, key=jax.random.key(1), genre=genre, backward="x")
+        unroll.unroll(net, audio, seed, target, key=jax.random.key(1), genre=genre, backward="x")
 
 
 @pytest.mark.parametrize("over", [dict(dropout=0.0, teacher_forcing=0.5),

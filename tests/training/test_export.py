@@ -11,6 +11,7 @@ import pytest
 from conftest import build_corpus
 
 from dancejax.nn import checkpoint
+from dancejax.training import checkpointer
 from dancejax.dance import generate
 from dancejax.training import export
 
@@ -24,7 +25,7 @@ def test_export_matches_the_checkpoint_and_is_smaller(run, tmp_path):
     out = tmp_path / "model"
     assert export.main(["--checkpoint", str(run), "--out", str(out)]) == 0
     a, b = checkpoint.Bundle.load(run), checkpoint.Bundle.load(out)
-    assert checkpoint.params_digest(a.params) == checkpoint.params_digest(b.params)
+    assert checkpointer.params_digest(a.params) == checkpointer.params_digest(b.params)
     assert a.config == b.config and a.genres == b.genres
     np.testing.assert_array_equal(a.stats.audio_mean, b.stats.audio_mean)
     size = lambda p: sum(f.stat().st_size for f in p.rglob("*") if f.is_file())
@@ -63,7 +64,7 @@ def test_export_fits_a_recognizer_for_a_model_without_one(tiny_run, tmp_path, ca
     assert new.recognizer is not None
     assert new.recognizer.to_dict() == trained.recognizer.to_dict()
     assert new.config == trained.config
-    assert checkpoint.params_digest(new.params) == checkpoint.params_digest(trained.params)
+    assert checkpointer.params_digest(new.params) == checkpointer.params_digest(trained.params)
 
     other = build_corpus(tmp_path / "other")
     capsys.readouterr()
@@ -91,12 +92,12 @@ def test_bfloat16_export_is_smaller_and_loads_as_float32(run, tmp_path, capsys):
     assert leaves and all(np.asarray(x).dtype == np.float32 for x in leaves)
     rounded = jax.tree.map(lambda x: np.asarray(x).astype(jnp.bfloat16).astype(np.float32),
                            trained.params)
-    assert checkpoint.params_digest(back.params) == checkpoint.params_digest(rounded)
-    assert checkpoint.params_digest(back.params) != checkpoint.params_digest(trained.params)
+    assert checkpointer.params_digest(back.params) == checkpointer.params_digest(rounded)
+    assert checkpointer.params_digest(back.params) != checkpointer.params_digest(trained.params)
 
     again = back.export(tmp_path / "again", dtype="bfloat16")
-    assert (checkpoint.params_digest(checkpoint.Bundle.load(again).params)
-            == checkpoint.params_digest(back.params))
+    assert (checkpointer.params_digest(checkpoint.Bundle.load(again).params)
+            == checkpointer.params_digest(back.params))
 
     feats = np.random.default_rng(0).normal(size=(40, trained.config.audio_dim))
     (a,), (b,) = (generate.generate_poses(m, [feats.astype(np.float32)], genre_ids=[0])

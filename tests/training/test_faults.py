@@ -32,12 +32,12 @@ import numpy as np
 import orbax.checkpoint as ocp
 import pytest
 
-from conftest import build_corpus, use_two_joint_skeleton
-from dancejax.nn import checkpoint
-from dancejax.corpus import dataset
-from dancejax.training import loop
-from dancejax.training import workdir as workdir_lib
 from dancejax.core.config import get_config
+from dancejax.nn import checkpoint
+from dancejax.corpus import clips
+from dancejax.training import checkpointer, loop, step, workdir as workdir_lib
+
+from conftest import build_corpus, use_two_joint_skeleton
 
 REPO = Path(__file__).resolve().parents[2]
 BAD = Path(__file__).resolve().parents[1] / "data" / "bad"
@@ -92,7 +92,7 @@ def cache(tmp_path_factory):
 
 
 def _no_export(*args, **kwargs):
-    """Stands in for train_lib.export_sample (its generate() compiles a second program)."""
+    """Stands in for loop.export_sample (its generate() compiles a second program)."""
 
 
 _METRICS = {"loss": 0.5, "mse": 0.5, "laban": 0.0, "grad_norm": 1.0}
@@ -112,7 +112,7 @@ def _counting_steps(config, graphdef, *args, **kwargs):
 
 @pytest.fixture
 def no_compile(monkeypatch):
-    monkeypatch.setattr(loop, "make_steps", _counting_steps)
+    monkeypatch.setattr(step, "make_steps", _counting_steps)
 
 
 @pytest.fixture(scope="module")
@@ -121,7 +121,7 @@ def small_run(corpus, cache, tmp_path_factory):
     counting steps: what the tests of resuming need that fail before training."""
     workdir = tmp_path_factory.mktemp("runs") / "small"
     with pytest.MonkeyPatch.context() as mp:
-        mp.setattr(loop, "make_steps", _counting_steps)
+        mp.setattr(step, "make_steps", _counting_steps)
         mp.setattr(loop, "export_sample", _no_export)
         loop.train(get_config("tiny", epochs=3, save_every=1), workdir, corpus,
                         cache_dir=cache, progress=False, log=lambda s: None)
@@ -203,7 +203,7 @@ def short_run(workdir: Path, corpus: Path, cache: Path) -> int:
 def assert_epoch_1_intact(workdir: Path) -> None:
     assert complete_epochs(workdir) == [1]
     assert sorted(p.name for p in (workdir / "checkpoints").iterdir()) == ["1"]
-    with checkpoint.Checkpointer(workdir) as ckpt:
+    with checkpointer.Checkpointer(workdir) as ckpt:
         tree, meta = ckpt.restore(1)
     assert meta["info"]["epoch"] == 1 and int(tree["step"]) == 2
     assert [h["epoch"] for h in read_history(workdir)][:1] == [1]
@@ -264,7 +264,7 @@ def test_unwritable_workdir_is_one_line_before_any_work(case, corpus, cache, tmp
     }[case]
     if case == "not_writable":  # root ignores permissions; the test stands in for them
         monkeypatch.setattr(loop.os, "access", lambda path, mode: False)
-    monkeypatch.setattr(loop.data, "load_dataset", lambda *a, **k: pytest.fail("loaded"))
+    monkeypatch.setattr(loop.dataset_lib, "load_dataset", lambda *a, **k: pytest.fail("loaded"))
     for resume in ([], ["--resume"]):
         line = one_line_error(short_run(workdir, corpus, cache) if not resume else train_main(
             ["--resume", "--workdir", workdir, "--data", corpus]), capfd.readouterr().err)
@@ -341,7 +341,7 @@ def test_resume_with_a_corrupt_config_json_is_one_line(case, small_run, corpus, 
     cfg = workdir / "config.json"
     cfg.write_bytes(corrupt(json.loads(cfg.read_text())))
     before = tree_digest(workdir)
-    monkeypatch.setattr(loop.data, "load_dataset", lambda *a, **k: pytest.fail("loaded"))
+    monkeypatch.setattr(loop.dataset_lib, "load_dataset", lambda *a, **k: pytest.fail("loaded"))
     line = one_line_error(train_main(["--resume", "--workdir", workdir, "--data", corpus,
                                       "--cache", cache]), capfd.readouterr().err)
     assert line.startswith(f"error: {cfg}: ") and re.search(cause, line), line
@@ -384,9 +384,9 @@ class _Trap:
 def test_a_cache_entry_holding_a_pickle_is_not_unpickled(tmp_path):
     song = build_corpus(tmp_path / "c") / "salsa" / "music" / "song0.wav"
     cache, marker = tmp_path / "cache", tmp_path / "code-ran"
-    want = dataset.song_features(song, 30.0, cache)
+    want = clips.song_features(song, 30.0, cache)
     (entry,) = cache.iterdir()
     np.savez(entry, features=np.array([_Trap(marker)], dtype=object))  # a pickle inside
-    got = dataset.song_features(song, 30.0, cache)  # refused, so recomputed
+    got = clips.song_features(song, 30.0, cache)  # refused, so recomputed
     assert not marker.exists()
     np.testing.assert_array_equal(got, want)

@@ -15,7 +15,8 @@ import pytest
 
 from dancejax.motion import bvh
 from dancejax.nn import checkpoint, losses
-from dancejax.training import loop
+from dancejax.training import checkpointer
+from dancejax.training import loop, step
 from dancejax.core.config import get_config
 
 REPO = Path(__file__).resolve().parents[2]
@@ -40,7 +41,7 @@ def baseline(tiny_run):
 def test_run_writes_everything(baseline):
     workdir, history = baseline
     assert [h["epoch"] for h in history] == [1, 2, 3, 4]
-    assert checkpoint.Checkpointer(workdir).epochs() == [2, 4]
+    assert checkpointer.Checkpointer(workdir).epochs() == [2, 4]
     lines = (workdir / "history.jsonl").read_text().splitlines()
     assert [json.loads(x) for x in lines] == history
     for key in ("epoch", "step", "train_loss", "train_mse", "train_laban", "val_loss",
@@ -96,7 +97,7 @@ def test_resume_latest_with_more_epochs_and_new_lr(baseline, corpus, cache, tmp_
     assert out[3]["params_digest"] == history[3]["params_digest"]
     stored = json.loads((workdir / "config.json").read_text())
     assert stored["lr"] == 5e-4 and stored["epochs"] == 6
-    assert checkpoint.Checkpointer(workdir).epochs() == [2, 4, 6]
+    assert checkpointer.Checkpointer(workdir).epochs() == [2, 4, 6]
 
 
 def test_stop_after_then_resume_is_the_whole_run(baseline, corpus, cache, tmp_path):
@@ -106,7 +107,7 @@ def test_stop_after_then_resume_is_the_whole_run(baseline, corpus, cache, tmp_pa
                             progress=False, stop_after=3, log=lambda s: None)
     assert [h["epoch"] for h in first] == [1, 2, 3]
     # saved where it stopped, though save_every is 2; the schedule still spans 4 epochs
-    assert checkpoint.Checkpointer(workdir).epochs() == [2, 3]
+    assert checkpointer.Checkpointer(workdir).epochs() == [2, 3]
     assert first[2]["lr"] == history[2]["lr"]
     with pytest.raises(loop.TrainError, match="already has epoch 3"):
         loop.resume(workdir, corpus, cache_dir=cache, progress=False, stop_after=3)
@@ -118,7 +119,7 @@ def test_stop_after_then_resume_is_the_whole_run(baseline, corpus, cache, tmp_pa
 
 def test_one_genre_run_holds_out_and_pairs_as_the_whole_corpus(baseline, corpus, cache,
                                                               tmp_path):
-    from dancejax.corpus import dataset
+    from dancejax.corpus import dataset, files
 
     both = dataset.load_dataset(corpus, get_config("tiny"), cache_dir=cache, progress=False)
     for genre in ("salsa", "indian"):
@@ -131,7 +132,7 @@ def test_one_genre_run_holds_out_and_pairs_as_the_whole_corpus(baseline, corpus,
                 (e.clip, e.song, e.offset) for e in same]
             assert {e.genre_id for e in mine} == {0}
         assert one.stats.seed_poses.shape[0] == 1
-    with pytest.raises(dataset.DataError, match="no genre 'tango'"):
+    with pytest.raises(files.DataError, match="no genre 'tango'"):
         dataset.load_dataset(corpus, get_config("tiny", genres=("tango",)), cache_dir=cache,
                           progress=False)
     r = subprocess.run([sys.executable, str(REPO / "train.py"), "--data", str(corpus),
@@ -150,10 +151,10 @@ def test_workdir_of_another_run_is_refused(baseline, corpus, cache, tmp_path):
         loop.train(get_config("tiny", seed=3), workdir, corpus, cache_dir=cache,
                         progress=False, log=lambda s: None)
     # untouched
-    assert checkpoint.Checkpointer(workdir).epochs() == [2, 4]
+    assert checkpointer.Checkpointer(workdir).epochs() == [2, 4]
     out = loop.train(get_config("tiny", seed=3, epochs=2), workdir, corpus, force=True,
                           cache_dir=cache, progress=False, log=lambda s: None)
-    assert len(out) == 2 and checkpoint.Checkpointer(workdir).epochs() == [2]
+    assert len(out) == 2 and checkpointer.Checkpointer(workdir).epochs() == [2]
 
 
 def test_resume_errors(tmp_path, corpus, cache, baseline):
@@ -173,26 +174,26 @@ def test_non_finite_loss_stops_and_keeps_last_good_checkpoint(corpus, cache, tmp
         bad = jnp.where(weights["laban"] > 0, jnp.nan, 0.0)  # epoch 4 of mse+laban-every-4
         return total + bad, terms
 
-    monkeypatch.setattr(loop.losses, "total_loss", poisoned)
+    monkeypatch.setattr(losses, "total_loss", poisoned)
     workdir = tmp_path / "nan"
     with pytest.raises(loop.TrainError, match="non-finite loss at epoch 4.*epoch 2"):
         loop.train(get_config("tiny"), workdir, corpus, cache_dir=cache, progress=False,
                         log=lambda s: None)
-    assert checkpoint.Checkpointer(workdir).epochs() == [2]
+    assert checkpointer.Checkpointer(workdir).epochs() == [2]
 
 
 def test_state_pieces():
     cfg = get_config("tiny", num_joints=3, audio_dim=8)
-    keys = loop.root_keys(0)
-    graphdef, state = loop.create_state(cfg, keys["init"])
-    _, abstract = loop.abstract_state(cfg)
+    keys = step.root_keys(0)
+    graphdef, state = step.create_state(cfg, keys["init"])
+    _, abstract = step.abstract_state(cfg)
     assert jax.tree.structure(state) == jax.tree.structure(abstract)
-    again = loop.create_state(cfg, keys["init"])[1]
+    again = step.create_state(cfg, keys["init"])[1]
     assert loop.params_digest(state["params"]) == loop.params_digest(again["params"])
     # keys are named and distinct; per-step keys differ
     assert not np.array_equal(jax.random.key_data(keys["init"]),
                               jax.random.key_data(keys["train"]))
-    k1, k2 = (loop.step_key(keys["train"], s) for s in (1, 2))
+    k1, k2 = (step.step_key(keys["train"], s) for s in (1, 2))
     assert not np.array_equal(jax.random.key_data(k1), jax.random.key_data(k2))
 
 
@@ -222,11 +223,11 @@ def _one_step(config):
     batch = {"audio": rng.normal(size=(b, t, config.audio_dim)).astype(np.float32),
              "poses": q, "root": rng.normal(size=(b, t, 3)).astype(np.float32),
              "genre": np.arange(b, dtype=np.int32) % 2,
-             "loss_weights": loop.weights_for(config, 1)}
-    keys = loop.root_keys(0)
-    graphdef, state = loop.create_state(config, keys["init"])
-    train_step, _ = loop.make_steps(config, graphdef)
-    after, metrics = train_step(state, batch, loop.step_key(keys["train"], 0))
+             "loss_weights": step.weights_for(config, 1)}
+    keys = step.root_keys(0)
+    graphdef, state = step.create_state(config, keys["init"])
+    train_step, _ = step.make_steps(config, graphdef)
+    after, metrics = train_step(state, batch, step.step_key(keys["train"], 0))
     return state["params"], after["params"], metrics
 
 
