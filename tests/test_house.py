@@ -1,6 +1,8 @@
-"""The house: the package's imports (module level and function level, ``__main__``
-blocks included) form no circle, and each module imports only from floors below its own
-in the README's module table, which names every module on its floor."""
+"""The house: the package's sub-packages stand in an order (core at the bottom, apps at the
+top), and a module imports only from its own sub-package and the ones below it (module
+level and function level, ``__main__`` blocks included), with no circle anywhere. The
+README's module table names every module once, by sub-package, in that order; within a
+sub-package each module imports only the ones listed before it."""
 
 from __future__ import annotations
 
@@ -11,12 +13,18 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 PACKAGE = REPO / "dancejax"
 
+# Bottom to top: a sub-package may import those before it, never one after it.
+ORDER = ("core", "motion", "formats", "audio", "nn", "corpus", "dance", "training",
+         "evaluate", "apps")
+
 
 def modules() -> dict[str, Path]:
-    """Dotted names below ``dancejax`` (``"data"``, ``"evaluate.pipeline"``; the package
-    itself is ``""``) -> their files."""
+    """Dotted names below ``dancejax`` (``"corpus.dataset"``; a sub-package's face is
+    ``"corpus"``, the package itself ``""``) -> their files."""
     out = {}
     for path in sorted(PACKAGE.rglob("*.py")):
+        if "vendor" in path.parts:
+            continue
         parts = path.relative_to(PACKAGE).with_suffix("").parts
         if parts[-1] == "__init__":
             parts = parts[:-1]
@@ -77,46 +85,88 @@ def circles(edges: dict[str, set[str]]) -> list[list[str]]:
     return out
 
 
-def readme_floors() -> dict[str, int]:
-    """The README's module table: module -> its floor (``| 3 | `dancejax/formats/gltf.py`, ... |``)."""
+def level(module: str) -> int:
+    """Where a module stands: its sub-package's place in ORDER; the package's own
+    ``__init__`` and ``__main__`` stand above them all."""
+    top = module.split(".")[0]
+    return ORDER.index(top) if top in ORDER else len(ORDER)
+
+
+def readme_table() -> list[tuple[str, list[str]]]:
+    """The README's module table, row by row: ``(sub-package, [modules])`` (``| core |
+    `dancejax/core/errors.py`, ... | ... |``)."""
     text = (REPO / "README.md").read_text("utf-8")
-    table = text[text.index("| floor | module | what |"):].split("\n\n")[0]
-    floors = {}
-    for number, cell in re.findall(r"^\| (\d+) \| ([^|]+) \|", table, re.M):
-        for path in re.findall(r"`dancejax/([^`]+)\.py`", cell):
-            name = path.replace("/", ".").removesuffix(".__init__")
-            assert name not in floors, f"{name} is on two floors"
-            floors[name] = int(number)
-    return floors
+    table = text[text.index("| package | modules | what |"):].split("\n\n")[0]
+    rows = []
+    for package, cell in re.findall(r"^\| `?(\w+)`? \| ([^|]+) \|", table, re.M):
+        paths = re.findall(r"`dancejax/([^`]+)\.py`", cell)
+        if not paths:  # the header
+            continue
+        rows.append((package, [p.replace("/", ".").removesuffix(".__init__") for p in paths]))
+    return rows
+
+
+def test_the_sub_packages_are_the_order():
+    found = sorted(p.name for p in PACKAGE.iterdir() if (p / "__init__.py").is_file())
+    assert found == sorted(ORDER)
+    flat = sorted(p.name for p in PACKAGE.glob("*.py"))
+    assert flat == ["__init__.py", "__main__.py"], "a module outside the sub-packages"
 
 
 def test_no_import_circle():
     assert circles(graph()) == []
 
 
-def test_every_import_goes_down_the_readmes_floors():
-    edges, floors = graph(), readme_floors()
-    named = {m for m in edges if m}  # the package's own __init__ stands above them all
-    assert sorted(named - set(floors)) == [], "modules missing from the README's table"
-    assert sorted(set(floors) - named) == [], "the README lists modules that do not exist"
-    climbs = [f"{a} ({floors[a]}) -> {b} ({floors[b]})" for a in sorted(named)
-              for b in sorted(edges[a]) if floors[b] >= floors[a]]
+def test_no_module_imports_a_sub_package_above_its_own():
+    edges = graph()
+    climbs = [f"{a} -> {b}" for a in sorted(edges) for b in sorted(edges[a])
+              if level(b) > level(a)]
     assert climbs == []
 
 
-def test_the_floors_are_as_low_as_the_imports_allow():
-    """Each module stands one floor above the highest it imports (so the list is the
-    code's, not a looser one that would hide a new climb)."""
-    edges, floors = graph(), readme_floors()
-    for m, deps in edges.items():
-        if m:
-            assert floors[m] == 1 + max((floors[d] for d in deps), default=-1), m
+def test_the_readmes_table_names_every_module_by_sub_package_in_order():
+    rows, edges = readme_table(), graph()
+    listed = [m for _, ms in rows for m in ms]
+    assert len(listed) == len(set(listed)), "a module is in the table twice"
+    named = {m for m in edges if m.split(".")[0] in ORDER and "." in m}
+    assert sorted(named - set(listed)) == [], "modules missing from the README's table"
+    assert sorted(set(listed) - named) == [], "the README lists modules that do not exist"
+    for package, ms in rows:
+        assert package in ORDER and all(m.split(".")[0] == package for m in ms), package
+    packages = [p for p, _ in rows]
+    assert sorted(packages, key=ORDER.index) == packages, "the rows are not in ORDER"
+    assert list(dict.fromkeys(packages)) == list(ORDER)
+
+
+def test_within_a_sub_package_a_module_imports_only_those_listed_before_it():
+    """So the table reads bottom-up inside each row group, as the sub-packages do."""
+    edges = graph()
+    before: set[str] = set()
+    for _, ms in readme_table():
+        for m in ms:
+            inside = {d for d in edges[m] if d.split(".")[0] == m.split(".")[0] and "." in d}
+            assert inside <= before, f"{m} imports {sorted(inside - before)}, listed later"
+            before.add(m)
+
+
+def test_the_sub_packages_faces_hold_no_code_of_their_own():
+    """A sub-package's ``__init__`` is its face: a docstring (and, for ``evaluate``, the
+    names it hands on); nothing imports a face (each module is imported by its path)."""
+    edges = graph()
+    for package in ORDER:
+        init = PACKAGE / package / "__init__.py"
+        body = ast.parse(init.read_text("utf-8")).body
+        defs = [n for n in body if isinstance(n, (ast.FunctionDef, ast.ClassDef))]
+        assert defs == [], package
+    faces = [f"{a} -> {b}" for a in sorted(edges) for b in sorted(edges[a]) if b in ORDER]
+    assert faces == []
 
 
 def test_the_checker_sees_function_level_and_main_block_imports(tmp_path):
     src = tmp_path / "m.py"
-    src.write_text("import os\n\ndef f():\n    from dancejax import cli\n\n"
+    src.write_text("import os\n\ndef f():\n    from dancejax.apps import cli\n\n"
                    "if __name__ == '__main__':\n    from dancejax.evaluate import pipeline\n")
-    assert imports(src, {"cli", "evaluate", "evaluate.pipeline"}) == {"cli",
-                                                                       "evaluate.pipeline"}
+    assert imports(src, {"apps", "apps.cli", "evaluate", "evaluate.pipeline"}) == {
+        "apps.cli", "evaluate.pipeline"}
     assert circles({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}) == [["a", "b", "c"]]
+    assert level("core.io") < level("motion.bvh") < level("apps.cli") < level("__main__")
