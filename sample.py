@@ -45,6 +45,9 @@ def main(argv=None) -> int:
                    help="Butterworth low-pass order (default %(default)s)")
     p.add_argument("--cutoff", type=float, default=DEFAULT_CUTOFF_HZ,
                    help="low-pass cutoff in Hz, 0 = no filter (default %(default)s)")
+    p.add_argument("--no-beat-sync", action="store_true",
+                   help="keep the model's own timing (default: each dance re-timed, 0.8-1.25x, "
+                        "so that its movements stop and turn on the song's beats)")
     p.add_argument("--overwrite", action="store_true", help="replace existing output files")
     p.add_argument("--plot", action="store_true",
                    help="also NAME.png: angular velocity, acceleration, jerk")
@@ -56,7 +59,7 @@ def main(argv=None) -> int:
                    help="matrix products in f32, or bf16 with f32 sums; auto (default): "
                         "bf16 where the hardware multiplies bf16 natively")
     p.add_argument("--debug", action="store_true",
-                   help="show tracebacks, and the precision chosen")
+                   help="show tracebacks, the precision chosen and the beat sync's figures")
     args = p.parse_args(argv)
     return cli.run(cli.sample_command, args)
 

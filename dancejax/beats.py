@@ -33,22 +33,32 @@ def joint_speed(pos, fps: float) -> np.ndarray:
     return np.linalg.norm(np.diff(pos, axis=0), axis=-1).mean(axis=-1) * fps
 
 
-def motion_beats(pos, fps: float, sigma_frames: float = 2.5) -> np.ndarray:
+def motion_beats(pos, fps: float, sigma_frames: float = 2.5, *,
+                 subframe: bool = False) -> np.ndarray:
     """Kinematic beats in seconds: local minima of the Gaussian-smoothed joint speed.
 
     Bailando's ``calc_db``: mean joint speed (:func:`joint_speed`), smoothed with
     ``scipy.ndimage.gaussian_filter1d(sigma)``, beats at its strict local minima
     (``scipy.signal.argrelextrema(np.less)``). Bailando smooths with sigma 5 frames at
     60 fps; the default 2.5 frames at 30 fps is the same time (1/12 s). Speed sample ``k``
-    lies between frames ``k`` and ``k + 1``: its time is ``(k + 0.5) / fps``.
+    lies between frames ``k`` and ``k + 1``: its time is ``(k + 0.5) / fps``. With
+    ``subframe`` each beat moves to the bottom of the parabola through its sample and the
+    two beside it (by at most half a frame): where the stop really is, between samples.
     ``(T, J, 3)`` -> ``(num_beats,)`` float64; empty for a still pose.
     """
     speed = joint_speed(pos, fps)
     if speed.shape[0] < 3:
         return np.zeros(0)
     smooth = scipy.ndimage.gaussian_filter1d(speed, sigma_frames)
-    (idx,) = scipy.signal.argrelextrema(smooth, np.less)
-    return (idx + 0.5) / fps
+    (idx,) = scipy.signal.argrelextrema(smooth, np.less)  # never the first or last sample
+    at = idx.astype(np.float64)
+    if subframe and len(idx):
+        left, mid, right = smooth[idx - 1], smooth[idx], smooth[idx + 1]
+        curve = left - 2.0 * mid + right  # > 0 at a strict minimum
+        # NaN-safe: a flat bottom (curve 0) keeps the sample's own time.
+        step = 0.5 * (left - right) / np.where(curve > 0, curve, 1.0)
+        at += np.where(curve > 0, np.clip(step, -0.5, 0.5), 0.0)
+    return (at + 0.5) / fps
 
 
 def beat_align_score(music_beats_s, motion_beats_s, sigma_frames: float = 3.0,

@@ -120,5 +120,7 @@ def sample_command(args: argparse.Namespace) -> int:
                       filter_order=args.filter_order, cutoff=args.cutoff, plot=args.plot,
                       video=args.video, view=args.view, in_place=args.in_place,
                       rig=getattr(args, "rig", None), map_path=getattr(args, "map", None),
-                      show_map=getattr(args, "show_map", False))
+                      show_map=getattr(args, "show_map", False),
+                      beat_sync=not getattr(args, "no_beat_sync", False),
+                      debug=getattr(args, "debug", False))
     return 0

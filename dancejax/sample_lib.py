@@ -5,6 +5,8 @@ Per song::
     audio file --audio.features--> raw STFT magnitudes (T, A)
       --dancejax.generate (the one generation path: genre, seed pose, batched chunks)-->
       unit quaternions (T, J, 4)
+      --dancejax.post.beat_sync (re-timed so that its kinematic beats fall on the song's
+        beats; --no-beat-sync: off)-->
       --dancejax.post (hemisphere and Euler continuity, zero-phase Butterworth, root path)-->
       BVH (or glb), plus the extras asked for (plot, video, page)
 
@@ -18,6 +20,10 @@ This module keeps what is the command's own:
   dancer dances on the spot.
 * **Genre, seed, chunks.** :mod:`dancejax.generate`'s (``genre=None``: the recognizer
   chooses; ``seed``: the seed pose's jitter and a sampling model's draws).
+* **Beat.** Each dance is re-timed onto its own song's beats (librosa's tracker,
+  :func:`dancejax.audio.beat_times`) by :func:`dancejax.post.beat_sync`, within 0.8-1.25x
+  of its speed and half a second of its time, keeping its frame count; ``beat_sync=False``
+  writes the model's own timing.
 * **Filter.** The continuity and the zero-phase Butterworth are :mod:`dancejax.post`'s.
 * **Files.** Every output path is checked (writable, not there unless ``overwrite``)
   before any computation; files are written to a temporary name and renamed, so there
@@ -37,6 +43,7 @@ import numpy as np
 
 from dancejax import (audio, bvh, checkpoint, gltf, music_features, page, retarget, skeleton,
                       video, viz)
+from dancejax import post
 from dancejax import precision as precision_lib
 from dancejax.generate import DEFAULT_CHUNK, choose_genres, generate_dances
 # The post-processing lives in dancejax.post; its names stay here too, where callers of
@@ -126,6 +133,7 @@ def sample(checkpoint_path: str | os.PathLike, audio_paths: Sequence[str | os.Pa
            chunk_size: int = DEFAULT_CHUNK, in_place: bool = False,
            precision: str = "auto", rig: str | os.PathLike | None = None,
            map_path: str | os.PathLike | None = None, show_map: bool = False,
+           beat_sync: bool = True, debug: bool = False,
            log: Callable[[str], None] = print) -> list[Path]:
     """Dance to every song in ``audio_paths``, one file per song at ``out_paths``: BVH
     (``.bvh``, ``.bvh.gz``) or binary glTF (``.glb``, :func:`dancejax.gltf.write_glb`),
@@ -141,7 +149,8 @@ def sample(checkpoint_path: str | os.PathLike, audio_paths: Sequence[str | os.Pa
     (:func:`dancejax.page.write_page`), beside each dance. ``precision``: of the matrix
     products, "auto", "f32" or "bf16" (:mod:`dancejax.precision`). ``rig``: a character
     (``.bvh`` or skinned ``.glb``) the dance is put on (:mod:`dancejax.retarget`; ``map_path``
-    its bone-map overrides, ``show_map`` logs the map).
+    its bone-map overrides, ``show_map`` logs the map). ``beat_sync``: re-time each dance
+    onto its song's beats (:func:`dancejax.post.beat_sync`); ``debug`` logs what it did.
     Everything that can be checked is checked before any computation (outputs, settings,
     checkpoint, genre, that each song opens); nothing is written if that fails. Returns
     every path written, in order.
@@ -182,6 +191,11 @@ def sample(checkpoint_path: str | os.PathLike, audio_paths: Sequence[str | os.Pa
     written: list[Path] = []
     for song, out, dance, extra, c in zip(audio_paths, out_paths, dances, extras, choices):
         name = loaded.genres[c.genre] if c.genre < len(loaded.genres) else "no genre"
+        if beat_sync:  # each song by its own beats
+            dance, synced = post.beat_sync(loaded.skeleton, dance,
+                                           audio.beat_times(audio.load(song)), loaded.fps)
+            if debug:
+                log(f"beat sync: {out.name}: {synced.summary()}")
         motion = to_motion(loaded, dance.poses, fps_out=fps_out, filter_order=filter_order,
                            cutoff=cutoff, root=dance.root, in_place=in_place)
         if character is not None:

@@ -62,3 +62,21 @@ def test_motion_beats_are_the_stops_of_the_motion():
     extremes = np.arange(7.5, 300, 15.0)
     inner = b[(b > 20) & (b < 280)]
     assert len(inner) >= 15 and np.all(np.abs(inner[:, None] - extremes).min(axis=1) < 1.0)
+
+
+def test_subframe_beats_find_the_stop_between_samples():
+    """Stops that fall anywhere between speed samples (every 13.37 frames): the plain beats
+    sit on the half-frame grid, up to half a frame off; the subframe ones within a tenth."""
+    t = np.arange(600)
+    x = np.sin(2 * np.pi * (t - 0.3) / 26.74)
+    pos = np.stack([x, 0 * x, 0 * x], axis=-1)[:, None] * 10.0
+    stops = 0.3 + 26.74 / 4 + np.arange(0, 50) * 13.37  # frames
+    plain, fine = (beats.motion_beats(pos, 30.0, subframe=s) * 30.0 for s in (False, True))
+    assert len(plain) == len(fine)
+    inner = (plain > 20) & (plain < 580)  # the smoothing's edges aside
+    plain, fine = plain[inner], fine[inner]
+    assert len(plain) >= 40
+    err_plain, err_fine = (np.abs(b[:, None] - stops).min(axis=1) for b in (plain, fine))
+    assert err_fine.max() < 0.1 < err_plain.max() <= 0.5 + 1e-9
+    assert np.all(np.abs(fine - plain) <= 0.5 + 1e-12)
+    assert beats.motion_beats(np.zeros((50, 2, 3)), 30.0, subframe=True).shape == (0,)

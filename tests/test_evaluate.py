@@ -46,7 +46,8 @@ def test_cli_prints_table_and_writes_json(results, capsys):
     assert header == list(evaluate.COLUMNS)
     for word in ("salsa", "indian", "model (epoch 4)", "replica (plain MSE)", "mean pose",
                  "real clip", "real clips", "model, asked salsa, other genres' songs",
-                 "model, no genre asked (heard)"):
+                 "model, no genre asked (heard)", "model, no beat sync (as generated)",
+                 "beat sync (the model's dances re-timed onto their songs' beats)"):
         assert word in printed
     res = json.loads(out.read_text())
     assert set(res["genres"]) == {"salsa", "indian"}
@@ -57,6 +58,13 @@ def test_cli_prints_table_and_writes_json(results, capsys):
             assert key in model
         assert 0.0 <= model["genre_accuracy"] <= 1.0
         assert model["frozen_frames"] == LONG  # the long generation, not the song
+        # re-timed onto the songs' beats as sample.py writes it, and beside it as generated
+        plain = genre["rows"]["no beat sync"]
+        assert plain["frames"] == model["frames"] and plain["frozen_frames"] == LONG
+        assert "beat_align_gain" in plain and "beat_align_gain" in model
+        sync = model["beat_sync"]
+        assert 0 <= sync["matched"] + sync["matched_half"] <= sync["dance_beats"]
+        assert 0.8 - 1e-6 <= sync["min_speedup"] <= sync["max_speedup"] <= 1.25 + 1e-6
         assert model["frozen_windows"] == (LONG - 1) // 30
         mean = genre["rows"]["mean pose"]
         assert mean["speed_ratio"] == 0.0 and mean["frozen"] == mean["frozen_windows"]
@@ -189,10 +197,14 @@ def test_a_one_genre_model_is_evaluated_on_its_genre(corpus, cache, tmp_path):
                     cache_dir=cache, progress=False, log=lambda s: None)
     out = tmp_path / "results.json"
     assert evaluate_main(["--checkpoint", str(run), "--data", str(corpus), "--out", str(out),
-                          "--long-frames", str(LONG), "--cache", str(cache), "--quiet"]) == 0
+                          "--long-frames", str(LONG), "--cache", str(cache), "--quiet",
+                          "--no-beat-sync"]) == 0
     res = json.loads(out.read_text())
     assert list(res["genres"]) == ["salsa"]
+    assert res["beat_sync"] is False  # measured as generated: no second row
+    assert "no beat sync" not in res["genres"]["salsa"]["rows"]
     model = res["genres"]["salsa"]["rows"]["model"]
+    assert "beat_sync" not in model
     assert model["frames"] > 0 and model["frozen_frames"] == LONG
     assert np.isfinite(model["speed_ratio"]) and np.isfinite(model["jerk_ratio"])
     assert model["genre_accuracy"] is None  # one class: nothing to tell apart

@@ -539,7 +539,7 @@ def test_heard_line_and_genre_of_each_song(heard_model, tmp_path, capsys):
     assert [(loaded.genres[c.genre], c.how) for c in choices] == [("indian", "heard"),
                                                                 ("salsa", "heard")]
     assert main(["--checkpoint", str(heard_model["path"]), "--audio", str(songs["slow"]),
-                 str(songs["fast"]), "--out-dir", str(tmp_path / "d")]) == 0
+                 str(songs["fast"]), "--out-dir", str(tmp_path / "d"), "--no-beat-sync"]) == 0
     out = capsys.readouterr().out
     assert "dancing indian (slow.wav)" in out and "dancing salsa (fast.wav)" in out
     feats = [data.song_features(songs[k], 30, None) for k in ("slow", "fast")]
@@ -599,10 +599,11 @@ def test_a_travelling_model_moves_the_root_and_in_place_keeps_it(tmp_path, songs
     loaded = Bundle.load(path)
     main = _sample_main()
     song = str(songs[2.5])
+    # the model's own timing, to compare with its root output (the warp: below)
     assert main(["--checkpoint", str(path), "--audio", song, "--out",
-                 str(tmp_path / "go.bvh")]) == 0
+                 str(tmp_path / "go.bvh"), "--no-beat-sync"]) == 0
     assert main(["--checkpoint", str(path), "--audio", song, "--out",
-                 str(tmp_path / "still.bvh"), "--in-place"]) == 0
+                 str(tmp_path / "still.bvh"), "--in-place", "--no-beat-sync"]) == 0
     go, still = (bvh.read(tmp_path / f"{n}.bvh") for n in ("go", "still"))
     r_go, q_go = skeleton.motion_to_pose(go)
     r_still, q_still = skeleton.motion_to_pose(still)
@@ -616,3 +617,35 @@ def test_a_travelling_model_moves_the_root_and_in_place_keeps_it(tmp_path, songs
     np.testing.assert_allclose(r_go[:, [0, 2]], sample_lib.lowpass(want, 30.0)[:, [0, 2]],
                                atol=1e-2)
     np.testing.assert_allclose(np.abs(np.sum(q_go * q_still, -1)), 1.0, atol=1e-4)  # same poses
+
+
+# ----------------------------------------------------------------------------------------
+# On the beat
+
+
+def test_beat_sync_is_on_by_default_and_no_beat_sync_gives_the_dance_as_generated(
+        models, songs, tmp_path, capsys):
+    """sample.py re-times each dance onto its song's beats (post.beat_sync of generate's
+    dance, the song's librosa beats), says what it did under --debug, and writes the
+    model's own timing with --no-beat-sync."""
+    main = _sample_main()
+    song = tmp_path / "eight.wav"  # long enough for the warp to reach a few beats
+    make_song(song, 8.0, seed=0)
+    base = ["--checkpoint", str(models["plain"]), "--audio", str(song)]
+    assert main(base + ["--out", str(tmp_path / "synced.bvh"), "--debug"]) == 0
+    assert re.search(r"^beat sync: synced\.bvh: \d+ of \d+ music beats matched",
+                     capsys.readouterr().out, re.M)
+    assert main(base + ["--out", str(tmp_path / "plain.bvh"), "--no-beat-sync",
+                        "--debug"]) == 0
+    assert "beat sync" not in capsys.readouterr().out
+    loaded = Bundle.load(models["plain"])
+    (dance,) = generation.generate_dances(loaded, [data.song_features(song, 30, None)])
+    beats = audio.beat_times(audio.load(song))
+    warped, synced = post.beat_sync(loaded.skeleton, dance, beats, 30.0)
+    for name, want in (("plain", dance), ("synced", warped)):
+        got = skeleton.motion_to_pose(bvh.read(tmp_path / f"{name}.bvh"))[1]
+        expect = skeleton.motion_to_pose(sample_lib.to_motion(loaded, want.poses))[1]
+        assert len(got) == expected_frames(song)
+        np.testing.assert_allclose(np.abs(np.sum(got * expect, -1)), 1.0, atol=1e-4)
+    assert synced.matched > 0  # the warp did something, which --no-beat-sync leaves out
+    assert np.abs(warped.poses - dance.poses).max() > 1e-3

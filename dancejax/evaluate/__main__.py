@@ -43,7 +43,8 @@ def evaluate_command(args: argparse.Namespace) -> int:
                        long_frames=args.long_frames, raw=args.raw, cache_dir=args.cache,
                        progress=not args.quiet, precision=args.precision,
                        filter_order=args.filter_order, cutoff=args.cutoff, seed=args.seed,
-                       temperature=args.temperature, log=log)
+                       temperature=args.temperature, beat_sync=not args.no_beat_sync,
+                       log=log)
     print(format_table(results))
     for n in results["notes"]:
         print(f"note: {n}")
@@ -102,6 +103,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0, help="as sample.py's (default 0)")
     p.add_argument("--temperature", type=float, default=1.0,
                    help="a sampling model's noise, as sample.py's (default 1)")
+    p.add_argument("--no-beat-sync", action="store_true",
+                   help="measure the dances as generated, not re-timed onto their songs' "
+                        "beats as sample.py writes them (and no 'no beat sync' row)")
     p.add_argument("--cache", help="feature cache folder (default ~/.cache/dancejax)")
     p.add_argument("--precision", choices=("f32", "auto", "bf16"), default="f32",
                    help="matrix products of the dances (default f32: figures that compare "

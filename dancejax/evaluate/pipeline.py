@@ -67,7 +67,7 @@ class _Dances:
                  seeds: dict[tuple[int, Path], int] | None = None, precision: str = "f32",
                  filt: tuple[int, float] = (post.DEFAULT_FILTER_ORDER,
                                             post.DEFAULT_CUTOFF_HZ),
-                 sampling: tuple[int, float] = (0, 1.0)):
+                 sampling: tuple[int, float] = (0, 1.0), beat_sync: bool = True):
         fps = loaded.config.fps
         keys = [(gid, path, False) for gid, path in dict.fromkeys(jobs)]
         keys += [(gid, path, True) for gid, path in longs] if long_frames > 0 else []
@@ -85,20 +85,37 @@ class _Dances:
             seed_genre_ids=[seeds.get(k[:2], k[0]) for k in keys],
             seed=sampling[0], temperature=sampling[1],
             graphdef=precision_lib.graphdef_for(loaded.graphdef, loaded.params, precision))
+        # With beat_sync, every dance as sample.py writes it (re-timed onto its song's
+        # beats, the long one onto the looped song's) and, in ``plain``, as generated.
         self.segments: dict[tuple[int, Path], Segment] = {}
         self.long: dict[int, Segment] = {}
+        self.plain: dict[tuple[int, Path], Segment] = {}
+        self.plain_long: dict[int, Segment] = {}
+        self.synced: dict[tuple[int, Path], post.BeatSync] = {}
         for (gid, path, is_long), dance, f in zip(keys, out, feats):
-            root, q = measured(loaded, dance.poses, raw, dance.root, *filt)
-            seg = Segment(quats=q, raw_root=dance.poses[:, 0], root=root,
-                          music_beats=np.zeros(0) if is_long else songs_info.beats(path)[0],
-                          loudness=loudness(f))
-            if is_long:
-                self.long[gid] = seg
-            else:
-                self.segments[(gid, path)] = seg
+            beats = (songs_info.looped_beats(path, 0, long_frames) if is_long
+                     else songs_info.beats(path)[0])
+            key = gid if is_long else (gid, path)
+            plain = self._segment(loaded, dance, raw, filt, beats, f, is_long)
+            (self.plain_long if is_long else self.plain)[key] = plain
+            if beat_sync:
+                dance, synced = post.beat_sync(loaded.skeleton, dance, beats, fps)
+                if not is_long:
+                    self.synced[key] = synced
+            (self.long if is_long else self.segments)[key] = (
+                self._segment(loaded, dance, raw, filt, beats, f, is_long) if beat_sync
+                else plain)
 
-    def of(self, gid: int, paths: Sequence[Path]) -> list[Segment]:
-        return [self.segments[(gid, p)] for p in paths]
+    @staticmethod
+    def _segment(loaded, dance, raw: bool, filt: tuple[int, float], beats: np.ndarray,
+                 feats: np.ndarray, is_long: bool) -> Segment:
+        root, q = measured(loaded, dance.poses, raw, dance.root, *filt)
+        return Segment(quats=q, raw_root=dance.poses[:, 0], root=root,
+                       music_beats=np.zeros(0) if is_long else beats,
+                       loudness=loudness(feats))
+
+    def of(self, gid: int, paths: Sequence[Path], plain: bool = False) -> list[Segment]:
+        return [(self.plain if plain else self.segments)[(gid, p)] for p in paths]
 
 
 def _generate(loaded: checkpoint.Bundle, by_genre: dict[str, list[Path]],
@@ -106,7 +123,7 @@ def _generate(loaded: checkpoint.Bundle, by_genre: dict[str, list[Path]],
               songs_info: Songs, heard: dict[Path, generate.Choice] | None = None,
               precision: str = "f32", filt: tuple[int, float] = (
                   post.DEFAULT_FILTER_ORDER, post.DEFAULT_CUTOFF_HZ),
-              sampling: tuple[int, float] = (0, 1.0)) -> _Dances:
+              sampling: tuple[int, float] = (0, 1.0), beat_sync: bool = True) -> _Dances:
     """Each genre danced to its songs (with the long test) and to every other genre's
     songs; and, given ``heard``, each song danced in the genre chosen for it."""
     every = [p for v in by_genre.values() for p in v]
@@ -117,7 +134,7 @@ def _generate(loaded: checkpoint.Bundle, by_genre: dict[str, list[Path]],
         seeds[(c.genre, p)] = c.seed_genre
     longs = [(genres.index(g), v[0]) for g, v in by_genre.items() if v]
     return _Dances(loaded, jobs, longs, long_frames, raw, cache, songs_info, seeds, precision,
-                   filt, sampling)
+                   filt, sampling, beat_sync)
 
 
 def _check_match(loaded, dataset: data.Dataset, where: str) -> None:
@@ -135,9 +152,15 @@ def evaluate(checkpoint_path: str | os.PathLike, data_root: str | os.PathLike = 
              cache_dir: str | os.PathLike | None = None, progress: bool = False,
              precision: str = "f32", filter_order: int = post.DEFAULT_FILTER_ORDER,
              cutoff: float = post.DEFAULT_CUTOFF_HZ, seed: int = 0,
-             temperature: float = 1.0,
+             temperature: float = 1.0, beat_sync: bool = True,
              log: Callable[[str], None] = lambda s: None) -> dict[str, Any]:
     """Run the whole evaluation; returns the results (the JSON that is written).
+
+    ``beat_sync``: every dance is re-timed onto its song's beats, as sample.py writes it
+    (:func:`dancejax.post.beat_sync`; the long one onto its looped song's), and each genre
+    gets a ``model, no beat sync`` row, the same dances as generated; the model row's
+    ``beat_sync`` holds what the warp did. Off with ``raw`` (the model's own output).
+    Recorded as ``results["beat_sync"]``.
 
     ``filter_order``, ``cutoff``: the low-pass filter of the measured BVH, as sample.py's
     ``--filter-order``/``--cutoff`` (order 0: unfiltered; ignored with ``raw``); recorded as
@@ -186,19 +209,21 @@ def evaluate(checkpoint_path: str | os.PathLike, data_root: str | os.PathLike = 
     every = [p for v in by_genre.values() for p in v]
     heard = (dict(zip(every, generate.choose_genres(loaded, every, None)))
              if loaded.recognizer is not None else None)
+    sync = bool(beat_sync) and not raw
     gen = _generate(loaded, by_genre, dataset.genres, long_frames, raw, cache, songs_info,
-                    heard, precision, filt, sampling)
+                    heard, precision, filt, sampling, sync)
     rep = None
     if replica is not None:
         log("generating with the replica")
         rep = _generate(replica, by_genre, dataset.genres, long_frames, raw, cache, songs_info,
-                        precision=precision, filt=filt)
+                        precision=precision, filt=filt, beat_sync=sync)
     results = _header(loaded, refs, checkpoint_path, data_root, baseline_checkpoint,
                       long_frames, raw, notes)
     if precision != "f32":  # f32 results keep their layout
         results["precision"] = precision
     if not raw:
         results["filter"] = {"order": filter_order, "cutoff_hz": cutoff}
+    results["beat_sync"] = sync
     results.update({"sampling": dict(zip(("seed", "temperature"), sampling))}
                    if sampling != (0, 1.0) else {})  # the defaults keep the layout
     results["recognizer"] = _recognizer_figures(loaded, dataset, cache, log)
@@ -336,6 +361,10 @@ def _score_genre(g: str, paths: list[Path], refs, gen: _Dances, rep: _Dances | N
     ref = refs.genres[gi]
     segs = gen.of(gi, paths)
     rows: dict[str, Any] = {"model": figures(segs, ref, refs, long=gen.long.get(gi))}
+    if gen.synced:  # the same dances as generated, before the warp
+        rows["no beat sync"] = figures(gen.of(gi, paths, plain=True), ref, refs,
+                                       long=gen.plain_long.get(gi))
+        rows["model"]["beat_sync"] = _sync_figures([gen.synced[(gi, p)] for p in paths])
     others = [p for h, v in by_genre.items() if h != g for p in v]
     rows["other songs"] = (dict(figures(gen.of(gi, others), ref, refs),
                                 songs=[p.name for p in others])
@@ -353,30 +382,44 @@ def _score_genre(g: str, paths: list[Path], refs, gen: _Dances, rep: _Dances | N
     rows["other genre"] = (dict(figures([real.segment(others[0], refs)], ref, refs),
                                 clip=others[0].clip, genre=others[0].genre)
                            if others else "no validation clip of another genre")
-    _add_beat_gain(rows, gen, gi, paths, by_genre, real.songs_info, refs)
+    for key, plain in (("model", False), ("no beat sync", True)):
+        if isinstance(rows.get(key), dict):
+            rows[key]["beat_align_gain"] = _beat_gain(gen.plain if plain else gen.segments,
+                                                      gi, paths, by_genre, real.songs_info,
+                                                      refs)
     extra = [(ex.clip, data.take_of(Path(ex.clip)), ex.quats) for ex in same]
     return {"songs": [p.name for p in paths], "rows": rows,
             "genre_effect_deg": _genre_effect(gen, gi, paths, len(real.genres)),
             "real clips": yardstick(ref, extra, refs)}
 
 
-def _add_beat_gain(rows: dict, gen: _Dances, gi: int, paths: list[Path],
-                   by_genre: dict[str, list[Path]], songs_info: Songs, refs) -> None:
-    """``beat_align_gain`` of the model row: its Beat Align score against its own songs'
-    beats less the mean of the same dances against every other song's beats (a dance that
-    follows its music scores more on its own; chance scores the same on any)."""
+def _sync_figures(synced: Sequence[post.BeatSync]) -> dict[str, Any]:
+    """What the beat sync did to a genre's dances, all songs together."""
+    return {"music_beats": sum(s.music_beats for s in synced),
+            "dance_beats": sum(s.dance_beats for s in synced),
+            "matched": sum(s.matched for s in synced),
+            "matched_half": sum(s.matched_half for s in synced),
+            "max_speedup": max(s.max_speedup for s in synced),
+            "min_speedup": min(s.min_speedup for s in synced)}
+
+
+def _beat_gain(segments: dict[tuple[int, Path], Segment], gi: int, paths: list[Path],
+               by_genre: dict[str, list[Path]], songs_info: Songs, refs) -> float | None:
+    """``beat_align_gain`` of a genre's dances to its songs: their Beat Align score
+    against their own songs' beats less the mean of the same dances against every other
+    song's beats (a dance that follows its music scores more on its own; chance scores the
+    same on any)."""
     others = [p for v in by_genre.values() for p in v]
     gains = []
     for p in paths:
-        seg = gen.segments[(gi, p)]
+        seg = segments[(gi, p)]
         dance_beats = metrics.motion_beats(refs.pinned(seg.quats), refs.fps)
         own = metrics.beat_align_score(seg.music_beats, dance_beats, fps=refs.fps)
         other = [metrics.beat_align_score(songs_info.beats(q)[0], dance_beats, fps=refs.fps)
                  for q in others if q != p]
         if other and np.isfinite(own):
             gains.append(own - float(np.nanmean(other)))
-    if isinstance(rows.get("model"), dict):
-        rows["model"]["beat_align_gain"] = float(np.mean(gains)) if gains else None
+    return float(np.mean(gains)) if gains else None
 
 
 def _heard_row(gen: _Dances, paths: list[Path], heard, ref, refs, genres) -> Any:

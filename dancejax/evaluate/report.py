@@ -46,6 +46,7 @@ def table_rows(results: dict[str, Any]) -> list[list[str]]:
             label = {"model": "model" + (f" (epoch {epoch})" if epoch is not None else ""),
                      "other songs": f"model, asked {g}, other genres' songs",
                      "heard": "model, no genre asked (heard)",
+                     "no beat sync": "model, no beat sync (as generated)",
                      "replica": "replica (plain MSE)", "mean pose": "mean pose"}.get(key, key)
             if isinstance(row, str):
                 out.append([g, label, row] + [""] * (len(COLUMNS) - 3))
@@ -85,6 +86,14 @@ def summary_lines(results: dict[str, Any]) -> list[str]:
         lines.append("genre effect (mean angle per joint between the genres' dances to the "
                      "same song): " + ", ".join(f"{g} songs {_num(v, '.1f')}°"
                                                  for g, v in effect.items()))
+    synced = {g: r["rows"]["model"].get("beat_sync") for g, r in results["genres"].items()
+              if isinstance(r["rows"].get("model"), dict)}
+    if any(synced.values()):
+        lines.append("beat sync (the model's dances re-timed onto their songs' beats): "
+                     + ", ".join(f"{g} {s['matched']} of {s['music_beats']} beats matched "
+                                 f"(+{s['matched_half']} half beats), speed-up "
+                                 f"{s['min_speedup']:.2f}-{s['max_speedup']:.2f}"
+                                 for g, s in synced.items() if s))
     rec = results.get("recognizer")
     if rec:
         lines.append(f"music-genre recognizer, leave-one-song-out per 10-s window "
