@@ -458,17 +458,21 @@ def _resample_at(quats: np.ndarray, root: np.ndarray | None, tau: np.ndarray
                  ) -> tuple[np.ndarray, np.ndarray | None]:
     """``quats (T, J, 4)`` (hemisphere-continuous) at the fractional source frames ``tau
     (T',)``, by :func:`_catmull_rom`, and ``root (T, R)`` interpolated linearly there."""
-    n = len(quats)
+    n, num = quats.shape[:2]
     i0 = np.minimum(np.floor(tau).astype(np.int64), max(n - 2, 0))
     i1 = np.minimum(i0 + 1, n - 1)
     frac = np.clip(tau - i0, 0.0, 1.0).astype(np.float32)
-    num = quats.shape[1]
+    q = np.empty((len(tau), num, 4), np.float32)
+    block = max(shapes.MAX_ROWS // (4 * num), 1)  # frames at a time: bounded temporaries
 
     def rows(i):
         return quats[np.clip(i, 0, n - 1)].reshape(-1, 4)
 
-    q = shapes.rowwise(_catmull_rom_jit, rows(i0 - 1), rows(i0), rows(i1), rows(i0 + 2),
-                       np.repeat(frac, num)).reshape(len(tau), num, 4)
+    for start in range(0, len(tau), block):
+        at = slice(start, start + block)
+        q[at] = shapes.rowwise(_catmull_rom_jit, rows(i0[at] - 1), rows(i0[at]),
+                               rows(i1[at]), rows(i0[at] + 2),
+                               np.repeat(frac[at], num)).reshape(-1, num, 4)
     r = None
     if root is not None:
         r = (root[i0] + frac[:, None] * (root[i1] - root[i0])).astype(np.float32)

@@ -437,13 +437,15 @@ def _heard_row(gen: _Dances, paths: list[Path], heard, ref, refs, genres) -> Any
 
 def _genre_effect(gen: _Dances, gi: int, paths: list[Path], num_genres: int) -> float | None:
     """Mean angle (degrees) per joint and frame between this genre's dance to each of its
-    songs and every other genre's dance to the same song: how much ``--genre`` changes."""
+    songs and every other genre's dance to the same song: how much ``--genre`` changes.
+    On the dances as generated: the beat sync re-times each on its own, and frames of two
+    timings would differ by more than the genre input does."""
     angles = []
     for p in paths:
-        mine = gen.segments[(gi, p)].quats.astype(np.float64)
+        mine = gen.plain[(gi, p)].quats.astype(np.float64)
         for h in range(num_genres):
-            if h != gi and (h, p) in gen.segments:
-                other = gen.segments[(h, p)].quats.astype(np.float64)
+            if h != gi and (h, p) in gen.plain:
+                other = gen.plain[(h, p)].quats.astype(np.float64)
                 dot = np.clip(np.abs(np.sum(mine * other, axis=-1)), 0.0, 1.0)
                 angles.append(np.degrees(2.0 * np.arccos(dot)).mean())
     return float(np.mean(angles)) if angles else None
