@@ -41,9 +41,8 @@ from typing import NamedTuple
 
 import numpy as np
 
-from dancejax import (audio, bvh, checkpoint, gltf, music_features, page, retarget, skeleton,
-                      video, viz)
-from dancejax import post
+from dancejax import (audio, bvh, checkpoint, gltf, music_features, page, post, retarget,
+                      skeleton, video, viz)
 from dancejax import precision as precision_lib
 from dancejax.generate import DEFAULT_CHUNK, choose_genres, generate_dances
 # The post-processing lives in dancejax.post; its names stay here too, where callers of

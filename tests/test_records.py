@@ -17,8 +17,8 @@ REPORT = REPO / "EXPERIMENTS.md"
 
 # runs trained for section 7, with their history: record -> the epoch evaluated
 TRAINED = {"thesis": 40, "tf0": 10, "salsa-only": 10, "indian-only": 10}
-# section 7's evaluations of a checkpoint whose history is another record's (or none)
-EVALUATED = ("tf30-step500", "bundled", "filter-order1", "filter-none")
+# sections 7's and 10's evaluations of a checkpoint whose history is another record's (or none)
+EVALUATED = ("tf30-step500", "bundled", "filter-order1", "filter-none", "beat-sync")
 
 
 def _results(run: str) -> dict:
