@@ -234,8 +234,13 @@ def two_bone_ik(parents: Sequence[int], quats, positions, chain: tuple[int, int,
     parent_h = parents[h]
     g_parent = g[:, parent_h] if parent_h >= 0 else np.tile([1.0, 0, 0, 0], (len(q), 1))
     q[:, h] = np.asarray(quat.mul(quat.conj(g_parent), g_hip))
-    q[:, k] = np.asarray(quat.mul(quat.conj(g_hip), g_knee))
-    q[:, a] = np.asarray(quat.mul(quat.conj(g_knee), g[:, a]))  # the foot's world turn kept
+    # Bones between the hip and the knee, or the knee and the ankle (a thigh split in two
+    # halves), keep their local rotations: they turn with the joint above them.
+    turned_h = quat.mul(g_hip, quat.conj(g[:, h]))
+    turned_k = quat.mul(g_knee, quat.conj(g[:, k]))
+    q[:, k] = np.asarray(quat.mul(quat.conj(quat.mul(turned_h, g[:, parents[k]])), g_knee))
+    q[:, a] = np.asarray(quat.mul(quat.conj(quat.mul(turned_k, g[:, parents[a]])),
+                                  g[:, a]))  # the foot's world turn kept
     return q.astype(np.float32)
 
 

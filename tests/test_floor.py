@@ -113,6 +113,44 @@ def test_two_bone_ik_reaches_and_keeps_the_legs():
     np.testing.assert_allclose(new[:, 4:], pos[:, 4:], atol=1e-4)  # the other leg untouched
 
 
+def test_two_bone_ik_through_split_thighs_and_shins():
+    """A thigh and a shin each split in two halves (a bone between the hip and the knee,
+    one between the knee and the ankle) with their own local turns: they keep them, and
+    still the ankle reaches the target, the halves stay straight and the foot keeps its
+    world turn."""
+    rot = ("Zrotation", "Xrotation", "Yrotation")
+    skel = skeleton.Skeleton(
+        names=("hip", "thigh", "thigh.001", "shin", "shin.001", "foot"),
+        parents=(-1, 0, 1, 2, 3, 4),
+        offsets=((0, 0, 0), (8, -5, 0), (0, -20, 0), (0, -20, 0), (0, -20, 0), (0, -20, 0)),
+        channels=(("Xposition", "Yposition", "Zposition") + rot,) + (rot,) * 5,
+        end_sites=((5, (0.0, -3.0, 10.0)),))
+    rng = np.random.default_rng(2)
+    t = 40
+    q = np.tile([1.0, 0, 0, 0], (t, 6, 1))
+    # The halves are turned about their own bone (a twist), the knee bent, the foot turned.
+    q[:, 2] = quat.from_axis_angle(np.tile([0.0, 1, 0], (t, 1)), np.full(t, 0.7))
+    q[:, 4] = quat.from_axis_angle(np.tile([0.0, 1, 0], (t, 1)), np.full(t, -0.4))
+    q[:, 3] = quat.from_axis_angle(np.tile([1.0, 0, 0], (t, 1)), rng.uniform(0.2, 1.0, t))
+    q[:, 5] = quat.from_axis_angle(np.tile([1.0, 0, 0], (t, 1)), np.full(t, -0.3))
+    root = np.tile([0.0, 80.0, 0.0], (t, 1))
+    pos = skeleton.positions(skel, root, q)
+    target = pos[:, 5] + rng.normal(0, 5, (t, 3))
+    reach = np.linalg.norm(target - pos[:, 1], axis=1) < 79.0
+    moved = floor.two_bone_ik(skel.parents, q, pos, (1, 3, 5), target)
+    new = skeleton.positions(skel, root, moved)
+    np.testing.assert_allclose(new[reach, 5], target[reach], atol=1e-3)
+    for a, b, c in ((1, 2, 3), (3, 4, 5)):  # each split bone stays one straight bone
+        u, v = new[:, b] - new[:, a], new[:, c] - new[:, b]
+        cos = np.sum(u * v, -1) / np.linalg.norm(u, axis=-1) / np.linalg.norm(v, axis=-1)
+        np.testing.assert_allclose(cos, 1.0, atol=1e-5)
+    np.testing.assert_allclose(moved[:, [2, 4]], q[:, [2, 4]], atol=1e-6)  # halves kept
+    world = lambda r: quat.mul(quat.mul(quat.mul(r[:, 1], r[:, 2]),  # noqa: E731
+                                        quat.mul(r[:, 3], r[:, 4])), r[:, 5])
+    angle = np.asarray(quat.geodesic_angle(world(q), world(moved)))
+    assert angle.max() < 1e-3  # the foot's world turn kept
+
+
 def test_a_planted_foot_stays_while_the_hip_moves():
     skel = leg_skeleton()
     t = 60
