@@ -45,6 +45,22 @@ PARTS = {
             "head": "Head", "Collar": "Shoulder", "Shldr": "UpperArm", "ForeArm": "LowerArm",
             "Hand": "Hand", "Buttock": "HipOffset", "Thigh": "UpperLeg", "Shin": "LowerLeg",
             "Foot": "Foot", "Eye": "Eye"},
+    "rigify": {"hip": "spine", "abdomen": "spine.001", "chest": "spine.003",
+               "neck": "spine.004", "head": "spine.006", "Collar": "shoulder",
+               "Shldr": "upper_arm", "ForeArm": "forearm", "Hand": "hand", "Buttock": "pelvis",
+               "Thigh": "thigh", "Shin": "shin", "Foot": "foot", "Eye": "eye"},
+    "daz": {"hip": "hip", "abdomen": "abdomenLower", "chest": "chestUpper", "neck": "neckLower",
+            "head": "head", "Collar": "Collar", "Shldr": "ShldrBend", "ForeArm": "ForearmBend",
+            "Hand": "Hand", "Buttock": "Buttock", "Thigh": "ThighBend", "Shin": "Shin",
+            "Foot": "Foot", "Eye": "Eye"},
+    "cc": {"hip": "Hip", "abdomen": "Waist", "chest": "Spine02", "neck": "NeckTwist01",
+           "head": "Head", "Collar": "Clavicle", "Shldr": "Upperarm", "ForeArm": "Forearm",
+           "Hand": "Hand", "Buttock": "Buttock", "Thigh": "Thigh", "Shin": "Calf",
+           "Foot": "Foot", "Eye": "Eye"},
+    "makehuman": {"hip": "root", "abdomen": "spine05", "chest": "spine01", "neck": "neck01",
+                  "head": "head", "Collar": "clavicle", "Shldr": "upperarm01",
+                  "ForeArm": "lowerarm01", "Hand": "wrist", "Buttock": "pelvis",
+                  "Thigh": "upperleg01", "Shin": "lowerleg01", "Foot": "foot", "Eye": "eye"},
 }
 
 # naming convention -> (parts, how a sided name is made)
@@ -59,8 +75,27 @@ CONVENTIONS = {
                                          else f"{'Left' if s == 'l' else 'Right'}{p}")),
     "biped": ("biped", lambda s, p: f"Bip01 {s.upper()} {p}"),  # 3ds Max
     "vrm": ("vrm", lambda s, p: f"J_Bip_{s.upper()}_{p}"),  # VRoid / VRM
+    "rigify": ("rigify", lambda s, p: f"DEF-{p}.{s.upper()}"),  # Rigify's deform bones
+    "daz": ("daz", lambda s, p: f"{s}{p}"),  # Daz Genesis 8
+    "cc": ("cc", lambda s, p: f"CC_Base_{s.upper()}_{p}"),  # Character Creator
+    "makehuman": ("makehuman", lambda s, p: f"{p}.{s.upper()}"),
 }
-CENTRE_PREFIX = {"mixamo": "mixamorig:", "biped": "Bip01 ", "vrm": "J_Bip_C_"}
+CENTRE_PREFIX = {"mixamo": "mixamorig:", "biped": "Bip01 ", "vrm": "J_Bip_C_",
+                 "rigify": "DEF-", "cc": "CC_Base_"}
+# Each convention's second halves of split limb bones (CMU part -> name), for with_halves.
+HALVES = {"rigify": {p: f"{n}.{{S}}.001" for p, n in (
+              ("Shldr", "DEF-upper_arm"), ("ForeArm", "DEF-forearm"), ("Thigh", "DEF-thigh"),
+              ("Shin", "DEF-shin"))},
+          "daz": {"Shldr": "{s}ShldrTwist", "ForeArm": "{s}ForearmTwist",
+                  "Thigh": "{s}ThighTwist"},
+          "makehuman": {"Shldr": "upperarm02.{S}", "ForeArm": "lowerarm02.{S}",
+                        "Thigh": "upperleg02.{S}", "Shin": "lowerleg02.{S}"}}
+
+
+def halves_of(convention: str) -> dict[str, str]:
+    """CMU joint (``"lShldr"``) -> the name of its second half in ``convention``."""
+    return {f"{s}{part}": name.format(s=s, S=s.upper())
+            for part, name in HALVES[convention].items() for s in "lr"}
 
 LIMBS = {"upper arm": ("Shldr", "ForeArm"), "forearm": ("ForeArm", "Hand"),
          "thigh": ("Thigh", "Shin"), "shin": ("Shin", "Foot")}
@@ -269,3 +304,133 @@ def without_legs(skel: skeleton.Skeleton, names: dict) -> skeleton.Skeleton:
         offsets=tuple(skel.offsets[j] for j in keep),
         channels=tuple(skel.channels[j] for j in keep),
         end_sites=tuple((index[j], o) for j, o in skel.end_sites if j in index))
+
+
+def pruned(skel: skeleton.Skeleton, keep: dict[str, str], *,
+           rotation: tuple[str, ...] | None = None,
+           extra: dict[str, tuple[str, tuple[float, float, float]]] | None = None
+           ) -> tuple[skeleton.Skeleton, dict]:
+    """Only the CMU joints in ``keep`` (CMU name -> rig name), in the CMU order: a dropped
+    joint's offset folds into its kept children's; a kept joint left without children
+    ends in an End Site where its dropped children start (its own End Site where it had
+    one, else ``(0, 8, 0)`` above it). ``rotation``: every joint's rotation channels (the
+    root keeps its positions first). ``extra``: new leaf joints, rig name -> (parent's
+    rig name, offset), each ending in an End Site 3 units along its offset. Returns the
+    skeleton and CMU name -> rig name (None where the rig has no such joint)."""
+    kids = {j: [c for c, p in enumerate(skel.parents) if p == j] for j in range(skel.num_joints)}
+    sites_of = {j: o for j, o in skel.end_sites}
+    index, names, offsets, parents, channels, sites = {}, [], [], [], [], []
+    for j, n in enumerate(skel.names):
+        if n not in keep:
+            continue
+        off = np.asarray(skel.offsets[j], np.float64)
+        p = skel.parents[j]
+        while p >= 0 and skel.names[p] not in keep:
+            off = off + np.asarray(skel.offsets[p], np.float64)
+            p = skel.parents[p]
+        index[j] = len(names)
+        names.append(keep[n])
+        offsets.append(tuple(off))
+        parents.append(index[p] if p >= 0 else -1)
+        ch = skel.channels[j]
+        if rotation is not None:
+            ch = tuple(c for c in ch if c.endswith("position")) + tuple(rotation)
+        channels.append(ch)
+    for j, k in index.items():
+        below = [c for c in _subtree(skel, j)[1:] if c in index]
+        if below:
+            continue
+        if j in sites_of:
+            sites.append((k, tuple(sites_of[j])))
+        elif kids[j]:  # where its dropped children started (a forearm's: the wrist)
+            sites.append((k, tuple(np.mean([skel.offsets[c] for c in kids[j]], 0).tolist())))
+        else:
+            sites.append((k, (0.0, 8.0, 0.0)))
+    for name, (parent, off) in (extra or {}).items():
+        k = len(names)
+        names.append(name)
+        offsets.append(tuple(float(x) for x in off))
+        parents.append(names.index(parent))
+        channels.append(tuple(rotation or ("Zrotation", "Xrotation", "Yrotation")))
+        sites.append((k, tuple(3.0 * float(x) / max(np.linalg.norm(off), 1e-9) for x in off)))
+    return _depth_first(names, parents, offsets, channels, sites), {
+        n: keep.get(n) for n in skel.names}
+
+
+def _depth_first(names, parents, offsets, channels, sites) -> skeleton.Skeleton:
+    """A skeleton from joint lists in any parents-first order, put in depth-first order
+    (each joint's subtree together), as a BVH file has it."""
+    order, stack = [], [i for i, p in enumerate(parents) if p < 0][::-1]
+    while stack:
+        i = stack.pop()
+        order.append(i)
+        stack += [c for c, p in enumerate(parents) if p == i][::-1]
+    new = {old: k for k, old in enumerate(order)}
+    return skeleton.Skeleton(
+        names=tuple(names[i] for i in order),
+        parents=tuple(new[parents[i]] if parents[i] >= 0 else -1 for i in order),
+        offsets=tuple(offsets[i] for i in order),
+        channels=tuple(channels[i] for i in order),
+        end_sites=tuple(sorted((new[j], o) for j, o in sites)))
+
+
+
+
+# The issue's rig: Blender's names, no hands and no toes, XYZ channels.
+NO_HANDS_BLENDER = {"hip": "pelvis", "abdomen": "spine", "chest": "spine.001", "neck": "neck",
+                    "head": "face", **{f"{s}{cmu}": f"{blender}.{s.upper()}" for s in "lr"
+                                       for cmu, blender in (
+                                           ("Collar", "shoulder"), ("Shldr", "upper_arm"),
+                                           ("ForeArm", "forearm"), ("Thigh", "thigh"),
+                                           ("Shin", "shin"), ("Foot", "foot"))}}
+NO_HANDS_MIXAMO = {"hip": "mixamorig:Hips", "abdomen": "mixamorig:Spine",
+                   "chest": "mixamorig:Spine1", "neck": "mixamorig:Neck",
+                   "head": "mixamorig:Head",
+                   **{f"{s}{cmu}": f"mixamorig:{'Left' if s == 'l' else 'Right'}{mixamo}"
+                      for s in "lr" for cmu, mixamo in (
+                          ("Collar", "Shoulder"), ("Shldr", "Arm"), ("ForeArm", "ForeArm"),
+                          ("Thigh", "UpLeg"), ("Shin", "Leg"), ("Foot", "Foot"))}}
+XYZ = ("Xrotation", "Yrotation", "Zrotation")
+
+# Each limb bone's chain child (CMU names, without the side): where a split's half goes.
+_NEXT = {"Shldr": "ForeArm", "ForeArm": "Hand", "Thigh": "Shin", "Shin": "Foot"}
+
+
+def with_halves(skel: skeleton.Skeleton, names: dict,
+                halves: dict[str, str]) -> skeleton.Skeleton:
+    """Limb bones split in two halves: ``halves`` CMU joint (``"lShldr"``) -> the rig's
+    name for a new joint halfway down its bone (``"DEF-upper_arm.L.001"``), the bone's
+    next joint below it (rest rotations stay the identity: offsets add)."""
+    offsets = [tuple(o) for o in skel.offsets]
+    out_names, parents, channels = list(skel.names), list(skel.parents), list(skel.channels)
+    sites = list(skel.end_sites)
+    for cmu, half in halves.items():
+        m = _SIDED.match(cmu)
+        top = out_names.index(names[cmu])
+        below = out_names.index(names[f"{m.group(1)}{_NEXT[m.group(2)]}"])
+        off = np.asarray(offsets[below], np.float64) / 2
+        # The half goes just before the joint below (its subtree stays contiguous).
+        at = below
+        out_names.insert(at, half)
+        offsets.insert(at, tuple(off))
+        channels.insert(at, channels[top])
+        parents = [p + (p >= at) for p in parents]
+        parents.insert(at, top)
+        offsets[at + 1] = tuple(off)
+        parents[at + 1] = at
+        sites = [(j + (j >= at), o) for j, o in sites]
+    return skeleton.Skeleton(names=tuple(out_names), parents=tuple(parents),
+                             offsets=tuple(offsets), channels=tuple(channels),
+                             end_sites=tuple(sites))
+
+
+def clavicles_on_neck(skel: skeleton.Skeleton, names: dict) -> skeleton.Skeleton:
+    """The clavicles hung from the neck, as 3ds Max's Biped hangs them (their offsets
+    re-expressed from the neck; the zero pose keeps its shape)."""
+    neck = skel.names.index(names["neck"])
+    parents, offsets = list(skel.parents), [tuple(o) for o in skel.offsets]
+    for side in "lr":
+        j = skel.names.index(names[f"{side}Collar"])
+        offsets[j] = tuple(np.asarray(offsets[j]) - np.asarray(skel.offsets[neck]))
+        parents[j] = neck
+    return _depth_first(skel.names, parents, offsets, skel.channels, skel.end_sites)

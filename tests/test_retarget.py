@@ -40,22 +40,35 @@ def rest(dance):
 
 
 def _positions(motion: bvh.Motion) -> np.ndarray:
+    """Every joint's world position, then every End Site's, ``(T, J + S, 3)``."""
     root, q = skeleton.motion_to_pose(motion)
-    return skeleton.positions(skeleton.Skeleton.from_motion(motion), root, q)
+    return skeleton.points(skeleton.Skeleton.from_motion(motion), root, q)
 
 
-def limb_errors(dance: bvh.Motion, out: bvh.Motion, names: dict, yaw: float = 0.0) -> dict:
-    """Per limb the mean angle (degrees) between the rig's bone and the dance's, after FK
-    (the rig turned back by ``yaw``)."""
+def _point(motion: bvh.Motion, name: str | None, above: str) -> int:
+    """The point index of joint ``name``; where the rig has none (None), the End Site of
+    joint ``above`` (a forearm ending in its wrist)."""
+    if name is not None:
+        return motion.names.index(name)
+    j = motion.names.index(above)
+    return len(motion.names) + next(i for i, (s, _) in enumerate(motion.end_sites) if s == j)
+
+
+def limb_errors(dance: bvh.Motion, out: bvh.Motion, names: dict, yaw: float = 0.0,
+                worst: bool = False) -> dict:
+    """Per limb the mean angle (degrees; the worst frame's with ``worst``) between the
+    rig's bone and the dance's, after FK (the rig turned back by ``yaw``); a limb the rig
+    ends early (no hand joint) ends at its End Site."""
     src, got = _positions(dance), _positions(out)
     back = quat.from_axis_angle(np.array([0.0, 1.0, 0.0]), -math.radians(yaw))
     errors = {}
     for limb, (a, b) in rigs.limb_pairs().items():
-        ia, ib = out.names.index(names[a]), out.names.index(names[b])
+        ia, ib = _point(out, names[a], ""), _point(out, names[b], names[a])
         d = np.asarray(quat.rotate(back, got[:, ib] - got[:, ia]), np.float64)
         s = (src[:, dance.names.index(b)] - src[:, dance.names.index(a)]).astype(np.float64)
         cos = np.sum(d * s, -1) / np.linalg.norm(d, axis=-1) / np.linalg.norm(s, axis=-1)
-        errors[limb] = float(np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))).mean())
+        angle = np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
+        errors[limb] = float(angle.max() if worst else angle.mean())
     return errors
 
 
@@ -74,7 +87,9 @@ def test_onto_its_own_skeleton_is_the_dance_itself(dance, rest):
     assert np.abs(root1 - root0).max() < 1.5
 
 
-@pytest.mark.parametrize("convention", sorted(rigs.CONVENTIONS) + ["smpl", "nameless"])
+# (Rigify's, Daz's and MakeHuman's names are tried with their split halves, below.)
+@pytest.mark.parametrize("convention", sorted(set(rigs.CONVENTIONS) - set(rigs.HALVES))
+                         + ["smpl", "nameless"])
 def test_every_naming_convention_maps_every_limb(dance, rest, convention):
     skel, start, zero = rest
     if convention == "smpl":
@@ -130,6 +145,166 @@ def test_a_combined_rig_a_pose_other_axes_scaled(dance, rest):
     rig = retarget.rig_of_motion(rigs.as_motion(sk, start, q), "rig.bvh")
     errors = limb_errors(dance, retarget.retarget(dance, rig).motion, names)
     assert max(errors.values()) <= 3.0, errors
+
+
+def _mapped(done: retarget.Retargeted) -> dict[str, str]:
+    """Rig joint name -> the dance joint name that drives it (``"(rest)"`` for none)."""
+    rig, dance = done.motion.names, done.plan.dance.skeleton.names
+    return {n: dance[done.plan.mapping[t]] if t in done.plan.mapping else "(rest)"
+            for t, n in enumerate(rig)}
+
+
+def _identity(skel: skeleton.Skeleton) -> np.ndarray:
+    return np.tile(np.array([1.0, 0, 0, 0], np.float32), (skel.num_joints, 1))
+
+
+def _no_hands_rig(rest, keep: dict, path: str, hard: bool = False
+                  ) -> tuple[retarget.Rig, skeleton.Skeleton, dict]:
+    """The issue's rig: no hand and no toe joints (each forearm ends in an End Site at the
+    wrist), XYZ rotation channels on every joint, 24 fps; ``keep``'s names; ``hard``: in
+    a 30-degree A-pose, legs x0.9, arms x1.15, every joint's local axes turned."""
+    skel, start, _ = rest
+    sk, names = rigs.pruned(skel, keep, rotation=rigs.XYZ)
+    q = _identity(sk)
+    if hard:
+        sk = rigs.scaled(rigs.a_pose_by_offsets(sk, names, 30.0), names, 0.9, 1.15)
+        sk, q = rigs.other_axes(sk, q, seed=7)
+    motion = dataclasses.replace(rigs.as_motion(sk, start, q), frame_time=1 / 24)
+    return retarget.rig_of_motion(motion, path), sk, names
+
+
+@pytest.mark.parametrize("keep, hard", [(rigs.NO_HANDS_BLENDER, False),
+                                        (rigs.NO_HANDS_MIXAMO, False),
+                                        (rigs.NO_HANDS_BLENDER, True)],
+                         ids=["blender", "mixamo", "blender-a-pose-axes-scaled"])
+def test_a_rig_without_hands_and_toes_by_its_names(dance, rest, keep, hard):
+    """pelvis, spine, spine.001, neck -> face, shoulder.L -> upper_arm.L -> forearm.L ->
+    End Site, thigh.L -> shin.L -> foot.L: every bone takes the dance's bone its name
+    says (not the next one down its chain), and the limbs point where the dance's do."""
+    rig, sk, names = _no_hands_rig(rest, keep, "nohands.bvh", hard)
+    done = retarget.retarget(dance, rig)
+    mapped = _mapped(done)
+    for cmu in ("hip", "abdomen", "chest", "neck", "head", "lCollar", "lShldr", "lForeArm",
+                "rCollar", "rShldr", "rForeArm", "lThigh", "lShin", "lFoot", "rFoot"):
+        assert mapped[names[cmu]] == cmu, (names[cmu], mapped[names[cmu]])
+    errors = limb_errors(dance, done.motion, names)
+    worst = limb_errors(dance, done.motion, names, worst=True)
+    assert max(errors.values()) <= 3.0 and max(worst.values()) <= 3.0, (errors, worst)
+    warned = [w for w in done.plan.warnings if "arm has 3 bones" in w]
+    assert len(warned) == 2 and all("Hand drives nothing" in w for w in warned), warned
+    assert done.plan.shown.count("\nwarning: ") == len(done.plan.warnings)
+
+
+def test_show_map_warns_before_the_dance_is_written(dance, rest, tmp_path):
+    rig, sk, _ = _no_hands_rig(rest, rigs.NO_HANDS_BLENDER, "nohands.bvh")
+    bvh.write(skeleton.pose_to_motion(sk, rig.root[None], rig.rest[None], 1 / 24),
+              tmp_path / "rig.bvh")
+    out, shown = tmp_path / "out.bvh", []
+    retarget.retarget_file(_dance_file(dance, tmp_path), tmp_path / "rig.bvh", out,
+                           show=lambda text: shown.append((text, out.exists())))
+    (text, written), = shown
+    assert not written  # shown before the dance is made
+    lines = text.splitlines()
+    assert lines[0] == "names read as: rig Blender / Rigify, dance CMU"
+    assert any(x.startswith("upper_arm.L") and "<- lShldr  (upper_arm.l)" in x for x in lines)
+    assert any(x.startswith("face") and "<- head  (head)" in x for x in lines)
+    warnings = [x for x in lines if x.startswith("warning: ")]
+    assert len(warnings) == 3 and lines[-3:] == warnings, warnings
+    assert "warning: the rig has no bone named head: face, above neck, takes the head's " \
+           "turn" in warnings
+    assert "warning: the rig's left arm has 3 bones (shoulder.L upper_arm.L forearm.L), the " \
+           "dance's 4 (lCollar lShldr lForeArm lHand): lHand drives nothing" in warnings
+    assert bvh.read(out).channels == sk.channels
+
+
+def test_a_head_with_face_bones_is_the_head(dance, rest):
+    """The head's children (face, jaw, ears, eyes) are not the head, and do not turn it:
+    the head keeps its own rest pose on the neck (its eyes look where the dance's do)."""
+    skel, start, _ = rest
+    sk, names = rigs.renamed(skel, "blender_dot")
+    keep = {n: names[n] for n in skel.names}
+    sk, names = rigs.pruned(skel, keep, extra={
+        "face": ("head", (0.0, 2.0, 9.0)), "jaw": ("head", (0.0, -3.0, 6.0)),
+        "ear.L": ("head", (7.0, 4.0, 0.0)), "ear.R": ("head", (-7.0, 4.0, 0.0))})
+    rig = retarget.rig_of_motion(rigs.as_motion(sk, start, _identity(sk)), "face.bvh")
+    done = retarget.retarget(dance, rig)
+    mapped = _mapped(done)
+    assert mapped["head"] == "head" and mapped["neck"] == "neck"
+    assert mapped["face"] == mapped["jaw"] == mapped["ear.L"] == "(rest)"
+    errors = limb_errors(dance, done.motion, names)
+    assert max(errors.values()) <= 3.0, errors
+    src, got = _positions(dance), _positions(done.motion)
+    for side in ("left", "right"):
+        eye = f"{side}Eye"
+        s = src[:, dance.names.index(eye)] - src[:, dance.names.index("head")]
+        d = got[:, sk.names.index(names[eye])] - got[:, sk.names.index("head")]
+        cos = np.sum(d * s, -1) / np.linalg.norm(d, axis=-1) / np.linalg.norm(s, axis=-1)
+        assert np.degrees(np.arccos(np.clip(cos, -1, 1))).max() <= 3.0, side
+    assert not done.plan.warnings, done.plan.warnings
+
+
+@pytest.mark.parametrize("convention, hard", [(c, False) for c in sorted(rigs.HALVES)]
+                         + [("rigify", True)])
+def test_limb_bones_split_in_halves(dance, rest, convention, hard):
+    """Rigify's DEF-upper_arm.L / DEF-upper_arm.L.001 (Daz's lShldrBend / lShldrTwist,
+    MakeHuman's upperarm01.L / upperarm02.L): the top half takes the segment's turn, the
+    other follows it at rest; the legs' IK holds the feet through the halves (``hard``:
+    in a 40-degree A-pose, every joint's local axes turned, so that the halves' own rest
+    rotations are not the identity)."""
+    skel, start, _ = rest
+    sk, names = rigs.renamed(skel, convention)
+    halves = rigs.halves_of(convention)
+    sk, q = rigs.with_halves(sk, names, halves), None
+    if hard:
+        sk, q = rigs.other_axes(rigs.a_pose_by_offsets(sk, names, 40.0), _identity(sk), seed=5)
+    rig = retarget.rig_of_motion(rigs.as_motion(sk, start, _identity(sk) if q is None else q),
+                                 f"{convention}.bvh")
+    done = retarget.retarget(dance, rig)
+    mapped = _mapped(done)
+    for cmu, half in halves.items():
+        assert mapped[names[cmu]] == cmu and mapped[half] == "(rest)", (cmu, half)
+    for cmu in ("hip", "abdomen", "neck", "head", "lCollar", "rHand", "lFoot"):
+        assert mapped[names[cmu]] == cmu, (cmu, mapped[names[cmu]])
+    assert any(x.startswith(halves["lShldr"]) and "(upper_arm.l, its half)" in x
+               for x in done.plan.shown.splitlines()), done.plan.shown
+    errors = limb_errors(dance, done.motion, names)
+    worst = limb_errors(dance, done.motion, names, worst=True)
+    assert max(errors.values()) <= 3.0 and max(worst.values()) <= 3.0, (errors, worst)
+    assert not done.plan.warnings, done.plan.warnings
+    assert 0.2 < done.contacts.mean() < 0.9  # the dance plants its feet: the IK ran
+
+
+def test_clavicles_on_the_neck_as_biped_hangs_them(dance, rest):
+    """3ds Max's Biped hangs its clavicles from Bip01 Neck: the arms meet at the neck, and
+    still the neck is the neck (by its name), the spine below it the spine."""
+    skel, start, zero = rest
+    sk, names = rigs.renamed(skel, "biped")
+    sk = rigs.clavicles_on_neck(sk, names)
+    rig = retarget.rig_of_motion(rigs.as_motion(sk, start, zero), "biped.bvh")
+    done = retarget.retarget(dance, rig)
+    mapped = _mapped(done)
+    for cmu in ("neck", "head", "chest", "abdomen", "lCollar", "rShldr"):
+        assert mapped[names[cmu]] == cmu, (cmu, mapped[names[cmu]])
+    errors = limb_errors(dance, done.motion, names)
+    assert max(errors.values()) <= 3.0, errors
+
+
+def test_names_outrank_the_shape_which_warns_where_they_disagree(dance, rest):
+    """A rig whose arms are named one bone down their chains (its clavicle named
+    upper_arm.L, its upper arm forearm.L, its forearm hand.L): the names are used, as
+    named, and the map warns that the bones' lengths say otherwise."""
+    keep = dict(rigs.NO_HANDS_BLENDER)
+    for s in "LR":
+        keep[f"{s.lower()}Collar"], keep[f"{s.lower()}Shldr"] = f"upper_arm.{s}", f"forearm.{s}"
+        keep[f"{s.lower()}ForeArm"] = f"hand.{s}"
+    rig, sk, names = _no_hands_rig(rest, keep, "shifted.bvh")
+    how = retarget.plan(skeleton.Skeleton.from_motion(dance), rig)
+    mapped = {sk.names[t]: how.dance.skeleton.names[s] for t, s in how.mapping.items()}
+    assert mapped["upper_arm.L"] == "lShldr" and mapped["hand.L"] == "lHand"
+    warned = [w for w in how.warnings if "two longest bones" in w]
+    assert len(warned) == 2, how.warnings
+    assert "the rig's left arm: the names give upper arm upper_arm.L and forearm forearm.L, " \
+           "its two longest bones start at forearm.L and hand.L" in warned[0] + warned[1]
 
 
 def test_feet_are_planted_where_the_dances_are(dance, rest):
