@@ -10,9 +10,12 @@ What it does with each block, in order:
 
 * downmixes it (``(n,)`` or channels-last ``(n, C)``) and resamples it to 16 kHz with
   soxr's stream (the same samples as the offline decoder's, whatever the block sizes);
-* computes the STFT features of the frames now complete (:class:`dancejax.audio.
+* computes the features of the frames now complete: the STFT (:class:`dancejax.audio.
   StreamFeatures`: the same rows as offline; frame ``t`` waits for the samples up to
-  ~61 ms past its chunk, the look-ahead);
+  ~61 ms past its chunk, the look-ahead), or for a model on compact features those STFT
+  frames' mel, onset and chroma columns and **causal** beat columns
+  (:class:`dancejax.music_features.CompactStream`: a beat tracker over the music heard so
+  far, no further look-ahead);
 * runs the model one frame at a time in one compiled program (the LSTM carry, the last
   pose and a sampling model's key kept between calls; frame ``t`` of a sampling model
   draws from ``fold_in(key(seed), t)``, as offline);
@@ -28,6 +31,16 @@ zero-phase ``sosfiltfilt`` on Euler angles, which looks into the future; live ru
 causally, so the smoothed pose lags the raw one by the filter's group delay (about 40 ms
 at the default 6 Hz, order 2). A model that travels dances on the spot live (its root
 path and foot locking need the whole dance).
+
+A model on compact features hears the beats live that a tracker finds in the music so far
+(:mod:`dancejax.beat_tracker`), not the whole-song beats (librosa's) it was trained on and
+``sample.py`` gives it: on the corpus's songs, after their first 8 s, its beat phase is
+57 degrees of a beat from librosa's on average (a tenth of a beat or closer in 49% of
+frames; 90 would be chance), its tempo within 5% in 80% of frames (median error 0.9%), and
+it locks onto a click track in 1-3 s (``bench/live_beats.py``). So its dance is not
+``sample.py``'s; it equals ``generate_dances`` of the song's
+``music_features.feature_stream(path, fps, kind="compact", beats="causal")``, the offline
+form of what it hears.
 """
 
 from __future__ import annotations
@@ -43,7 +56,8 @@ import numpy as np
 import scipy.signal
 import soxr
 
-from dancejax import audio, bvh, checkpoint, generate, model, post, quat, skeleton
+from dancejax import (audio, bvh, checkpoint, generate, model, music_features, post, quat,
+                      skeleton)
 from dancejax import precision as precision_lib
 from dancejax.errors import DancejaxError
 
@@ -180,7 +194,9 @@ class Dancer:
     """A trained model that dances to music fed to it a block at a time (see the module
     docstring). Build it with :meth:`load`; then :meth:`feed`, :meth:`flush`, :meth:`reset`,
     and :attr:`genre` to change the genre between blocks (blended over ``genre_ramp``
-    seconds)."""
+    seconds). A model on STFT or compact features; a compact one hears causal beats, not
+    ``sample.py``'s whole-song ones (57 degrees of a beat apart on average on the corpus:
+    the module docstring)."""
 
     def __init__(self, bundle: checkpoint.Bundle, *, genre: str | None = None, seed: int = 0,
                  temperature: float = 1.0, precision: str = "auto",
@@ -188,10 +204,11 @@ class Dancer:
                  filter_order: int = post.DEFAULT_FILTER_ORDER,
                  genre_ramp: float = GENRE_RAMP_S, name: str = "model"):
         cfg = bundle.config
-        if cfg.audio_features != "stft":
-            raise DancerError(f"{name}: a live dance needs a model on STFT features; this one "
-                              f"hears {cfg.audio_features!r} features, whose beat tracking "
-                              f"needs the whole song (use sample.py)")
+        if cfg.audio_features not in music_features.KINDS or cfg.audio_dim != (
+                music_features.feature_dim(cfg.audio_features)):
+            raise DancerError(f"{name}: the model takes {cfg.audio_dim} audio values per "
+                              f"frame of {cfg.audio_features!r} features, which a live dance "
+                              f"cannot give it")
         if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed < 2**31:
             raise DancerError(f"seed must be an integer in [0, 2**31), got {seed!r}")
         if not (isinstance(temperature, (int, float)) and math.isfinite(temperature)
@@ -298,14 +315,17 @@ class Dancer:
         """Forget the song: the next block starts a new dance from the seed pose."""
         b = self.bundle
         net = model.merge(self._graphdef, b.params)
-        seed_genre = int(np.argmax(self._target[:len(b.genres)])) if self._rows else 0
+        # The genre's own seed pose, as sample.py --genre (also for a model without genre
+        # conditioning, where the genre only picks it); none asked: genre 0's.
+        seed_genre = 0 if self._genre_name is None else generate.genre_id(b, self._genre_name)
         self._pose = jnp.asarray(generate.seed_pose(b, seed_genre, self.seed))[None]
         self._carry = net.init_carry(1)
         self._root = jnp.zeros((1, 3), jnp.float32) if net.root_out else None
         self._mixture = net.mixture
         self._key = jax.random.key(self.seed)[None]
         self._temp = jnp.asarray(self.temperature, jnp.float32)
-        self._features = audio.StreamFeatures(self.fps)
+        self._features = (audio.StreamFeatures(self.fps) if b.config.audio_features == "stft"
+                          else music_features.CompactStream(self.fps))
         self._resampler, self._sr, self._native = None, None, 0
         self._frame = 0
         self._current = self._from = self._target.copy()

@@ -27,25 +27,36 @@
 
 Both kinds are computed a block of frames at a time when sliced (``x[t0:t1]``), identical
 to the same rows of the whole array, so a long song never holds all its features.
+
+Live, the compact features are streamed (:class:`CompactStream`, what the live
+:class:`dancejax.dancer.Dancer` hears): the mel, onset and chroma columns from the STFT
+frames as they complete (each needs only its own STFT frames and the one before: frame
+``t`` waits for the samples up to ~61 ms past its chunk, as the STFT does), and the beat
+columns from :class:`CausalBeats`, a tracker over the music heard so far
+(:mod:`dancejax.beat_tracker`) instead of librosa's whole-song beats. Its offline form,
+``CompactFeatures(y, fps, beats="causal")`` (``feature_stream(..., beats="causal")``),
+gives the same rows from a whole song.
 """
 
 from __future__ import annotations
 
 import functools
+import math
 import os
 
 import numpy as np
 
-from dancejax import audio, numba_cache
+from dancejax import audio, beat_tracker, numba_cache
 from dancejax.config import AUDIO_FEATURES as KINDS
 
-__all__ = ["COMPACT_DIM", "KINDS", "CompactFeatures", "feature_dim", "feature_stream",
-           "features"]
+__all__ = ["COMPACT_DIM", "KINDS", "CausalBeats", "CompactFeatures", "CompactStream",
+           "feature_dim", "feature_stream", "features"]
 
 N_MELS = 64
 N_CHROMA = 12
 COMPACT_DIM = N_MELS + 1 + N_CHROMA + 3  # 80
 FEATURE_VERSION = 1  # part of the feature cache key: bump when the compact values change
+_TRACK_BLOCK = 512  # frames of STFT per block when the causal beats run over a whole song
 
 
 def feature_dim(kind: str) -> int:
@@ -75,42 +86,153 @@ def _beat_columns(y: np.ndarray, fps: float) -> np.ndarray:
                      np.full_like(phase, tempo)], axis=1).astype(np.float32)
 
 
+def _columns(mags: np.ndarray, before: np.ndarray) -> tuple[np.ndarray, np.ndarray,
+                                                            np.ndarray]:
+    """The 77 spectral columns of ``n`` frames from their STFT magnitudes ``mags (n, 6,
+    1025)`` float32 and ``before (64,)``, ``log1p(mel)`` of the STFT frame before them
+    (zeros before the song) -> ``(columns (n, 77), rises (n, 6), last (64,))``: rises the
+    onset strength of each STFT frame (the frame's flux is their sum), last the
+    ``log1p(mel)`` of the last STFT frame, the next call's ``before``. Each frame's values
+    are computed alone (a stack of ``(6, 1025) @ (1025, 64)`` products), so any split of a
+    song into calls gives the same rises, bit for bit; the chroma is one product for all
+    ``n`` frames, equal to float rounding."""
+    mel_w, chroma_w = _filterbanks()
+    n = len(mags)
+    mel = mags @ mel_w  # (n, 6, 64)
+    log_mel = np.log1p(mel).reshape(-1, N_MELS)
+    rise = np.maximum(np.diff(log_mel, axis=0, prepend=before[None]), 0.0).sum(axis=1)
+    rises = rise.reshape(n, audio.STFT_PER_FRAME)
+    flux = rises.sum(axis=1)
+    cols = [mel.mean(axis=1), flux[:, None], mags.mean(axis=1) @ chroma_w]
+    return np.concatenate(cols, axis=1), rises, log_mel[-1]
+
+
 class CompactFeatures(audio.BlockFeatures):
     """The ``(T, 80)`` compact features of a 16 kHz signal (module docstring), computed
     when sliced (:class:`dancejax.audio.BlockFeatures`), like the STFT they are made from.
-    The beats are found once, at construction (librosa's beat tracker over the whole
-    song)."""
+    The beats are found once, at construction: ``beats="song"`` librosa's beat tracker
+    over the whole song (what a model is trained on and ``sample.py`` hears), ``"causal"``
+    the live dancer's :class:`CausalBeats` run over the song frame by frame (what
+    :class:`CompactStream` gives, the offline form of the live path)."""
 
     def __init__(self, y: np.ndarray, fps: float, name: str = "<samples>",
-                 dtype=np.float32):
+                 dtype=np.float32, beats: str = "song"):
         self._stft = audio.SongFeatures(y, fps, name, np.float32)
-        self._beats = _beat_columns(self._stft._y, fps)
+        if beats == "song":
+            self._beats = _beat_columns(self._stft._y, fps)
+        elif beats == "causal":
+            self._beats = _causal_beat_columns(self._stft, fps)
+        else:
+            raise ValueError(f"beats must be 'song' or 'causal', got {beats!r}")
         self.dtype = np.dtype(dtype)
         self.shape = (len(self._stft), COMPACT_DIM)
 
     def _block(self, t0: int, t1: int) -> np.ndarray:
         """Frames ``[t0, t1)`` as float32 ``(t1 - t0, 80)``."""
-        mel_w, chroma_w = _filterbanks()
         lo = max(t0 - 1, 0)  # the previous chunk's last STFT frame starts the flux
         mags = self._stft[lo:t1].reshape(t1 - lo, audio.STFT_PER_FRAME, audio.N_BINS)
-        mel = mags @ mel_w  # (n, 6, 64)
-        log_mel = np.log1p(mel).reshape(-1, N_MELS)
-        first = np.zeros((1, N_MELS), log_mel.dtype)  # frame 0's first rise: from silence
-        rise = np.maximum(np.diff(log_mel, axis=0, prepend=first), 0.0).sum(axis=1)
-        flux = rise.reshape(t1 - lo, audio.STFT_PER_FRAME).sum(axis=1)
-        mean_mag = mags.mean(axis=1)
-        cols = [mel.mean(axis=1), flux[:, None], mean_mag @ chroma_w, self._beats[lo:t1]]
-        return np.concatenate(cols, axis=1)[t0 - lo:]
+        cols, _, _ = _columns(mags, np.zeros(N_MELS, np.float32))
+        return np.concatenate([cols, self._beats[lo:t1]], axis=1)[t0 - lo:]
 
 
-def feature_stream(path, fps: float = 30.0, dtype=np.float32, kind: str = "stft"):
+def _rise_times(fps: float, t0: int, t1: int) -> tuple[np.ndarray, np.ndarray]:
+    """Frames ``[t0, t1)`` -> ``(stamps (n, 6), starts (n,))`` seconds: each STFT frame's
+    rise stamped with its window's leading edge (centre + 1024 samples: where a sound that
+    starts the rise has arrived, as ``librosa.onset.onset_strength`` shifts its envelope
+    by half a window), and each motion frame's start (its chunk's first sample)."""
+    bounds = audio.frame_bounds(t1, fps)[t0:]
+    centres = audio._stft_centres(bounds)  # (n, 6)
+    sr = float(audio.SAMPLE_RATE)
+    return (centres + audio.N_FFT // 2) / sr, bounds[:-1] / sr
+
+
+class CausalBeats:
+    """The live dancer's beat columns: :class:`dancejax.beat_tracker.BeatTracker` on the
+    compact features' own onsets (each STFT frame's rise, 6 a motion frame), read at each
+    frame's start: ``1 + sin``, ``1 + cos`` of the phase and the tempo, as the song's
+    columns (:func:`_beat_columns`). The very first STFT frame's rise (against the
+    silence before the song: all of its level) is not an onset and is not fed."""
+
+    def __init__(self, fps: float):
+        self.fps = float(fps)
+        self.tracker = beat_tracker.BeatTracker(audio.STFT_PER_FRAME * self.fps)
+        self.frames = 0
+
+    def push(self, rises: np.ndarray) -> np.ndarray:
+        """The rises of the next ``n`` frames ``(n, 6)`` -> their columns ``(n, 3)``."""
+        n = len(rises)
+        stamps, starts = _rise_times(self.fps, self.frames, self.frames + n)
+        out = np.zeros((n, 3), np.float64)
+        for i in range(n):
+            x = rises[i]
+            if self.frames + i == 0:
+                x = np.concatenate([[0.0], x[1:]])
+            phase, tempo = self.tracker.step(x, stamps[i], starts[i])
+            angle = 2.0 * np.pi * phase
+            out[i] = 1.0 + math.sin(angle), 1.0 + math.cos(angle), tempo
+        self.frames += n
+        return out.astype(np.float32)
+
+
+def _causal_beat_columns(stft: audio.SongFeatures, fps: float) -> np.ndarray:
+    """``(T, 3)`` float32: :class:`CausalBeats` over the whole song, frame by frame."""
+    beats, before = CausalBeats(fps), np.zeros(N_MELS, np.float32)
+    out = []
+    for b0 in range(0, len(stft), _TRACK_BLOCK):
+        b1 = min(b0 + _TRACK_BLOCK, len(stft))
+        mags = stft[b0:b1].reshape(b1 - b0, audio.STFT_PER_FRAME, audio.N_BINS)
+        _, rises, before = _columns(mags, before)
+        out.append(beats.push(rises))
+    return np.concatenate(out)
+
+
+class CompactStream:
+    """The compact features of a 16 kHz signal that arrives a block at a time, as the live
+    dancer hears them: the STFT frames of :class:`dancejax.audio.StreamFeatures` (the
+    same rows as offline), their mel, onset and chroma columns (those of
+    :class:`CompactFeatures`: the mel and onset bit for bit, the chroma to float rounding)
+    and :class:`CausalBeats`' beat columns. ``CompactFeatures(y, fps, beats="causal")`` of
+    the whole signal is its offline form. :meth:`push`, :meth:`finish` and
+    :attr:`received` as the STFT stream's, rows ``(k, 80)``."""
+
+    def __init__(self, fps: float = 30.0):
+        _filterbanks()  # librosa's import and filters now (seconds), not on the first frame
+        self._stft = audio.StreamFeatures(fps)
+        self._before = np.zeros(N_MELS, np.float32)
+        self._beats = CausalBeats(self._stft.fps)
+
+    @property
+    def received(self) -> int:
+        """Samples pushed so far."""
+        return self._stft.received
+
+    def push(self, y16) -> np.ndarray:
+        """The next samples ``(n,)`` at 16 kHz -> the frames now complete ``(k, 80)``."""
+        return self._rows(self._stft.push(y16))
+
+    def finish(self) -> np.ndarray:
+        """The signal has ended: its remaining frames ``(k, 80)``."""
+        return self._rows(self._stft.finish())
+
+    def _rows(self, spectra: np.ndarray) -> np.ndarray:
+        if len(spectra) == 0:
+            return np.zeros((0, COMPACT_DIM), np.float32)
+        mags = spectra.reshape(len(spectra), audio.STFT_PER_FRAME, audio.N_BINS)
+        cols, rises, self._before = _columns(mags, self._before)
+        return np.concatenate([cols, self._beats.push(rises)], axis=1)
+
+
+def feature_stream(path, fps: float = 30.0, dtype=np.float32, kind: str = "stft",
+                   beats: str = "song"):
     """The features of ``kind`` of the song at ``path``, computed when sliced (decoded now;
-    a silent song warns, as :func:`dancejax.audio.feature_stream`)."""
+    a silent song warns, as :func:`dancejax.audio.feature_stream`); ``beats``: the compact
+    features' beat columns, ``"song"`` (librosa's, the whole song's) or ``"causal"`` (the
+    live dancer's: :class:`CompactFeatures`)."""
     feature_dim(kind)  # checks the kind
     if kind == "stft":
         return audio.feature_stream(path, fps, dtype)
     stft = audio.feature_stream(path, fps, np.float32)  # decodes; warns if silent
-    return CompactFeatures(stft._y, fps, os.fspath(path), dtype)
+    return CompactFeatures(stft._y, fps, os.fspath(path), dtype, beats)
 
 
 def features(path, fps: float = 30.0, kind: str = "stft") -> np.ndarray:

@@ -169,6 +169,22 @@ def tiny_run(tmp_path_factory) -> TinyRun:
     return TinyRun(corpus, root / "cache", workdir, history)
 
 
+@pytest.fixture(scope="session")
+def tiny_compact_run(tmp_path_factory) -> TinyRun:
+    """A tiny model on compact features (``audio_features=compact``, the live dancer's
+    causal beats among them): the small corpus of :func:`build_corpus`, 2 epochs."""
+    from dancejax import train_lib
+    from dancejax.config import get_config
+
+    root = tmp_path_factory.mktemp("tiny-compact")
+    corpus = build_corpus(root / "corpus")
+    cfg = get_config("tiny", audio_features="compact", epochs=2, save_every=2,
+                     export_every=2)
+    history = train_lib.train(cfg, root / "run", corpus, cache_dir=root / "cache",
+                              progress=False, log=lambda s: None)
+    return TinyRun(corpus, root / "cache", root / "run", history)
+
+
 @pytest.fixture
 def cache_dir(tmp_path) -> Path:
     return tmp_path / "cache"

@@ -196,9 +196,45 @@ def test_a_sampling_model_streams_the_draws_it_makes_offline(bundle, clip):
     assert np.abs(frames.raw[1:] - frames.raw[:-1]).max() > 0  # it moves
 
 
-def test_a_model_on_compact_features_cannot_stream(bundle):
-    cfg = dataclasses.replace(bundle.config, audio_features="compact", audio_dim=80)
-    with pytest.raises(dancer.DancerError, match="compact"):
+@pytest.fixture(scope="module")
+def compact(tiny_compact_run):
+    return checkpoint.Bundle.load(tiny_compact_run.workdir)
+
+
+@pytest.mark.parametrize("sizes", [[4096], "random"])
+def test_a_compact_model_streams_its_causal_offline_form(compact, tiny_compact_run, sizes):
+    """A model on compact features dances live on the causal beats: its poses equal
+    ``generate_dances`` of the song's compact features with ``beats="causal"`` (in f32:
+    this machine's native bf16 products depend on their shapes, issue 35)."""
+    song = tiny_compact_run.corpus / "salsa" / "music" / "song1.wav"  # 5 s, 150 bpm
+    y, sr = sf.read(song, dtype="float32")
+    if sizes == "random":
+        sizes = list(np.random.default_rng(3).integers(1, 6000, 200))
+    d = dancer.Dancer(compact, genre="salsa", precision="f32")
+    frames = stream(d, y, sr, sizes)
+    feats = music_features.feature_stream(song, compact.fps, np.float16, "compact",
+                                          beats="causal")
+    (want,) = generate.generate_dances(compact, [feats], genre_ids=[
+        generate.genre_id(compact, "salsa")])
+    want = skeleton.make_continuous(want.poses)
+    assert frames.raw.shape == want.shape == (150, compact.skeleton.num_joints, 4)
+    assert np.abs(frames.raw - want).max() <= 1e-5
+    # The beats it heard are not sample.py's (librosa's, the whole song's) ...
+    heard = np.asarray(feats)
+    song_beats = np.asarray(music_features.feature_stream(song, compact.fps, np.float16,
+                                                          "compact"))
+    np.testing.assert_array_equal(heard[:, :77], song_beats[:, :77])
+    assert np.abs(heard[:, 77:] - song_beats[:, 77:]).max() > 0.1
+    # ... and so its dance is not sample.py's either.
+    (offline_song,) = generate.generate_dances(compact, [song_beats], genre_ids=[
+        generate.genre_id(compact, "salsa")])
+    assert np.abs(skeleton.make_continuous(offline_song.poses) - want).max() > 0
+
+
+def test_a_model_whose_audio_size_does_not_fit_its_features_cannot_stream(bundle):
+    cfg = dataclasses.replace(bundle.config, audio_features="compact")  # 6150 values
+    with pytest.raises(dancer.DancerError, match="6150 audio values per frame of "
+                                                 "'compact'"):
         dancer.Dancer(bundle.replace(config=cfg))
 
 

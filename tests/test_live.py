@@ -127,6 +127,19 @@ def test_stdin_pcm_dances_as_the_same_samples_from_a_file(clip, tmp_path):
     assert from_stdin.read_bytes() == from_file.read_bytes()
 
 
+def test_a_compact_model_dances_live(tiny_compact_run, tmp_path, capsys):
+    """A model on compact features dances live, on the causal beats (dancejax.dancer)."""
+    song = tiny_compact_run.corpus / "salsa" / "music" / "song1.wav"  # 5 s
+    out = tmp_path / "x.bvh"
+    assert live.main(["--model", str(tiny_compact_run.workdir), "--audio", str(song),
+                      "--fast", "--bvh", str(out)]) == 0
+    err = capsys.readouterr().err
+    assert "error" not in err and "wrote" in err
+    motion = bvh.read(out)
+    assert motion.num_frames == 150 and np.isfinite(motion.values).all()
+    assert np.abs(np.diff(motion.values[:, 3:], axis=0)).max() > 0  # it moves
+
+
 class FakeSounddevice:
     """A stand-in for ``sounddevice`` (no sound card here): its input stream plays the
     clip's samples into the callback from a thread at the music's pace, as a sound card

@@ -7,9 +7,8 @@ import json
 import numpy as np
 import pytest
 import soundfile as sf
-from conftest import build_corpus
 
-from dancejax import audio, bvh, checkpoint, config, data, music_features, sample_lib, train_lib
+from dancejax import audio, bvh, checkpoint, config, data, music_features, sample_lib
 
 SR = audio.SAMPLE_RATE
 MEL, ONSET, CHROMA, BEAT = (slice(0, 64), 64, slice(65, 77), slice(77, 80))
@@ -94,19 +93,14 @@ def test_the_cache_keeps_each_kind_apart(tmp_path):
         compact, music_features.features(path, kind="compact").astype(np.float16))
 
 
-def test_a_compact_model_trains_samples_and_records_its_features(tmp_path):
-    corpus = build_corpus(tmp_path / "corpus")
-    cfg = config.get_config("tiny", audio_features="compact", epochs=2, save_every=2,
-                            export_every=2)
-    train_lib.train(cfg, tmp_path / "run", corpus, cache_dir=tmp_path / "cache",
-                    progress=False, log=lambda s: None)
-    saved = json.loads((tmp_path / "run" / "config.json").read_text())
+def test_a_compact_model_trains_samples_and_records_its_features(tiny_compact_run, tmp_path):
+    run, corpus = tiny_compact_run.workdir, tiny_compact_run.corpus  # tiny, 2 epochs
+    saved = json.loads((run / "config.json").read_text())
     assert saved["audio_features"] == "compact" and saved["audio_dim"] == 80
-    loaded = checkpoint.Bundle.load(tmp_path / "run")
+    loaded = checkpoint.Bundle.load(run)
     assert loaded.stats.audio_mean.shape == (80,)
     song = corpus / "salsa" / "music" / "song0.wav"
-    (out,) = sample_lib.sample(tmp_path / "run", [song], [tmp_path / "d.bvh"],
-                               log=lambda s: None)
+    (out,) = sample_lib.sample(run, [song], [tmp_path / "d.bvh"], log=lambda s: None)
     motion = bvh.read(out)
     assert motion.values.shape[0] == int(sf.info(song).duration * 30)
     assert np.isfinite(motion.values).all()
