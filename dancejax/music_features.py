@@ -140,7 +140,8 @@ def _rise_times(fps: float, t0: int, t1: int) -> tuple[np.ndarray, np.ndarray]:
     rise stamped with its window's leading edge (centre + 1024 samples: where a sound that
     starts the rise has arrived, as ``librosa.onset.onset_strength`` shifts its envelope
     by half a window), and each motion frame's start (its chunk's first sample)."""
-    bounds = audio.frame_bounds(t1, fps)[t0:]
+    t = np.arange(t0, t1 + 1, dtype=np.float64)  # audio.frame_bounds' rule, from t0 on
+    bounds = np.floor(t * audio.SAMPLE_RATE / fps + 0.5).astype(np.int64)
     centres = audio._stft_centres(bounds)  # (n, 6)
     sr = float(audio.SAMPLE_RATE)
     return (centres + audio.N_FFT // 2) / sr, bounds[:-1] / sr
