@@ -126,7 +126,8 @@ def sample(checkpoint_path: str | os.PathLike, audio_paths: Sequence[str | os.Pa
            chunk_size: int = DEFAULT_CHUNK, in_place: bool = False,
            precision: str = "auto", rig: str | os.PathLike | None = None,
            map_path: str | os.PathLike | None = None, show_map: bool = False,
-           log: Callable[[str], None] = print) -> list[Path]:
+           log: Callable[[str], None] = print,
+           on_dance: Callable[[Path, dict], None] | None = None) -> list[Path]:
     """Dance to every song in ``audio_paths``, one file per song at ``out_paths``: BVH
     (``.bvh``, ``.bvh.gz``) or binary glTF (``.glb``, :func:`dancejax.gltf.write_glb`),
     as each name says.
@@ -141,7 +142,9 @@ def sample(checkpoint_path: str | os.PathLike, audio_paths: Sequence[str | os.Pa
     (:func:`dancejax.page.write_page`), beside each dance. ``precision``: of the matrix
     products, "auto", "f32" or "bf16" (:mod:`dancejax.precision`). ``rig``: a character
     (``.bvh`` or skinned ``.glb``) the dance is put on (:mod:`dancejax.retarget`; ``map_path``
-    its bone-map overrides, ``show_map`` logs the map).
+    its bone-map overrides, ``show_map`` logs the map). ``on_dance(out, meta)`` is called
+    after each dance file is written, with how it was made (song, genre, seed, temperature,
+    model: what a glb keeps in its ``asset.extras``).
     Everything that can be checked is checked before any computation (outputs, settings,
     checkpoint, genre, that each song opens); nothing is written if that fails. Returns
     every path written, in order.
@@ -192,6 +195,8 @@ def sample(checkpoint_path: str | os.PathLike, audio_paths: Sequence[str | os.Pa
         written += _write_dance(loaded, song, out, motion, dance.poses, extra, fps_out=fps_out,
                                 title=f"{song.name}: {name}", overwrite=overwrite, log=log,
                                 meta=meta, rig=character)
+        if on_dance is not None:
+            on_dance(out, meta)
     return written
 
 
