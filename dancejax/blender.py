@@ -57,9 +57,9 @@ import dancejax
 from dancejax import bvh, io, retarget, skeleton
 from dancejax.errors import DancejaxError
 
-__all__ = ["ADDON_MODULE", "Armature", "BlenderError", "DEFAULT_CHECKPOINT", "add_arguments",
-           "armature_rig", "build", "dance", "main", "model_info", "pose_keys", "read_armature",
-           "run"]
+__all__ = ["ADDON_MODULE", "Armature", "BlenderError", "DEFAULT_CHECKPOINT", "PoseKeys",
+           "add_arguments", "armature_rig", "build", "dance", "floor_lift", "lifted", "main",
+           "model_info", "pose_keys", "read_armature", "rig_motion", "run"]
 
 ADDON_MODULE = "dancejax_blender"  # the add-on's folder in the zip and its module in Blender
 ADDON_SOURCE = Path(__file__).resolve().parent / "blender_addon"
@@ -362,8 +362,10 @@ def dance(armature_path: str | os.PathLike, song: str | os.PathLike,
     for path in outs:
         if not overwrite and (path.exists() or path.is_symlink()):
             raise FileExistsError(17, "file exists; pass --overwrite to replace it", str(path))
-    progress(0.1, "loading the model")
+    progress(0.1, "starting dancejax")
     from dancejax import sample_lib
+
+    progress(0.25, f"dancing {genre} (the model runs)" if genre else "listening to the song")
 
     made: dict = {}
     lines: list[str] = []
@@ -371,8 +373,8 @@ def dance(armature_path: str | os.PathLike, song: str | os.PathLike,
     def note(line: str) -> None:
         lines.append(line)
         log(line)
-        if line.startswith("heard:"):
-            progress(0.3, "dancing " + line.split("dancing ", 1)[-1])
+        if line.startswith("heard:") or "cannot place its genre" in line:
+            progress(0.5, "dancing " + line.split("dancing ", 1)[-1] + " (the model runs)")
 
     def done(path: Path, meta: dict) -> None:
         made.update(meta)
@@ -381,8 +383,6 @@ def dance(armature_path: str | os.PathLike, song: str | os.PathLike,
     with tempfile.TemporaryDirectory(prefix="dancejax-rig-") as tmp:
         rig_path, dance_path = Path(tmp) / "rig.bvh", Path(tmp) / "dance.bvh"
         bvh.write(rig_motion(rig), rig_path)
-        if genre:
-            progress(0.3, f"dancing {genre}")
         try:
             sample_lib.sample(checkpoint_path, [song], [dance_path], seed=seed,
                               temperature=temperature, genre=genre or None,
@@ -457,11 +457,15 @@ def build(out: str | os.PathLike, *, python: str | None = None,
     defaults = {"python": python, "pythonpath": _pythonpath_for(python),
                 "checkpoint": info["checkpoint"], "genres": info["genres"],
                 "dancejax": dancejax.__version__}
+    files = {name: (ADDON_SOURCE / name).read_bytes() for name in ADDON_FILES}
+    files["defaults.json"] = (json.dumps(defaults, indent=1) + "\n").encode("utf-8")
     buf = _io.BytesIO()
-    with zipfile.ZipFile(buf, "w", zipfile.ZIP_DEFLATED) as z:
-        for name in ADDON_FILES:
-            z.writestr(f"{ADDON_MODULE}/{name}", (ADDON_SOURCE / name).read_text("utf-8"))
-        z.writestr(f"{ADDON_MODULE}/defaults.json", json.dumps(defaults, indent=1) + "\n")
+    with zipfile.ZipFile(buf, "w") as z:
+        for name, data in files.items():  # fixed times: the same files make the same zip
+            entry = zipfile.ZipInfo(f"{ADDON_MODULE}/{name}", date_time=(1980, 1, 1, 0, 0, 0))
+            entry.compress_type = zipfile.ZIP_DEFLATED
+            entry.external_attr = 0o644 << 16
+            z.writestr(entry, data)
     out.parent.mkdir(parents=True, exist_ok=True)
     return io.write_bytes(out, buf.getvalue(), overwrite=overwrite)
 

@@ -75,11 +75,23 @@ def dance(undo=False, **kwargs):
         return ["CANCELLED"], str(e)
 
 
+def _turn(pb):
+    """The bone's turn from its rest (radians): relative to its parent's pose (the parent's
+    turn taken out), or, for a root, in the armature."""
+    rest, pose = pb.bone.matrix_local.to_quaternion(), pb.matrix.to_quaternion()
+    if pb.parent is not None:
+        rest = pb.parent.bone.matrix_local.to_quaternion().inverted() @ rest
+        pose = pb.parent.matrix.to_quaternion().inverted() @ pose
+    return rest.rotation_difference(pose).angle
+
+
 def measure(arm, bones):
-    """Per frame of the scene: each named bone's angle (degrees) from its rest, and every
-    bone's head in the world at a few frames."""
+    """Per frame of the scene: each named bone's angle (degrees) from its rest, against its
+    parent (``local_deg``) and in the armature (``world_deg``, the whole body's turn
+    included); and every bone's head in the world at a few frames."""
     scene = bpy.context.scene
-    angles = {b: [] for b in bones}
+    local = {b: [] for b in bones}
+    world = {b: [] for b in bones}
     heads = {}
     probe = sorted({scene.frame_start, (scene.frame_start + scene.frame_end) // 2,
                     scene.frame_end})
@@ -87,15 +99,20 @@ def measure(arm, bones):
         scene.frame_set(f)
         for b in bones:
             pb = arm.pose.bones[b]
-            rest = pb.bone.matrix_local.to_quaternion()
-            angles[b].append(rest.rotation_difference(pb.matrix.to_quaternion()).angle)
+            local[b].append(_turn(pb))
+            world[b].append(pb.bone.matrix_local.to_quaternion().rotation_difference(
+                pb.matrix.to_quaternion()).angle)
         if f in probe:
             heads[f] = {pb.name: list(arm.matrix_world @ pb.head) for pb in arm.pose.bones}
     action = arm.animation_data.action
     keys = sorted({len(fc.keyframe_points) for fc in action.fcurves})
     ranges = sorted({tuple(fc.range()) for fc in action.fcurves})
-    return {"mean_deg": {b: sum(v) / len(v) * 57.29577951308232 for b, v in angles.items()},
-            "heads": heads, "keys_per_curve": keys, "curve_ranges": [list(r) for r in ranges],
+
+    def mean_deg(d):
+        return {b: sum(v) / len(v) * 57.29577951308232 for b, v in d.items()}
+
+    return {"local_deg": mean_deg(local), "world_deg": mean_deg(world), "heads": heads,
+            "keys_per_curve": keys, "curve_ranges": [list(r) for r in ranges],
             "curves": len(action.fcurves), "fake_user": action.use_fake_user,
             "matrix_world": [list(r) for r in arm.matrix_world]}
 
@@ -122,6 +139,11 @@ def main():
         bpy.data.objects.remove(obj)
     bpy.ops.import_scene.gltf(filepath=CONFIG["glb"])
     glb = next(o for o in bpy.context.scene.objects if o.type == 'ARMATURE')
+    blend = os.path.join(out, "character.blend")  # for the modal run in a window
+    bpy.ops.wm.save_as_mainfile(filepath=blend, copy=True)
+    emit("saved", blend=blend, armature=glb.name)
+    with _open(os.path.join(out, "glb_armature.json"), "w") as f:  # what the add-on sends
+        json.dump(sys.modules[ADDON].scene.describe(bpy.context.scene, glb), f)
     bpy.ops.import_anim.bvh(filepath=CONFIG["legless_bvh"])
     legless = bpy.context.active_object
     bpy.ops.mesh.primitive_cube_add()

@@ -15,6 +15,7 @@ progress, Esc, and undo (tests/blender_modal_script.py).
 from __future__ import annotations
 
 import ast
+import dataclasses
 import functools
 import importlib.util
 import json
@@ -415,8 +416,10 @@ def _check_dance(found: dict, config: dict, bones: dict[str, str], bvh_path: Pat
     assert found["fake_user"]
     (strip,) = after["strips"]
     assert strip[1] == config["song"] and strip[2] == 1 and abs(strip[3] - frames) <= 2
+    # Each limb turns against its parent (the hips: in the armature), a mean over 5 degrees.
     for part, name in bones.items():
-        assert found["mean_deg"][name] > 5, (part, found["mean_deg"])
+        turn = found["world_deg" if part == "hips" else "local_deg"][name]
+        assert turn > 5, (part, found["local_deg"])
     # Blender's posed bones are where the kept BVH (the dance on the rig) has its joints.
     motion = bvh.read(bvh_path)
     assert motion.num_frames == frames
@@ -448,9 +451,77 @@ def test_blender_dances_the_glb_character_undo_and_another_seed(blender_run):
 
 
 @needs_blender
+def test_the_armature_blender_imports_dances_as_sample_py_rig_glb(blender_run):
+    """Blender's import of character.glb, as the add-on describes it, is the same character
+    as the glb that ``sample.py --rig`` reads: a dance puts every limb the same way (the glb
+    has End Sites that Blender's importer drops; they change nothing here but the floor)."""
+    from dancejax import retarget
+
+    _, config, _ = blender_run
+    arm = blender.read_armature(Path(config["out"]) / "glb_armature.json")
+    clip = bvh.read(CLIP if CLIP.exists() else FIXTURE_CLIP)
+    clip = dataclasses.replace(clip, values=clip.values[1:241:4], frame_time=clip.frame_time * 4)
+    ours = retarget.retarget(clip, blender.armature_rig(arm)).motion
+    glb = retarget.retarget(clip, retarget.load_rig(GLB)).motion
+    assert ours.names == glb.names
+    p_ours, _ = numpy_fk(ours)
+    p_glb, _ = numpy_fk(glb)
+    pairs = [(f"{s}{a}", f"{s}{b}") for s in ("Left", "Right")
+             for a, b in (("Arm", "ForeArm"), ("ForeArm", "Hand"), ("UpLeg", "Leg"),
+                          ("Leg", "Foot"))] + [("Spine", "Neck"), ("Neck", "Head")]
+    for a, b in pairs:
+        i, j = ours.names.index(f"mixamorig:{a}"), ours.names.index(f"mixamorig:{b}")
+        u, v = p_ours[:, j] - p_ours[:, i], p_glb[:, j] - p_glb[:, i]
+        cos = (u * v).sum(-1) / np.linalg.norm(u, axis=-1) / np.linalg.norm(v, axis=-1)
+        assert np.degrees(np.arccos(np.clip(cos, -1, 1))).max() < 0.1, (a, b)
+    # The floor: the mesh's lowest point (the soles), a little below the glb's toe sites.
+    lift = blender.floor_lift(arm, blender.armature_rig(arm))
+    assert -0.1 < lift < 0
+
+
+@needs_blender
 def test_blender_dances_a_bvh_rig_with_other_bone_names(blender_run):
     cases, config, log = blender_run
     found = cases["rig_seed0"]
     assert "song5 salsa seed0.001" in found["after"]["actions"], log  # never overwritten
     assert found["after"]["action"] == "song5 salsa seed0.001"
     _check_dance(found, config, config["rig_bones"], Path(config["out"]) / "rig_seed0.bvh")
+
+
+@needs_xvfb
+def test_blender_modal_dance_shows_progress_esc_cancels_and_undo_removes_it(blender_run,
+                                                                          addon_zip, tmp_path):
+    cases, config, _ = blender_run
+    saved = cases["saved"]
+    (tmp_path / "config.json").write_text(json.dumps(
+        {"zip": str(addon_zip), "song": config["song"], "armature": saved["armature"]}))
+    env = {**os.environ, "BLENDER_USER_SCRIPTS": str(tmp_path / "user_scripts"),
+           "BLENDER_USER_CONFIG": str(tmp_path / "user_config")}
+    r = subprocess.run(["nice", "-n", "10", "xvfb-run", "-a", "-s", "-screen 0 1280x800x24",
+                        "blender", "--factory-startup", "--enable-event-simulate",
+                        saved["blend"], "--python",
+                        str(Path(__file__).parent / "blender_modal_script.py"), "--",
+                        str(tmp_path / "config.json")],
+                       capture_output=True, text=True, timeout=1200, env=env)
+    found = {}
+    for line in r.stdout.splitlines():
+        if line.startswith("DANCEJAX "):
+            case = json.loads(line.split(" ", 1)[1])
+            found[case["case"]] = case
+    log = r.stdout[-3000:] + r.stderr[-3000:]
+    if not found and any(s in log for s in ("Unable to open a display", "GHOST",
+                                            "OpenGL", "GPU")):
+        pytest.skip(f"Blender could not open a window under Xvfb: {log.strip()[-300:]}")
+    assert r.returncode == 0 and "cancelled" in found, log
+    assert found["invoked"] == {"case": "invoked", "result": ["RUNNING_MODAL"], "running": True}
+    done = found["finished"]
+    fractions = [f for _, f, _ in done["progress"]]
+    assert fractions == sorted(fractions) and len(set(fractions)) >= 3, done["progress"]
+    assert done["during"]["actions"] == done["before"]["actions"]  # nothing until it is done
+    new = sorted(set(done["after"]["actions"]) - set(done["before"]["actions"]))
+    assert new == ["song5 salsa seed2"] and done["after"]["strips"] == 1
+    assert found["undone"]["state"] == done["before"]  # Ctrl-Z: the action and the strip
+    cancelled = found["cancelled"]
+    assert cancelled["result"] == ["RUNNING_MODAL"] and not cancelled["running"]
+    assert cancelled["seconds"] < 5 and not cancelled["child_alive"]
+    assert not cancelled["folder_left"] and cancelled["after"] == cancelled["before"]
