@@ -1,9 +1,9 @@
 """Dance inside Blender: the add-on, built from the package, and the dance it asks for.
 
-    python -m dancejax.blender build dancejax_blender.zip     # then Blender: Preferences > Add-ons > Install
-    python -m dancejax.blender info                           # what the add-on's "Check" button runs
+    python -m dancejax.blender build dancejax_blender.zip   # Blender: Preferences > Add-ons
+    python -m dancejax.blender info                         # what the add-on's "Check" button runs
     python -m dancejax.blender dance --armature ARM.json --song SONG --out KEYS.json
-                                                              # what its "Dance" button runs
+                                                            # what its "Dance" button runs
 
 Blender ships its own Python, and JAX does not belong inside it. The add-on (its source is
 ``dancejax/blender_addon/``: plain files that :func:`build` zips and dancejax never

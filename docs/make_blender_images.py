@@ -1,7 +1,7 @@
 """Make the README's Blender pictures: docs/blender_panel.png (Blender's window, the Dance
 panel open, the character dancing) and docs/blender_dance.png (a Workbench render of it).
 
-    python docs/make_blender_images.py        # needs blender and xvfb-run (apt-get install blender xvfb)
+    python docs/make_blender_images.py     # blender and xvfb-run: apt-get install blender xvfb
 
 Builds the add-on, opens Blender 3.4 in a virtual X display (Xvfb), dances
 examples/character.glb to examples/samba_isobel_30s.ogg from the panel's settings with the
@@ -23,7 +23,7 @@ from dancejax import blender  # noqa: E402
 BLENDER_SCRIPT = r'''
 import json, sys
 import numpy
-if not hasattr(numpy, "bool"):
+if "bool" not in vars(numpy):
     numpy.bool = bool  # Blender 3.4's glTF importer
 import bpy
 
@@ -82,13 +82,25 @@ def steps():
             best, best_frame = turn, f
     scene.frame_set(best_frame)
     print("frame", best_frame)
-    import math
     import mathutils
+    # Seen from the front, a little from the side and above: the front from the shoulders.
+    at = arm.matrix_world
+
+    def head(name):
+        return at @ next(b for b in arm.pose.bones if b.name.endswith(name)).head
+
+    left = head("LeftArm") - head("RightArm")
+    left.z = 0
+    forward = left.normalized().cross(mathutils.Vector((0, 0, 1)))
+    side = left.normalized()
+    hips = at @ arm.pose.bones[0].head
+    eye = hips + forward * 3.2 - side * 1.0 + mathutils.Vector((0, 0, 0.5))
+    look = (hips - eye).to_track_quat('-Z', 'Y')
     r3d = area.spaces[0].region_3d
     r3d.view_perspective = 'PERSP'
-    r3d.view_rotation = mathutils.Euler((math.radians(78), 0, math.radians(18))).to_quaternion()
-    r3d.view_location = arm.matrix_world @ arm.pose.bones[0].head
-    r3d.view_distance = 3.2
+    r3d.view_rotation = look
+    r3d.view_location = hips
+    r3d.view_distance = (hips - eye).length
     shading = area.spaces[0].shading
     shading.type = 'SOLID'
     shading.color_type = 'OBJECT'
@@ -104,10 +116,8 @@ def steps():
     cam = bpy.data.objects.new("camera", bpy.data.cameras.new("camera"))
     scene.collection.objects.link(cam)
     scene.camera = cam
-    import mathutils
-    hips = arm.matrix_world @ arm.pose.bones[0].head
-    cam.location = (hips.x + 0.9, hips.y - 3.4, hips.z + 0.45)
-    cam.rotation_euler = (mathutils.Vector(hips) + mathutils.Vector((0, 0, 0.05)) -
+    cam.location = hips + forward * 3.4 - side * 0.9 + mathutils.Vector((0, 0, 0.45))
+    cam.rotation_euler = (hips + mathutils.Vector((0, 0, 0.05)) -
                           cam.location).to_track_quat('-Z', 'Y').to_euler()
     cam.data.lens = 50
     scene.render.engine = 'BLENDER_WORKBENCH'

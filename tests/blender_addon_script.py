@@ -26,7 +26,7 @@ builtins.open = _open_without_U
 
 import numpy  # noqa: E402
 
-if not hasattr(numpy, "bool"):  # Blender 3.4's glTF importer uses numpy.bool (NumPy >= 1.24 removed it)
+if "bool" not in vars(numpy):  # Blender 3.4's glTF importer uses it (gone in NumPy 1.24)
     numpy.bool = bool
 
 import bpy  # noqa: E402

@@ -19,7 +19,6 @@ import dataclasses
 import functools
 import importlib.util
 import json
-import math
 import os
 import shutil
 import subprocess
@@ -95,7 +94,8 @@ def random_armature(seed: int) -> tuple[dict, np.ndarray]:
     world = _random_rotation(rng) * rng.uniform(0.5, 2.0)
     # Bone heads in armature space: the rig's points in Blender's axes, under `world`.
     heads = np.linalg.solve(world, (pts[0, :skel.num_joints] @ A).T).T * 0.01
-    bones = [{"name": n, "parent": int(p), "head": list(h), "matrix": _random_rotation(rng).tolist()}
+    bones = [{"name": n, "parent": int(p), "head": list(h),
+              "matrix": _random_rotation(rng).tolist()}
              for n, p, h in zip(skel.names, skel.parents, heads)]
     shuffled = rng.permutation(len(bones))  # Blender's bone order need not be depth-first
     where = {int(old): new for new, old in enumerate(shuffled)}
@@ -143,7 +143,8 @@ def blender_pose(arm: blender.Armature, keys: blender.PoseKeys) -> tuple[np.ndar
             basis[:3, :3] = blender._quat_matrix(keys.rotations[t, j])
             if j == 0:
                 basis[:3, 3] = keys.location[t]
-            pose[t, j] = (rest[j] if p < 0 else pose[t, p] @ np.linalg.inv(rest[p]) @ rest[j]) @ basis
+            above = rest[j] if p < 0 else pose[t, p] @ np.linalg.inv(rest[p]) @ rest[j]
+            pose[t, j] = above @ basis
     return pose[..., :3, 3], pose[..., :3, :3]
 
 
@@ -265,7 +266,8 @@ def test_job_starts_reports_and_ends_its_child(tmp_path):
                     "echo $! > grandchild.pid\nsleep 60\n")
     child = job.start(str(fake), ["dance"], str(tmp_path))
     deadline = time.monotonic() + 20
-    while not (tmp_path / "grandchild.pid").exists() or not (tmp_path / "grandchild.pid").read_text().strip():
+    pid_file = tmp_path / "grandchild.pid"
+    while not pid_file.exists() or not pid_file.read_text().strip():
         assert time.monotonic() < deadline
         time.sleep(0.05)
     grandchild = int((tmp_path / "grandchild.pid").read_text())
@@ -291,14 +293,16 @@ def test_dance_command_errors_are_one_line_and_write_nothing(tmp_path, capsys):
     pts = skeleton.points(legless, np.zeros((1, 3)),
                           np.tile([1.0, 0, 0, 0], (1, legless.num_joints, 1)))[0]
     desc = {"format": blender.ARMATURE_FORMAT, "name": "Torso", "matrix_world": np.eye(3).tolist(),
-            "bones": [{"name": n, "parent": int(p), "head": list(A.T @ x), "matrix": np.eye(3).tolist()}
+            "bones": [{"name": n, "parent": int(p), "head": list(A.T @ x),
+                       "matrix": np.eye(3).tolist()}
                       for n, p, x in zip(legless.names, legless.parents, pts[:legless.num_joints])]}
     arm = tmp_path / "torso.json"
     arm.write_text(json.dumps(desc))
     bad_song = tmp_path / "bad.ogg"
     bad_song.write_text("not a song")
     out = tmp_path / "keys.json"
-    for args, expected in (([str(arm), str(SONG)], "armature 'Torso': cannot map this rig: no legs found"),
+    legs = "armature 'Torso': cannot map this rig: no legs found"
+    for args, expected in (([str(arm), str(SONG)], legs),
                            ([str(arm), str(bad_song)], str(bad_song)),
                            ([str(tmp_path / "none.json"), str(SONG)], "none.json")):
         code = blender.main(["dance", "--armature", args[0], "--song", args[1],
@@ -461,8 +465,9 @@ def test_the_armature_blender_imports_dances_as_sample_py_rig_glb(blender_run):
     arm = blender.read_armature(Path(config["out"]) / "glb_armature.json")
     clip = bvh.read(CLIP if CLIP.exists() else FIXTURE_CLIP)
     clip = dataclasses.replace(clip, values=clip.values[1:241:4], frame_time=clip.frame_time * 4)
-    ours = retarget.retarget(clip, blender.armature_rig(arm)).motion
-    glb = retarget.retarget(clip, retarget.load_rig(GLB)).motion
+    # (Feet unplanted: the two-bone IK is retarget's own, tested there, and slow to compile.)
+    ours = retarget.retarget(clip, blender.armature_rig(arm), lock_feet=False).motion
+    glb = retarget.retarget(clip, retarget.load_rig(GLB), lock_feet=False).motion
     assert ours.names == glb.names
     p_ours, _ = numpy_fk(ours)
     p_glb, _ = numpy_fk(glb)
