@@ -160,6 +160,12 @@ def main() -> None:
         subprocess.run(["xvfb-run", "-a", "-s", "-screen 0 1280x800x24", "blender",
                         "--factory-startup", "--enable-event-simulate", "--python",
                         str(script), "--", str(tmp / "cfg.json")], check=True, env=env)
+    from PIL import Image  # (matplotlib's): 128 colours, a third of the bytes
+
+    for path in (cfg["panel"], cfg["render"]):
+        Image.open(path).convert("RGB").quantize(
+            colors=128, method=Image.Quantize.MEDIANCUT,
+            dither=Image.Dither.NONE).save(path, optimize=True)
     print(f"wrote {cfg['panel']} and {cfg['render']}")
 
 
