@@ -133,7 +133,8 @@ def sample(checkpoint_path: str | os.PathLike, audio_paths: Sequence[str | os.Pa
            precision: str = "auto", rig: str | os.PathLike | None = None,
            map_path: str | os.PathLike | None = None, show_map: bool = False,
            beat_sync: bool = True, debug: bool = False,
-           log: Callable[[str], None] = print) -> list[Path]:
+           log: Callable[[str], None] = print,
+           on_dance: Callable[[Path, dict], None] | None = None) -> list[Path]:
     """Dance to every song in ``audio_paths``, one file per song at ``out_paths``: BVH
     (``.bvh``, ``.bvh.gz``) or binary glTF (``.glb``, :func:`dancejax.gltf.write_glb`),
     as each name says.
@@ -150,6 +151,8 @@ def sample(checkpoint_path: str | os.PathLike, audio_paths: Sequence[str | os.Pa
     (``.bvh`` or skinned ``.glb``) the dance is put on (:mod:`dancejax.retarget`; ``map_path``
     its bone-map overrides, ``show_map`` logs the map). ``beat_sync``: re-time each dance
     onto its song's beats (:func:`dancejax.post.beat_sync`); ``debug`` logs what it did.
+    ``on_dance(out, meta)`` is called after each dance file is written, with how it was
+    made (song, genre, seed, temperature, model: what a glb keeps in its ``asset.extras``).
     Everything that can be checked is checked before any computation (outputs, settings,
     checkpoint, genre, that each song opens); nothing is written if that fails. Returns
     every path written, in order.
@@ -205,6 +208,8 @@ def sample(checkpoint_path: str | os.PathLike, audio_paths: Sequence[str | os.Pa
         written += _write_dance(loaded, song, out, motion, dance.poses, extra, fps_out=fps_out,
                                 title=f"{song.name}: {name}", overwrite=overwrite, log=log,
                                 meta=meta, rig=character)
+        if on_dance is not None:
+            on_dance(out, meta)
     return written
 
 
