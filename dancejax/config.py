@@ -145,11 +145,13 @@ _PRESETS: dict[str, dict[str, Any]] = {
         seq_len=120,
         epochs=100,
     ),
-    # Smaller, so that it trains on 2 CPU cores in about 25 minutes; Laban on every epoch,
-    # a genre input, genres drawn equally and half the windows' music hidden
-    # (EXPERIMENTS.md: the best figures on the held-out songs).
+    # Smaller, so that it trains on 2 CPU cores in under an hour; Laban on every epoch, a
+    # genre input, genres drawn equally and half the windows' music hidden, the compact
+    # hearing, and always fed its own output (its own rollouts: no teacher forcing)
+    # (EXPERIMENTS.md, sections 9 and 11: the best figures on the held-out songs).
     "default": dict(loss="mse+laban", epochs=40, genre_embedding=8, genre_balance=True,
-                    audio_dropout=0.5),
+                    audio_dropout=0.5, audio_features="compact", backward="custom",
+                    teacher_forcing=0.0),
     # For tests: seconds on a CPU.
     "tiny": dict(
         recognizer_augment=1,

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from dancejax import audio, bvh, checkpoint, config as config_lib, generate, quat, sample_lib
+from dancejax import bvh, checkpoint, config as config_lib, generate, music_features, quat, sample_lib
 
 REPO = Path(__file__).resolve().parents[1]
 MODEL = REPO / "models" / "default"
@@ -25,8 +25,9 @@ def loaded():
 
 
 @pytest.fixture(scope="module")
-def feats():
-    return audio.features(SONG, fps=30.0)[:FRAMES]
+def feats(loaded):
+    """What the bundled model hears of the example song (its own kind of features)."""
+    return music_features.features(SONG, fps=30.0, kind=loaded.config.audio_features)[:FRAMES]
 
 
 def test_bundled_model_is_the_default_preset(loaded):

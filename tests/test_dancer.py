@@ -39,7 +39,9 @@ def clip(tmp_path_factory) -> Path:
 
 def offline(bundle, path: Path, genre: str = "salsa", seed: int = 0) -> np.ndarray:
     """sample.py's poses of the whole file, hemisphere-continuous."""
-    feats = music_features.feature_stream(path, bundle.fps, np.float16, "stft")
+    kind = bundle.config.audio_features  # a compact model hears the causal beats live
+    extra = {"beats": "causal"} if kind == "compact" else {}
+    feats = music_features.feature_stream(path, bundle.fps, np.float16, kind, **extra)
     (dance,) = generate.generate_dances(bundle, [feats], seed=seed,
                                           genre_ids=[generate.genre_id(bundle, genre)])
     return skeleton.make_continuous(dance.poses)
@@ -232,9 +234,10 @@ def test_a_compact_model_streams_its_causal_offline_form(compact, tiny_compact_r
 
 
 def test_a_model_whose_audio_size_does_not_fit_its_features_cannot_stream(bundle):
-    cfg = dataclasses.replace(bundle.config, audio_features="compact")  # 6150 values
-    with pytest.raises(dancer.DancerError, match="6150 audio values per frame of "
-                                                 "'compact'"):
+    other = "stft" if bundle.config.audio_features == "compact" else "compact"
+    cfg = dataclasses.replace(bundle.config, audio_features=other)  # the wrong size
+    with pytest.raises(dancer.DancerError, match=f"{bundle.config.audio_dim} audio values "
+                                                 f"per frame of '{other}'"):
         dancer.Dancer(bundle.replace(config=cfg))
 
 

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from test_sample import export_random_model, tiny_skeleton
 
-from dancejax import audio, checkpoint, generate, precision
+from dancejax import audio, checkpoint, generate, music_features, precision
 
 REPO = Path(__file__).resolve().parents[1]
 MODEL = REPO / "models" / "default"
@@ -66,7 +66,8 @@ def test_bf16_guard_on_the_bundled_model():
     """The issue's guard: over a 3-minute song the bundled model's bf16 dance stays within
     0.1 degrees mean and 1.5 degrees max of its f32 dance (every joint, every frame)."""
     loaded = checkpoint.Bundle.load(MODEL)
-    feats = [audio.feature_stream(SONG, loaded.fps, np.float16)[0:180 * 30]]
+    feats = [music_features.feature_stream(SONG, loaded.fps, np.float16,
+                                           loaded.config.audio_features)[0:180 * 30]]
     ref = generate.generate_poses(loaded, feats)[0]
     got = generate.generate_poses(
         loaded, feats, graphdef=precision.graphdef_for(loaded.graphdef, loaded.params,
