@@ -2,7 +2,7 @@
 the share of the dance's 4-s windows that the evaluation's motion classifier assigns to
 each genre, per 20 s of dance, and the mean joint speed.
 
-    python bench/genre_probe.py --checkpoint models/default --data data [--seconds 60]
+    python bench/genre_probe.py --data data [--seconds 60]
 
 Songs: each genre's validation song (never trained on) and one training song per genre.
 A model whose genre input is ignored prints the same shares for both genres asked for.
@@ -20,7 +20,7 @@ from dancejax import checkpoint, data, evaluate, generate, metrics
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--checkpoint", default="models/default")
+    p.add_argument("--checkpoint", help="default: the bundled model")
     p.add_argument("--data", default="data")
     p.add_argument("--seconds", type=float, default=60.0)
     args = p.parse_args()
@@ -36,7 +36,7 @@ def main() -> None:
         songs[f"{genre} train"] = Path(args.data) / genre / "music" / train_song
     frames = int(args.seconds * fps)
     per = int(round(20.0 * fps / (evaluate.references.WINDOW_STRIDE_S * fps)))  # windows per 20 s
-    print(f"{args.checkpoint}: genre input {'yes' if loaded.has_genre_embedding else 'no'}; "
+    print(f"{loaded.path}: genre input {'yes' if loaded.has_genre_embedding else 'no'}; "
           f"share of windows classified as the asked genre, per 20 s")
     for label, path in songs.items():
         feats = data.song_features(path, fps, data.default_cache_dir(),

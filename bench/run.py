@@ -26,7 +26,7 @@ What is timed:
 * ``cold_sample_s``: wall time of a fresh ``python sample.py`` on a 3-minute song, the
   second of two runs (``cold_sample_first_s``: the first, with an empty compilation
   cache). ``sample_peak_mb``: the peak resident memory of ``sample.py`` on a 10-minute
-  song. Both use ``models/default`` when it is there, else a random ``default``-preset
+  song. Both use ``dancejax/models/default`` when it is there, else a random ``default``-preset
   model exported to a temporary folder (the ``note`` says which).
 * ``prep_first_s`` / ``prep_cached_s``: ``python -m dancejax.data --prepare`` on the whole
   corpus with an empty feature cache, then again.
@@ -60,7 +60,7 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 PEER = REPO / "bench" / "torch_peer.py"
 SONG = REPO / "data" / "salsa" / "music" / "kmacleod_Cuban_Sandwich.ogg"  # 195 s
-BUNDLED_MODEL = REPO / "models" / "default"
+BUNDLED_MODEL = REPO / "dancejax" / "models" / "default"  # checkpoint.bundled_model()
 NUM_JOINTS = 43
 AUDIO_DIM = 6150
 GENRES = ("indian", "salsa")
@@ -303,7 +303,7 @@ def job_bf16_quality(opt: Options) -> Iterator[dict]:
     from dancejax import checkpoint, data, generate
 
     if not BUNDLED_MODEL.is_dir():
-        yield figure("bf16_angle_diff_deg", None, "deg", note="needs models/default")
+        yield figure("bf16_angle_diff_deg", None, "deg", note="needs dancejax/models/default")
         return
     loaded = checkpoint.Bundle.load(BUNDLED_MODEL)
     feats = data.song_features(SONG, loaded.fps, None)[:180 * 30]  # 3 minutes, as the test
@@ -316,7 +316,7 @@ def job_bf16_quality(opt: Options) -> Iterator[dict]:
     per_minute = [round(float(angle[i:i + minute].mean()), 4)
                   for i in range(0, len(angle), minute)]
     yield figure("bf16_angle_diff_deg", float(angle.mean()), "deg",
-                 note=f"models/default on {SONG.name} ({len(angle)} frames): mean over "
+                 note=f"dancejax/models/default on {SONG.name} ({len(angle)} frames): mean over "
                       f"frames and joints of the angle between the f32 and the bf16 "
                       f"rotations (--precision bf16; guard: mean < 0.1, max < 1.5)", p99=round(float(np.percentile(angle, 99)), 4),
                  max=round(float(angle.max()), 4), per_minute_mean=per_minute)
@@ -517,9 +517,9 @@ def _song(seconds: float, tmp: Path) -> Path:
 
 
 def _model_for_sample(tmp: Path) -> tuple[Path, str]:
-    """models/default if bundled, else a random default-preset model exported once."""
+    """dancejax/models/default if bundled, else a random default-preset model exported once."""
     if BUNDLED_MODEL.is_dir():
-        return BUNDLED_MODEL, "models/default (bundled)"
+        return BUNDLED_MODEL, "dancejax/models/default (bundled)"
     path = tmp / "random-default"
     if not path.exists():
         import jax
@@ -540,7 +540,7 @@ def _model_for_sample(tmp: Path) -> tuple[Path, str]:
         checkpoint.Bundle(config=cfg, skeleton=skel, stats=stats, genres=tuple(GENRES),
                           info={"note": "random parameters, for bench/run.py"},
                           params=params).save(path)
-    return path, "random default-preset model (models/default is not there yet)"
+    return path, "random default-preset model (dancejax/models/default is not there yet)"
 
 
 # A small Python between the benchmark and sample.py: a child's ru_maxrss counts the memory

@@ -28,7 +28,7 @@ def _deg(a, b) -> np.ndarray:
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--checkpoint", default="models/default")
+    p.add_argument("--checkpoint", help="default: the bundled model")
     p.add_argument("--data", default="data")
     p.add_argument("--seconds", type=float, default=30.0)
     p.add_argument("--seeds", type=int, nargs=2, default=(0, 1))
@@ -42,7 +42,7 @@ def main() -> None:
     refs = evaluate.build_references(dataset, fps)
     frames = int(args.seconds * fps)
     tail = int(5 * fps)
-    print(f"{args.checkpoint} (head {loaded.config.head}), first {args.seconds:g} s")
+    print(f"{loaded.path} (head {loaded.config.head}), first {args.seconds:g} s")
     for genre in dataset.genres:
         for path in dataset.val_songs[genre]:
             feats = data.song_features(path, fps, data.default_cache_dir(),

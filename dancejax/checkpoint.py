@@ -28,6 +28,9 @@ folder behind. Here a checkpoint counts as complete only if its folder name is a
 integer (no tmp suffix) *and* it holds ``commit_success.txt``; anything else is never
 listed, restored or loaded.
 
+The bundled model (``dancejax/models/default``, package data: inside an installed wheel
+as in a checkout) is :func:`bundled_model`; ``Bundle.load()`` with no path loads it.
+
 Every failure a user can cause (missing path, not a checkpoint, corrupt or invalid meta,
 missing epoch, existing export folder) raises :class:`CheckpointError` with a one-line
 message that names the path.
@@ -81,6 +84,20 @@ STORAGE_DTYPES = {"float32": np.dtype(np.float32), "bfloat16": np.dtype(jnp.bflo
 
 class CheckpointError(DancejaxError, ValueError):
     """A checkpoint that cannot be written, found or read; the message names the path."""
+
+
+def bundled_model() -> Path:
+    """The folder of the model that ships inside the package (``dancejax/models/default``),
+    found through :mod:`importlib.resources`: the installed copy wherever dancejax is
+    installed, whatever the working directory. What every command and ``Bundle.load()`` /
+    ``Dancer.load()`` use when given no model."""
+    from importlib import resources
+
+    folder = resources.files("dancejax") / "models" / "default"
+    if not isinstance(folder, Path):  # a zip import: Orbax reads folders on a disk only
+        raise CheckpointError(f"{folder}: the bundled model is inside an archive; install "
+                              f"dancejax as a folder (pip install)")
+    return folder
 
 
 def _one_line(e: BaseException) -> str:
@@ -254,15 +271,18 @@ class Bundle:
     # --- files --------------------------------------------------------------------------
 
     @classmethod
-    def load(cls, path: str | os.PathLike) -> "Bundle":
+    def load(cls, path: str | os.PathLike | None = None) -> "Bundle":
         """The model of a checkpoint: an exported folder, one epoch's step folder, a
-        ``checkpoints`` folder or a training workdir (its latest complete epoch).
+        ``checkpoints`` folder or a training workdir (its latest complete epoch); None
+        (the default): the bundled model (:func:`bundled_model`).
 
         The arrays are restored into the structure (names, shapes, dtypes) that the
         config describes (:func:`dancejax.model.abstract`); from a training state only the
         parameters are read. Raises only CheckpointError, naming ``path``: a missing or
         damaged checkpoint, a bad meta, arrays that belong to another model or skeleton.
         """
+        if path is None:
+            path = bundled_model()
         where = os.fspath(path)
         ckpt = _resolve(_abspath(path))
         try:
@@ -684,5 +704,5 @@ def params_digest(tree: Any) -> str:
     return h.hexdigest()
 
 
-__all__ = ["Bundle", "CheckpointError", "Checkpointer", "params_digest", "CHECKPOINTS_DIR",
-           "META_FILE", "STATS_KEYS", "STORAGE_DTYPES"]
+__all__ = ["Bundle", "CheckpointError", "Checkpointer", "bundled_model", "params_digest",
+           "CHECKPOINTS_DIR", "META_FILE", "STATS_KEYS", "STORAGE_DTYPES"]

@@ -1,6 +1,6 @@
 """A trained model dancing to music as it arrives: :class:`Dancer`, the live API.
 
-    dancer = Dancer.load("models/default", genre="salsa")
+    dancer = Dancer.load(genre="salsa")        # the bundled model (or a path: load(PATH))
     for block in microphone_blocks():          # any length, any sample rate
         frames = dancer.feed(block, sr=44100)  # the frames now complete
         send(frames.quats)                     # (n, J, 4) wxyz, 30 per second of music
@@ -47,10 +47,9 @@ from dancejax import audio, bvh, checkpoint, generate, model, post, quat, skelet
 from dancejax import precision as precision_lib
 from dancejax.errors import DancejaxError
 
-__all__ = ["DEFAULT_MODEL", "GENRE_RAMP_S", "Dancer", "DancerError", "Frames", "Layout",
+__all__ = ["GENRE_RAMP_S", "Dancer", "DancerError", "Frames", "Layout",
            "Smoothing", "layout", "smooth_frame"]
 
-DEFAULT_MODEL = "models/default"
 GENRE_RAMP_S = 1.0  # seconds a genre change takes, blended linearly
 
 
@@ -250,13 +249,15 @@ class Dancer:
         self.reset()
 
     @classmethod
-    def load(cls, path: str | os.PathLike = DEFAULT_MODEL, **kwargs) -> "Dancer":
+    def load(cls, path: str | os.PathLike | None = None, **kwargs) -> "Dancer":
         """The Dancer of the trained model at ``path`` (an exported model or a run's
-        checkpoint); ``kwargs`` as :class:`Dancer`: genre (None: the model's "unknown
+        checkpoint; None: the bundled model, :func:`dancejax.checkpoint.bundled_model`);
+        ``kwargs`` as :class:`Dancer`: genre (None: the model's "unknown
         genre" if it learned one, else an even blend of its genres), seed (the starting
         pose's jitter and a sampling model's draws, as ``sample.py --seed``), temperature,
         precision, cutoff, filter_order, genre_ramp."""
-        return cls(checkpoint.Bundle.load(path), name=os.fspath(path), **kwargs)
+        bundle = checkpoint.Bundle.load(path)
+        return cls(bundle, name=os.fspath(bundle.path), **kwargs)
 
     # --- the genre -------------------------------------------------------------------
 

@@ -1,9 +1,11 @@
-"""The bundled model (`models/default`) and the example songs that the README's first
-command uses: they load, agree with the `default` preset they are documented as, and dance.
+"""The bundled model (`dancejax/models/default`, package data) and the example songs that
+the README's first command uses: they load (with no path, from any folder), agree with the
+`default` preset they are documented as, and dance.
 """
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import numpy as np
@@ -12,16 +14,24 @@ import pytest
 from dancejax import audio, bvh, checkpoint, config as config_lib, generate, quat, sample_lib
 
 REPO = Path(__file__).resolve().parents[1]
-MODEL = REPO / "models" / "default"
+MODEL = REPO / "dancejax" / "models" / "default"
 SONG = REPO / "examples" / "samba_isobel_30s.ogg"
 FRAMES = 90  # 3 s: enough to see the genre input act, quick on a CPU
 
 
 @pytest.fixture(scope="module")
-def loaded():
+def loaded(tmp_path_factory):
     if not MODEL.is_dir():
         pytest.fail(f"{MODEL}: the bundled model is missing")
-    return checkpoint.Bundle.load(MODEL)
+    elsewhere = tmp_path_factory.mktemp("elsewhere")
+    here = os.getcwd()
+    os.chdir(elsewhere)  # no path, and a working folder with no models/ in it
+    try:
+        bundle = checkpoint.Bundle.load()
+    finally:
+        os.chdir(here)
+    assert checkpoint.bundled_model() == MODEL and bundle.path == MODEL
+    return bundle
 
 
 @pytest.fixture(scope="module")

@@ -17,7 +17,7 @@ from dancejax import (audio, checkpoint, dancer, generate, model, music_features
 from dancejax.config import get_config
 
 REPO = Path(__file__).resolve().parents[1]
-MODEL = REPO / "models" / "default"
+MODEL = REPO / "dancejax" / "models" / "default"
 SONG = REPO / "examples" / "samba_isobel_30s.ogg"
 
 

@@ -20,7 +20,7 @@ import soundfile as sf
 from dancejax import bvh, checkpoint, dancer, live, page, skeleton
 
 REPO = Path(__file__).resolve().parents[1]
-MODEL = REPO / "models" / "default"
+MODEL = REPO / "dancejax" / "models" / "default"
 SONG = REPO / "examples" / "samba_isobel_30s.ogg"
 sys.path.insert(0, str(Path(__file__).parent))
 from test_view import CHROMIUM, body_attributes, figure_pixels  # noqa: E402

@@ -15,7 +15,7 @@ from test_sample import export_random_model, tiny_skeleton
 from dancejax import audio, checkpoint, generate, precision
 
 REPO = Path(__file__).resolve().parents[1]
-MODEL = REPO / "models" / "default"
+MODEL = REPO / "dancejax" / "models" / "default"
 SONG = REPO / "data" / "salsa" / "music" / "kmacleod_Cuban_Sandwich.ogg"  # 195 s
 
 

@@ -33,7 +33,7 @@ def find_clip(dataset: data.Dataset, clip: str) -> tuple[data.Example, str]:
                         f"{val})")
 
 
-def plot_clip(checkpoint_path: str | os.PathLike, data_root: str | os.PathLike, clip: str,
+def plot_clip(checkpoint_path: str | os.PathLike | None, data_root: str | os.PathLike, clip: str,
               out: str | os.PathLike, *, raw: bool = False,
               cache_dir: str | os.PathLike | None = None, precision: str = "f32",
               max_frames: int | None = None, overwrite: bool = False,
@@ -42,7 +42,8 @@ def plot_clip(checkpoint_path: str | os.PathLike, data_root: str | os.PathLike, 
               log: Callable[[str], None] = lambda s: None) -> Path:
     """Write the PNG of ``clip``'s prediction against the real clip
     (:func:`dancejax.viz.plot_prediction`: left forearm and abdomen, every 5th frame);
-    returns its path. ``max_frames`` cuts the clip (default: whole)."""
+    returns its path. ``checkpoint_path`` None: the bundled model. ``max_frames`` cuts the
+    clip (default: whole)."""
     try:
         precision, _ = precision_lib.resolve(precision)
     except ValueError as e:

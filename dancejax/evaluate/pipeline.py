@@ -16,7 +16,7 @@ from dancejax.evaluate.references import EvaluateError, build_references
 from dancejax.evaluate.scores import (NOVELTY_FRAC, Segment, Songs, figures, loudness,
                                       mean_pose, yardstick)
 
-DEFAULT_CHECKPOINT = Path(__file__).resolve().parents[2] / "models" / "default"
+DEFAULT_CHECKPOINT = checkpoint.bundled_model()  # the installed copy, from any folder
 # The long test: 11 minutes at 30 fps (the thesis's was 13,000 frames, 7.2 minutes): freezing,
 # and how far a travelling dancer gets from the start.
 LONG_FRAMES = 19800
@@ -128,7 +128,7 @@ def _check_match(loaded, dataset: data.Dataset, where: str) -> None:
         raise EvaluateError(f"{where}: the model's skeleton is not the corpus's")
 
 
-def evaluate(checkpoint_path: str | os.PathLike, data_root: str | os.PathLike = "data", *,
+def evaluate(checkpoint_path: str | os.PathLike | None, data_root: str | os.PathLike = "data", *,
              songs: Sequence[str | os.PathLike] | None = None, song_genre: str | None = None,
              baseline_checkpoint: str | os.PathLike | None = None,
              long_frames: int = LONG_FRAMES, raw: bool = False,
@@ -137,7 +137,8 @@ def evaluate(checkpoint_path: str | os.PathLike, data_root: str | os.PathLike = 
              cutoff: float = post.DEFAULT_CUTOFF_HZ, seed: int = 0,
              temperature: float = 1.0,
              log: Callable[[str], None] = lambda s: None) -> dict[str, Any]:
-    """Run the whole evaluation; returns the results (the JSON that is written).
+    """Run the whole evaluation of the model at ``checkpoint_path`` (None: the bundled
+    model); returns the results (the JSON that is written).
 
     ``filter_order``, ``cutoff``: the low-pass filter of the measured BVH, as sample.py's
     ``--filter-order``/``--cutoff`` (order 0: unfiltered; ignored with ``raw``); recorded as
@@ -162,6 +163,8 @@ def evaluate(checkpoint_path: str | os.PathLike, data_root: str | os.PathLike = 
         raise EvaluateError(str(e)) from None
     filt, sampling = (filter_order, cutoff), (int(seed), float(temperature))
     cache = Path(cache_dir) if cache_dir else data.default_cache_dir()
+    if checkpoint_path is None:
+        checkpoint_path = checkpoint.bundled_model()
     loaded = checkpoint.Bundle.load(checkpoint_path)
     try:  # the dances are measured at the model's rate
         post.check_filter(loaded.config.fps, filter_order, cutoff)
