@@ -18,7 +18,7 @@ from pathlib import Path
 from dancejax import errors
 from dancejax.gltf import READABLE, WRITABLE, check_suffix, read_dance, write_dance
 
-__all__ = ["convert", "main"]
+__all__ = ["add_arguments", "command", "convert", "main"]
 
 
 def convert(src: str | os.PathLike, dst: str | os.PathLike, *,
@@ -32,20 +32,25 @@ def convert(src: str | os.PathLike, dst: str | os.PathLike, *,
     return write_dance(read_dance(src), dst, overwrite=overwrite)
 
 
-def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m dancejax.convert",
-                                description=__doc__.split("\n")[0])
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    """The flags of ``dancejax convert`` and ``python -m dancejax.convert`` (run:
+    :func:`command`)."""
     p.add_argument("src", metavar="IN", help="the dance: .bvh, .bvh.gz or .glb")
     p.add_argument("dst", metavar="OUT", help="the file to write: .glb, .bvh or .bvh.gz")
     p.add_argument("--overwrite", action="store_true", help="replace an existing OUT")
     p.add_argument("--debug", action="store_true", help="show tracebacks")
-    args = p.parse_args(argv)
 
-    def command(a):
-        path = convert(a.src, a.dst, overwrite=a.overwrite)
-        print(f"wrote {path}")
 
-    return errors.run(command, args)
+def command(args: argparse.Namespace) -> int:
+    print(f"wrote {convert(args.src, args.dst, overwrite=args.overwrite)}")
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m dancejax.convert",
+                                description=__doc__.split("\n")[0])
+    add_arguments(p)
+    return errors.run(command, p.parse_args(argv))
 
 
 if __name__ == "__main__":

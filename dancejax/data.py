@@ -750,7 +750,8 @@ def format_summary(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
-def _command(args: argparse.Namespace) -> int:
+def command(args: argparse.Namespace) -> int:
+    """``dancejax data`` with its parsed flags (:func:`add_arguments`)."""
     if not (args.summary or args.prepare or args.json):
         args.summary = True
     if args.summary or args.json:
@@ -764,19 +765,24 @@ def _command(args: argparse.Namespace) -> int:
     return 0
 
 
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    """The flags of ``dancejax data`` and ``python -m dancejax.data`` (run: :func:`command`)."""
+    p.add_argument("--data", default="data", help="corpus folder (default: data)")
+    p.add_argument("--summary", action="store_true",
+                   help="print clips, frames and minutes of motion and music per genre")
+    p.add_argument("--json", action="store_true", help="print the summary as JSON")
+    p.add_argument("--prepare", action="store_true",
+                   help="compute and cache the music features of every song")
+    p.add_argument("--cache", default=None, help="feature cache folder")
+    p.add_argument("--debug", action="store_true", help="show tracebacks")
+
+
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m dancejax.data",
-                                     description="Inspect or prepare a dance corpus.")
-    parser.add_argument("--data", default="data", help="corpus folder (default: data)")
-    parser.add_argument("--summary", action="store_true",
-                        help="print clips, frames and minutes of motion and music per genre")
-    parser.add_argument("--json", action="store_true", help="print the summary as JSON")
-    parser.add_argument("--prepare", action="store_true",
-                        help="compute and cache the music features of every song")
-    parser.add_argument("--cache", default=None, help="feature cache folder")
-    parser.add_argument("--debug", action="store_true", help="show tracebacks")
+    p = argparse.ArgumentParser(prog="python -m dancejax.data",
+                                description="Inspect or prepare a dance corpus.")
+    add_arguments(p)
     # Like every entry point: bad input is one line and exit code 2 (dancejax.errors.run).
-    return errors.run(_command, parser.parse_args(argv))
+    return errors.run(command, p.parse_args(argv))
 
 
 if __name__ == "__main__":

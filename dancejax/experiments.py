@@ -25,7 +25,8 @@ from pathlib import Path
 from dancejax import errors, io, viz
 from dancejax import workdir as wd
 
-__all__ = ["RECORD_FILES", "ExperimentError", "curves", "main", "plot_curves", "record"]
+__all__ = ["RECORD_FILES", "ExperimentError", "add_arguments", "command", "curves", "main",
+           "plot_curves", "record"]
 
 RECORD_FILES = ("config.json", "history.jsonl", "results.json", "pairing.json")
 _REQUIRED = ("config.json", "history.jsonl")
@@ -118,7 +119,8 @@ def _named(items: Sequence[str]) -> dict[str, str]:
     return out
 
 
-def _command(args: argparse.Namespace) -> int:
+def command(args: argparse.Namespace) -> int:
+    """``dancejax experiments`` with its parsed flags (:func:`add_arguments`)."""
     if args.what == "record":
         written = record(args.workdir, args.dest, overwrite=args.overwrite)
         print(f"{args.dest}: {len(written)} file(s) written"
@@ -130,9 +132,8 @@ def _command(args: argparse.Namespace) -> int:
     return 0
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m dancejax.experiments",
-                                description=__doc__.split("\n")[0])
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    """The flags of ``dancejax experiments`` and ``python -m dancejax.experiments``."""
     sub = p.add_subparsers(dest="what", required=True)
     r = sub.add_parser("record", help="copy a run's small files into experiments/NAME")
     r.add_argument("workdir", help="the training run's folder")
@@ -147,7 +148,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     for q in (r, c):
         q.add_argument("--overwrite", action="store_true", help="replace what differs")
         q.add_argument("--debug", action="store_true", help="show tracebacks")
-    return errors.run(_command, p.parse_args(argv))
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m dancejax.experiments",
+                                description=__doc__.split("\n")[0])
+    add_arguments(p)
+    return errors.run(command, p.parse_args(argv))
 
 
 if __name__ == "__main__":

@@ -72,9 +72,9 @@ def export_model(source: str | Path, out: str | Path, *, epoch: int | None = Non
     return bundle.export(out, overwrite=overwrite, dtype=dtype)
 
 
-def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m dancejax.export",
-                                description=__doc__.split("\n")[0])
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    """The flags of ``dancejax export`` and ``python -m dancejax.export`` (run:
+    :func:`command`)."""
     p.add_argument("--checkpoint", required=True, help="workdir, checkpoints folder or step folder")
     p.add_argument("--epoch", type=int, help="which epoch of a workdir (default: the latest)")
     p.add_argument("--out", required=True, help="folder to write")
@@ -87,18 +87,24 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--dtype", choices=tuple(checkpoint.STORAGE_DTYPES),
                    help="store the parameters in this dtype (bfloat16: half the size; "
                         "default: as trained, float32)")
-    p.add_argument("--debug", action="store_true")
-    args = p.parse_args(argv)
+    p.add_argument("--debug", action="store_true", help="show tracebacks")
 
-    def command(a):
-        path = export_model(a.checkpoint, a.out, epoch=a.epoch, overwrite=a.overwrite,
-                            recognizer_data=a.recognizer_data,
-                            recognizer_augment=a.recognizer_augment,
-                            cache_dir=data.default_cache_dir(), dtype=a.dtype)
-        size = sum(f.stat().st_size for f in Path(path).rglob("*") if f.is_file())
-        print(f"exported {path} ({size / 1e6:.1f} MB)")
 
-    return errors.run(command, args)
+def command(args: argparse.Namespace) -> int:
+    path = export_model(args.checkpoint, args.out, epoch=args.epoch, overwrite=args.overwrite,
+                        recognizer_data=args.recognizer_data,
+                        recognizer_augment=args.recognizer_augment,
+                        cache_dir=data.default_cache_dir(), dtype=args.dtype)
+    size = sum(f.stat().st_size for f in Path(path).rglob("*") if f.is_file())
+    print(f"exported {path} ({size / 1e6:.1f} MB)")
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m dancejax.export",
+                                description=__doc__.split("\n")[0])
+    add_arguments(p)
+    return errors.run(command, p.parse_args(argv))
 
 
 if __name__ == "__main__":

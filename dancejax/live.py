@@ -45,7 +45,8 @@ import numpy as np
 from dancejax import audio, bvh, errors, gltf, post, precision
 from dancejax.errors import DancejaxError
 
-__all__ = ["LiveError", "OscSender", "Recorder", "WebServer", "main", "osc_frame"]
+__all__ = ["LiveError", "OscSender", "Recorder", "WebServer", "add_arguments", "main",
+           "osc_frame", "session"]
 
 OSC_FRAME = "/dancejax/frame"
 OSC_SKELETON = "/dancejax/skeleton"
@@ -440,9 +441,8 @@ def _session(args: argparse.Namespace, out: Path | None) -> int:
     return 0
 
 
-def parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="python -m dancejax.live",
-                                description=__doc__.split("\n")[0])
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    """The flags of ``dancejax live`` and ``python -m dancejax.live`` (run: :func:`session`)."""
     src = p.add_mutually_exclusive_group(required=True)
     src.add_argument("--audio", metavar="SONG", help="a song file, played at its own speed")
     src.add_argument("--input", metavar="DEVICE", help="a sound device (name, index or "
@@ -454,7 +454,7 @@ def parser() -> argparse.ArgumentParser:
                    help="--stdin: s16 (16-bit) or f32 (float), little-endian (default s16)")
     p.add_argument("--fast", action="store_true", help="--audio: as fast as it goes")
     p.add_argument("--block", type=int, help="samples read at a time (default 10 ms' worth)")
-    p.add_argument("--model", default="models/default", help="the trained model")
+    p.add_argument("--model", help="the trained model (default: the bundled model)")
     p.add_argument("--genre", help="the genre to dance (default: the model's unknown genre "
                                    "or an even blend)")
     p.add_argument("--seed", type=int, default=0)
@@ -471,11 +471,13 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--overwrite", action="store_true", help="replace an existing --bvh")
     p.add_argument("--quiet", action="store_true", help="no status lines")
     p.add_argument("--debug", action="store_true", help="show tracebacks")
-    return p
 
 
 def main(argv: list[str] | None = None) -> int:
-    return errors.run(session, parser().parse_args(argv))
+    p = argparse.ArgumentParser(prog="python -m dancejax.live",
+                                description=__doc__.split("\n")[0])
+    add_arguments(p)
+    return errors.run(session, p.parse_args(argv))
 
 
 if __name__ == "__main__":

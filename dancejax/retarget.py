@@ -50,9 +50,9 @@ import numpy as np
 from dancejax import bvh, floor, gltf, quat, skeleton
 from dancejax.errors import DancejaxError
 
-__all__ = ["Plan", "RetargetError", "Retargeted", "Rig", "Roles", "bone_map", "find_roles",
-           "format_map", "load_rig", "plan", "retarget", "retarget_file", "rig_of_motion",
-           "write"]
+__all__ = ["Plan", "RetargetError", "Retargeted", "Rig", "Roles", "add_arguments", "bone_map",
+           "command", "find_roles", "format_map", "load_rig", "main", "plan", "retarget",
+           "retarget_file", "rig_of_motion", "write"]
 
 UP = np.array([0.0, 1.0, 0.0])  # BVH's and glTF's world up
 _SKIP = ("twist", "roll")  # helper bones that are not in a limb's chain
@@ -693,13 +693,9 @@ def write(motion: bvh.Motion, rig: Rig, out: str | os.PathLike, suffix: str, *,
     return gltf.write_dance(motion, out, overwrite=overwrite, meta=meta)
 
 
-def main(argv: list[str] | None = None) -> int:
-    import argparse
-
-    from dancejax import errors
-
-    p = argparse.ArgumentParser(prog="python -m dancejax.retarget",
-                                description="Put a dance on another character's rig.")
+def add_arguments(p) -> None:
+    """The flags (an ``argparse.ArgumentParser`` ``p``) of ``dancejax retarget`` and
+    ``python -m dancejax.retarget`` (run: :func:`command`)."""
     p.add_argument("dance", metavar="DANCE", help="the dance: .bvh, .bvh.gz or .glb")
     p.add_argument("--rig", required=True, metavar="CHARACTER",
                    help="the character: a .bvh (first frame = rest pose) or a skinned .glb")
@@ -709,16 +705,27 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--show-map", action="store_true", help="print the bone map used")
     p.add_argument("--overwrite", action="store_true", help="replace an existing OUT")
     p.add_argument("--debug", action="store_true", help="show tracebacks")
-    args = p.parse_args(argv)
 
-    def command(a):
-        path, shown = retarget_file(a.dance, a.rig, a.out, map_path=a.map,
-                                    overwrite=a.overwrite)
-        if a.show_map:
-            print(shown)
-        print(f"wrote {path}")
 
-    return errors.run(command, args)
+def command(args) -> int:
+    """``dancejax retarget`` with its parsed flags."""
+    path, shown = retarget_file(args.dance, args.rig, args.out, map_path=args.map,
+                                overwrite=args.overwrite)
+    if args.show_map:
+        print(shown)
+    print(f"wrote {path}")
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    import argparse
+
+    from dancejax import errors
+
+    p = argparse.ArgumentParser(prog="python -m dancejax.retarget",
+                                description="Put a dance on another character's rig.")
+    add_arguments(p)
+    return errors.run(command, p.parse_args(argv))
 
 
 if __name__ == "__main__":

@@ -46,8 +46,8 @@ from dancejax.post import (DEFAULT_CUTOFF_HZ, DEFAULT_FILTER_ORDER, SampleError,
                            to_motion)
 
 __all__ = ["DEFAULT_CUTOFF_HZ", "DEFAULT_FILTER_ORDER", "SampleError", "check_filter",
-           "continuous_euler", "frozen_after", "lowpass", "out_paths_for", "root_path",
-           "sample", "to_motion"]
+           "continuous_euler", "dance", "frozen_after", "lowpass", "out_paths_for",
+           "root_path", "sample", "to_motion"]
 
 
 # ----------------------------------------------------------------------------------------
@@ -117,7 +117,8 @@ def _check_writable(paths: Sequence[Path], overwrite: bool) -> None:
             raise SampleError(f"{p}: cannot be written ({e.strerror or e})") from None
 
 
-def sample(checkpoint_path: str | os.PathLike, audio_paths: Sequence[str | os.PathLike],
+def sample(checkpoint_path: str | os.PathLike | None,
+           audio_paths: Sequence[str | os.PathLike],
            out_paths: Sequence[str | os.PathLike], *, overwrite: bool = False, seed: int = 0,
            temperature: float = 1.0,
            genre: str | None = None, fps: float | None = None,
@@ -129,7 +130,8 @@ def sample(checkpoint_path: str | os.PathLike, audio_paths: Sequence[str | os.Pa
            log: Callable[[str], None] = print) -> list[Path]:
     """Dance to every song in ``audio_paths``, one file per song at ``out_paths``: BVH
     (``.bvh``, ``.bvh.gz``) or binary glTF (``.glb``, :func:`dancejax.gltf.write_glb`),
-    as each name says.
+    as each name says, with the model at ``checkpoint_path`` (None: the bundled model,
+    :func:`dancejax.checkpoint.bundled_model`).
 
     A model that travels (``config.predict_root``) moves the dancer across the floor with
     planted feet held (:func:`to_motion`); ``in_place`` keeps the root still instead.
@@ -150,20 +152,76 @@ def sample(checkpoint_path: str | os.PathLike, audio_paths: Sequence[str | os.Pa
     out_paths = [Path(p) for p in out_paths]
     extras = _check_request(audio_paths, out_paths, seed, fps, filter_order, cutoff,
                             Extras(plot, video, view), overwrite)
-    if not (isinstance(temperature, (int, float)) and math.isfinite(temperature)
-            and temperature >= 0):
-        raise SampleError(f"temperature must be a number >= 0, got {temperature!r}")
-    try:
-        chosen, _ = precision_lib.resolve(precision)
-    except ValueError as e:
-        raise SampleError(str(e)) from None
+    _check_settings(seed, fps, filter_order, cutoff, temperature, precision)
+    if checkpoint_path is None:
+        checkpoint_path = checkpoint.bundled_model()
     loaded = checkpoint.Bundle.load(checkpoint_path)
-    character, how = _character(loaded, str(checkpoint_path), rig, map_path, show_map, log)
+    dances = _dances(loaded, str(checkpoint_path), audio_paths, seed=seed,
+                     temperature=temperature, genre=genre, fps=fps, filter_order=filter_order,
+                     cutoff=cutoff, chunk_size=chunk_size, in_place=in_place,
+                     precision=precision, rig=rig, map_path=map_path, show_map=show_map,
+                     log=log)
+    written: list[Path] = []
+    for song, out, d, extra in zip(audio_paths, out_paths, dances, extras):
+        meta = {"song": song.name, "genre": d.genre, "seed": seed,
+                "temperature": float(temperature) if loaded.config.head == "mixture" else None,
+                "model": str(checkpoint_path)}
+        written += _write_dance(loaded, song, out, d.motion, d.poses, extra, fps_out=d.fps,
+                                title=f"{song.name}: {d.genre}", overwrite=overwrite, log=log,
+                                meta=meta, rig=d.rig)
+    return written
+
+
+def dance(song: str | os.PathLike, *, model: str | os.PathLike | checkpoint.Bundle | None = None,
+          genre: str | None = None, seed: int = 0, temperature: float = 1.0,
+          fps: float | None = None, filter_order: int = DEFAULT_FILTER_ORDER,
+          cutoff: float = DEFAULT_CUTOFF_HZ, in_place: bool = False, precision: str = "auto",
+          rig: str | os.PathLike | None = None, map_path: str | os.PathLike | None = None,
+          log: Callable[[str], None] = lambda s: None) -> bvh.Motion:
+    """The dance to ``song`` as a :class:`dancejax.bvh.Motion` (``floor(duration * 30)``
+    frames, or ``fps`` frames a second), what :func:`sample` writes for it, in memory.
+
+    ``model``: a loaded :class:`dancejax.checkpoint.Bundle`, a model's folder, or None
+    (the bundled model). ``genre`` None: the genre the model's recognizer hears in the
+    song. ``rig``: a character (``.bvh`` or skinned ``.glb``) the dance is put on
+    (:mod:`dancejax.retarget`). Other arguments as :func:`sample`'s; ``log`` gets the
+    notes (the genre heard, ...)."""
+    song = Path(song)
+    _check_settings(seed, fps, filter_order, cutoff, temperature, precision)
+    audio.duration(song)  # opens the song (AudioError) before the model loads
+    if isinstance(model, checkpoint.Bundle):
+        loaded, name = model, str(model.path or "model")
+    else:
+        loaded = checkpoint.Bundle.load(model)
+        name = str(loaded.path)
+    (d,) = _dances(loaded, name, [song], seed=seed, temperature=temperature, genre=genre,
+                   fps=fps, filter_order=filter_order, cutoff=cutoff,
+                   chunk_size=DEFAULT_CHUNK, in_place=in_place, precision=precision, rig=rig,
+                   map_path=map_path, show_map=False, log=log)
+    return d.motion
+
+
+class _Dance(NamedTuple):
+    motion: bvh.Motion  # the dance as written (filtered, at ``fps``; on the rig if any)
+    poses: np.ndarray  # (T, J, 4) the model's unit quaternions, at the model's rate
+    genre: str  # the genre danced ("no genre" for a model's unknown genre)
+    fps: float  # the motion's frame rate
+    rig: retarget.Rig | None  # the character it dances on
+
+
+def _dances(loaded: checkpoint.Bundle, name: str, audio_paths: list[Path], *, seed: int,
+            temperature: float, genre: str | None, fps: float | None, filter_order: int,
+            cutoff: float, chunk_size: int, in_place: bool, precision: str, rig, map_path,
+            show_map: bool, log: Callable[[str], None]) -> list[_Dance]:
+    """The dances of ``loaded`` (named ``name`` in messages) to each song: the one path of
+    :func:`sample` and :func:`dance` (the settings checked by :func:`_check_settings`)."""
+    chosen, _ = precision_lib.resolve(precision)
+    character, how = _character(loaded, name, rig, map_path, show_map, log)
     fps_out = float(fps or loaded.fps)
     check_filter(fps_out, filter_order, cutoff)
     kind = loaded.config.audio_features
     if loaded.config.audio_dim != music_features.feature_dim(kind):
-        raise SampleError(f"{checkpoint_path}: the model takes {loaded.config.audio_dim} "
+        raise SampleError(f"{name}: the model takes {loaded.config.audio_dim} "
                           f"audio values per frame, its {kind!r} features are "
                           f"{music_features.feature_dim(kind)}")
     choices = choose_genres(loaded, audio_paths, genre, log)
@@ -179,20 +237,15 @@ def sample(checkpoint_path: str | os.PathLike, audio_paths: Sequence[str | os.Pa
     del feats
     if in_place and not loaded.config.predict_root:
         log("note: this model does not travel: it always dances on the spot")
-    written: list[Path] = []
-    for song, out, dance, extra, c in zip(audio_paths, out_paths, dances, extras, choices):
-        name = loaded.genres[c.genre] if c.genre < len(loaded.genres) else "no genre"
-        motion = to_motion(loaded, dance.poses, fps_out=fps_out, filter_order=filter_order,
-                           cutoff=cutoff, root=dance.root, in_place=in_place)
+    out = []
+    for d, c in zip(dances, choices):
+        motion = to_motion(loaded, d.poses, fps_out=fps_out, filter_order=filter_order,
+                           cutoff=cutoff, root=d.root, in_place=in_place)
         if character is not None:
             motion = retarget.retarget(motion, character, how=how).motion
-        meta = {"song": song.name, "genre": name, "seed": seed,
-                "temperature": float(temperature) if loaded.config.head == "mixture" else None,
-                "model": str(checkpoint_path)}
-        written += _write_dance(loaded, song, out, motion, dance.poses, extra, fps_out=fps_out,
-                                title=f"{song.name}: {name}", overwrite=overwrite, log=log,
-                                meta=meta, rig=character)
-    return written
+        genre_name = loaded.genres[c.genre] if c.genre < len(loaded.genres) else "no genre"
+        out.append(_Dance(motion, d.poses, genre_name, fps_out, character))
+    return out
 
 
 def _character(loaded: checkpoint.Bundle, name: str, rig, map_path, show_map: bool,
@@ -208,6 +261,25 @@ def _character(loaded: checkpoint.Bundle, name: str, rig, map_path, show_map: bo
     return character, how
 
 
+def _check_settings(seed: int, fps: float | None, filter_order: int, cutoff: float,
+                    temperature: float = 1.0, precision: str = "auto") -> None:
+    """The seed, the output frame rate and the filter at it, the temperature and the
+    precision, checked before any work."""
+    if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed < 2**31:
+        raise SampleError(f"seed must be an integer in [0, 2**31), got {seed!r}")
+    if not (isinstance(temperature, (int, float)) and math.isfinite(temperature)
+            and temperature >= 0):
+        raise SampleError(f"temperature must be a number >= 0, got {temperature!r}")
+    try:
+        precision_lib.resolve(precision)
+    except ValueError as e:
+        raise SampleError(str(e)) from None
+    if fps is not None and not (math.isfinite(fps) and fps > 0):
+        raise SampleError(f"fps must be positive, got {fps!r}")
+    if fps is not None:
+        check_filter(fps, filter_order, cutoff)
+
+
 def _check_request(audio_paths: list[Path], out_paths: list[Path], seed: int,
                    fps: float | None, filter_order: int, cutoff: float, asked: Extras,
                    overwrite: bool) -> list[Extras]:
@@ -217,17 +289,12 @@ def _check_request(audio_paths: list[Path], out_paths: list[Path], seed: int,
         raise SampleError("no song given")
     if len(audio_paths) != len(out_paths):
         raise SampleError(f"{len(audio_paths)} song(s) but {len(out_paths)} output path(s)")
-    if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed < 2**31:
-        raise SampleError(f"seed must be an integer in [0, 2**31), got {seed!r}")
+    _check_settings(seed, fps, filter_order, cutoff)
     extras = [_extras(o, bool(asked.plot), bool(asked.video), bool(asked.page))
               for o in out_paths]
     _check_writable(out_paths + [e for ex in extras for e in ex if e is not None], overwrite)
     for o in out_paths:  # an output of a type not written is an error before any work
         gltf.check_suffix(o, gltf.WRITABLE, "output")
-    if fps is not None and not (math.isfinite(fps) and fps > 0):
-        raise SampleError(f"fps must be positive, got {fps!r}")
-    if fps is not None:
-        check_filter(fps, filter_order, cutoff)
     for p in audio_paths:
         audio.duration(p)  # opens each song (AudioError) before anything is computed
     return extras

@@ -1,6 +1,7 @@
 """The house: the package's imports (module level and function level, ``__main__``
-blocks included) form no circle, and each module imports only from floors below its own
-in the README's module table, which names every module on its floor."""
+blocks included, and the modules that the ``dancejax`` command's registry imports by name,
+``Command(name, "dancejax.X", ...)``) form no circle, and each module imports only from
+floors below its own in the README's module table, which names every module on its floor."""
 
 from __future__ import annotations
 
@@ -37,7 +38,16 @@ def imports(path: Path, known: set[str]) -> set[str]:
         elif isinstance(node, ast.Import):
             found |= {a.name[len("dancejax."):] for a in node.names
                       if a.name.startswith("dancejax.")}
+        elif isinstance(node, ast.Call) and _called(node) == "Command" and len(node.args) > 1:
+            module = node.args[1]  # cli.COMMANDS: the subcommand's module, imported by name
+            if isinstance(module, ast.Constant) and str(module.value).startswith("dancejax."):
+                found.add(module.value[len("dancejax."):])
     return {m for m in found if m in known}
+
+
+def _called(node: ast.Call) -> str | None:
+    f = node.func
+    return f.id if isinstance(f, ast.Name) else f.attr if isinstance(f, ast.Attribute) else None
 
 
 def graph() -> dict[str, set[str]]:
@@ -116,7 +126,8 @@ def test_the_floors_are_as_low_as_the_imports_allow():
 def test_the_checker_sees_function_level_and_main_block_imports(tmp_path):
     src = tmp_path / "m.py"
     src.write_text("import os\n\ndef f():\n    from dancejax import cli\n\n"
-                   "if __name__ == '__main__':\n    from dancejax.evaluate import pipeline\n")
-    assert imports(src, {"cli", "evaluate", "evaluate.pipeline"}) == {"cli",
-                                                                       "evaluate.pipeline"}
+                   "if __name__ == '__main__':\n    from dancejax.evaluate import pipeline\n"
+                   "C = (Command('live', 'dancejax.live', 'add', 'run', 'x'),)\n")
+    assert imports(src, {"cli", "evaluate", "evaluate.pipeline", "live"}) == {
+        "cli", "evaluate.pipeline", "live"}
     assert circles({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}) == [["a", "b", "c"]]

@@ -494,10 +494,57 @@ def test_cli_genre_note_and_default_checkpoint(models, songs, tmp_path, capsys):
                  "--out", str(tmp_path / "h.bvh")])
     assert code == 0 and ("note: no --genre given and this model has no music-genre recognizer; "
                           "dancing 'indian'") in capsys.readouterr().out
-    spec = importlib.util.spec_from_file_location("sample_script", REPO / "sample.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    assert module.DEFAULT_CHECKPOINT == REPO / "models" / "default"
+    # no --checkpoint: the bundled model, the package's own copy (not a path from the folder
+    # the command runs in; tests/test_wheel.py runs it from an installed wheel)
+    import argparse
+
+    from dancejax import cli
+
+    p = argparse.ArgumentParser()
+    cli.add_sample_arguments(p)
+    assert p.parse_args(["song.ogg"]).checkpoint is None
+    assert checkpoint.bundled_model() == REPO / "dancejax" / "models" / "default"
+
+
+def test_dancejax_sample_takes_songs_as_words_and_o(models, songs, tmp_path, capsys):
+    """`dancejax sample SONG... -o OUT` (git-style), the same command as sample.py's
+    `--audio SONG... --out OUT`: the same file, byte for byte."""
+    from dancejax import cli
+
+    words, flags = tmp_path / "words.bvh", tmp_path / "flags.bvh"
+    assert cli.main(["sample", str(songs[1.0]), "-o", str(words), "--checkpoint",
+                     str(models["genre"]), "--genre", "salsa", "--seed", "2"]) == 0
+    assert _sample_main()(["--audio", str(songs[1.0]), "--out", str(flags), "--checkpoint",
+                           str(models["genre"]), "--genre", "salsa", "--seed", "2"]) == 0
+    assert words.read_bytes() == flags.read_bytes()
+    out_dir = tmp_path / "both"  # words and --audio together: every song
+    assert cli.main(["sample", str(songs[1.0]), "--audio", str(songs[2.5]), "--out-dir",
+                     str(out_dir), "--checkpoint", str(models["plain"])]) == 0
+    assert sorted(p.name for p in out_dir.iterdir()) == ["song0.bvh", "song1.bvh"]
+    capsys.readouterr()
+    assert cli.main(["sample", "-o", str(tmp_path / "none.bvh")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith("error: no song given"), err
+    assert not (tmp_path / "none.bvh").exists()
+
+
+def test_dance_is_what_sample_writes(models, songs, tmp_path):
+    """The API's `dancejax.dance(song, ...)` -> Motion is the dance `sample` writes for it
+    (the same genre, seed and filter), in memory; a loaded Bundle or a path alike."""
+    import dancejax
+
+    out = tmp_path / "d.bvh"
+    sample_lib.sample(models["genre"], [songs[2.5]], [out], genre="salsa", seed=4, log=print)
+    written = bvh.read(out)
+    for model in (models["genre"], Bundle.load(models["genre"])):
+        motion = dancejax.dance(songs[2.5], model=model, genre="salsa", seed=4)
+        assert isinstance(motion, dancejax.Motion)
+        assert motion.names == written.names and motion.num_frames == written.num_frames
+        np.testing.assert_allclose(motion.values, written.values, atol=1e-4)
+    other = dancejax.dance(songs[2.5], model=models["genre"], genre="indian", seed=4)
+    assert not np.allclose(other.values, written.values, atol=1e-3)
+    with pytest.raises(post.SampleError, match="seed"):
+        dancejax.dance(songs[2.5], model=models["genre"], seed=-1)
 
 
 # ----------------------------------------------------------------------------------------

@@ -10,7 +10,7 @@ from pathlib import Path
 from typing import Sequence
 
 from dancejax import errors, io
-from dancejax.evaluate.pipeline import DEFAULT_CHECKPOINT, LONG_FRAMES, evaluate
+from dancejax.evaluate.pipeline import LONG_FRAMES, evaluate
 from dancejax.evaluate.references import EvaluateError
 from dancejax.evaluate.report import format_table, json_ready
 from dancejax.post import DEFAULT_CUTOFF_HZ, DEFAULT_FILTER_ORDER
@@ -69,13 +69,12 @@ def plot_clip_command(args: argparse.Namespace) -> int:
     return 0
 
 
-def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
-        prog="python -m dancejax.evaluate",
-        description="Score a model's dances on the validation songs against real motion.")
-    p.add_argument("--checkpoint", default=str(DEFAULT_CHECKPOINT),
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    """The flags of ``dancejax evaluate`` and ``python -m dancejax.evaluate`` (run:
+    :func:`evaluate_command`)."""
+    p.add_argument("--checkpoint",
                    help="exported model, step folder, checkpoints folder or training workdir "
-                        "(default: models/default)")
+                        "(default: the bundled model)")
     p.add_argument("--data", default="data", help="the corpus the model was trained on")
     p.add_argument("--songs", nargs="+", metavar="PATH",
                    help="evaluate on these songs instead of the validation songs; genre from "
@@ -108,11 +107,14 @@ def build_parser() -> argparse.ArgumentParser:
                         "across machines; auto: what sample.py uses here)")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
     p.add_argument("--debug", action="store_true", help="show tracebacks")
-    return p
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    return errors.run(evaluate_command, build_parser().parse_args(argv))
+    p = argparse.ArgumentParser(
+        prog="python -m dancejax.evaluate",
+        description="Score a model's dances on the validation songs against real motion.")
+    add_arguments(p)
+    return errors.run(evaluate_command, p.parse_args(argv))
 
 
 if __name__ == "__main__":
