@@ -64,7 +64,8 @@ __all__ = ["ADDON_MODULE", "Armature", "BlenderError", "DEFAULT_CHECKPOINT", "Po
 ADDON_MODULE = "dancejax_blender"  # the add-on's folder in the zip and its module in Blender
 ADDON_SOURCE = Path(__file__).resolve().parent / "blender_addon"
 ADDON_FILES = ("__init__.py", "job.py", "scene.py")
-DEFAULT_CHECKPOINT = Path(__file__).resolve().parents[1] / "models" / "default"
+# The bundled model, where the package keeps it (dancejax.checkpoint.bundled_model())
+DEFAULT_CHECKPOINT = Path(__file__).resolve().parent / "models" / "default"
 ARMATURE_FORMAT = "dancejax-armature/1"
 KEYS_FORMAT = "dancejax-keys/1"
 PROGRESS = "progress"  # a child's progress line: "progress 0.35 what it is doing"
