@@ -1,6 +1,8 @@
 """The house: the package's sub-packages stand in an order (core at the bottom, apps at the
 top), and a module imports only from its own sub-package and the ones below it (module
-level and function level, ``__main__`` blocks included), with no circle anywhere. The
+level and function level, ``__main__`` blocks included, and the modules that the
+``dancejax`` command's registry imports by name, ``Command(name, "dancejax.X", ...)``),
+with no circle anywhere. The
 README's module table names every module once, by sub-package, in that order; within a
 sub-package each module imports only the ones listed before it."""
 
@@ -45,7 +47,16 @@ def imports(path: Path, known: set[str]) -> set[str]:
         elif isinstance(node, ast.Import):
             found |= {a.name[len("dancejax."):] for a in node.names
                       if a.name.startswith("dancejax.")}
+        elif isinstance(node, ast.Call) and _called(node) == "Command" and len(node.args) > 1:
+            module = node.args[1]  # cli.COMMANDS: the subcommand's module, imported by name
+            if isinstance(module, ast.Constant) and str(module.value).startswith("dancejax."):
+                found.add(module.value[len("dancejax."):])
     return {m for m in found if m in known}
+
+
+def _called(node: ast.Call) -> str | None:
+    f = node.func
+    return f.id if isinstance(f, ast.Name) else f.attr if isinstance(f, ast.Attribute) else None
 
 
 def graph() -> dict[str, set[str]]:
@@ -165,8 +176,9 @@ def test_the_sub_packages_faces_hold_no_code_of_their_own():
 def test_the_checker_sees_function_level_and_main_block_imports(tmp_path):
     src = tmp_path / "m.py"
     src.write_text("import os\n\ndef f():\n    from dancejax.apps import cli\n\n"
-                   "if __name__ == '__main__':\n    from dancejax.evaluate import pipeline\n")
-    assert imports(src, {"apps", "apps.cli", "evaluate", "evaluate.pipeline"}) == {
-        "apps.cli", "evaluate.pipeline"}
+                   "if __name__ == '__main__':\n    from dancejax.evaluate import pipeline\n"
+                   "C = (Command('live', 'dancejax.apps.live', 'add', 'run', 'x'),)\n")
+    assert imports(src, {"apps", "apps.cli", "apps.live", "evaluate", "evaluate.pipeline"}) == {
+        "apps.cli", "apps.live", "evaluate.pipeline"}
     assert circles({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}) == [["a", "b", "c"]]
     assert level("core.io") < level("motion.bvh") < level("apps.cli") < level("__main__")

@@ -89,7 +89,7 @@ def frame_bounds(n_frames: int, fps: float = 30.0, sr: int = SAMPLE_RATE) -> np.
     return np.floor(t * sr / fps + 0.5).astype(np.int64)
 
 
-def _stft_centres(bounds: np.ndarray) -> np.ndarray:
+def stft_centres(bounds: np.ndarray) -> np.ndarray:
     """``(T + 1,)`` chunk bounds -> ``(T, 6)`` int64 STFT frame centres (half-up rounding).
 
     ``c = floor(s_t + (2k + 1) * L_t / 12 + 1 / 2)`` in exact integer arithmetic.
@@ -214,7 +214,7 @@ class SongFeatures(BlockFeatures):
                  dtype=np.float32):
         self.samples = np.ascontiguousarray(y, dtype=np.float32)
         n_frames = frames_or_raise(self.samples, check_fps(fps), name)
-        self._centres = _stft_centres(frame_bounds(n_frames, fps))  # (T, 6)
+        self._centres = stft_centres(frame_bounds(n_frames, fps))  # (T, 6)
         self.dtype = np.dtype(dtype)
         self.shape = (n_frames, FEATURE_DIM)
 
@@ -267,11 +267,11 @@ class StreamFeatures:
         """``(t1 - t0, 6)`` centres of frames ``[t0, t1)`` (:func:`frame_bounds`' rule)."""
         t = np.arange(t0, t1 + 1, dtype=np.float64)
         bounds = np.floor(t * SAMPLE_RATE / self.fps + 0.5).astype(np.int64)
-        return _stft_centres(bounds)
+        return stft_centres(bounds)
 
     def needs(self, t: int) -> int:
         """Samples that must have arrived before frame ``t`` is complete: its last STFT
-        frame's centre + 1024 (:func:`_stft_centres`' rule, in Python integers)."""
+        frame's centre + 1024 (:func:`stft_centres`' rule, in Python integers)."""
         s0, s1 = (math.floor(k * SAMPLE_RATE / self.fps + 0.5) for k in (t, t + 1))
         den = 2 * STFT_PER_FRAME
         return (den * s0 + (den - 1) * (s1 - s0) + den // 2) // den + N_FFT // 2

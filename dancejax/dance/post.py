@@ -3,6 +3,8 @@ in, a BVH :class:`dancejax.motion.bvh.Motion` out, as ``sample.py`` writes it. P
 (the arrays in, new arrays out), shared by ``sample.py`` (:mod:`dancejax.dance.sampling`), the
 evaluation and the live dancer's settings.
 
+* **Beat.** :func:`dancejax.dance.beat_sync.beat_sync` re-times a generated dance
+  (before all of the below) so that its kinematic beats fall on its song's beats.
 * **Filter.** ``filter_order`` (default 2) Butterworth low-pass at ``cutoff`` Hz (default
   6 Hz: dance motion lives well below that, the model's frame-to-frame jitter above),
   run forwards and backwards (``scipy.signal.sosfiltfilt``: zero phase, so no lag; the
@@ -22,6 +24,7 @@ import math
 from collections.abc import Sequence
 
 import numpy as np
+import scipy.interpolate
 import scipy.signal
 
 from dancejax.motion import bvh, ground, skeleton
@@ -240,3 +243,5 @@ def frozen_after(quats, fps: float, *, threshold: float = FREEZE_DEG_S,
     moving = np.flatnonzero(smooth >= threshold)
     start = 0.0 if not len(moving) else (moving[-1] + 1) / fps
     return start if len(q) / fps - start >= min_seconds else None
+
+

@@ -11,7 +11,7 @@ from typing import Sequence
 
 from dancejax.core import errors, io
 from dancejax.dance.post import DEFAULT_CUTOFF_HZ, DEFAULT_FILTER_ORDER
-from dancejax.evaluate.pipeline import DEFAULT_CHECKPOINT, LONG_FRAMES, evaluate
+from dancejax.evaluate.pipeline import LONG_FRAMES, evaluate
 from dancejax.evaluate.references import EvaluateError
 from dancejax.evaluate.report import format_table, json_ready
 
@@ -44,7 +44,8 @@ def evaluate_command(args: argparse.Namespace) -> int:
                        long_frames=args.long_frames, raw=args.raw, cache_dir=args.cache,
                        progress=not args.quiet, precision=args.precision,
                        filter_order=args.filter_order, cutoff=args.cutoff, seed=args.seed,
-                       temperature=args.temperature, log=log)
+                       temperature=args.temperature, beat_sync=not args.no_beat_sync,
+                       log=log)
     print(format_table(results))
     for n in results["notes"]:
         print(f"note: {n}")
@@ -70,13 +71,12 @@ def plot_clip_command(args: argparse.Namespace) -> int:
     return 0
 
 
-def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
-        prog="python -m dancejax evaluate",
-        description="Score a model's dances on the validation songs against real motion.")
-    p.add_argument("--checkpoint", default=str(DEFAULT_CHECKPOINT),
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    """The flags of ``dancejax evaluate`` and ``python -m dancejax evaluate`` (run:
+    :func:`evaluate_command`)."""
+    p.add_argument("--checkpoint",
                    help="exported model, step folder, checkpoints folder or training workdir "
-                        "(default: models/default)")
+                        "(default: the bundled model)")
     p.add_argument("--data", default="data", help="the corpus the model was trained on")
     p.add_argument("--songs", nargs="+", metavar="PATH",
                    help="evaluate on these songs instead of the validation songs; genre from "
@@ -103,17 +103,23 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0, help="as sample.py's (default 0)")
     p.add_argument("--temperature", type=float, default=1.0,
                    help="a sampling model's noise, as sample.py's (default 1)")
+    p.add_argument("--no-beat-sync", action="store_true",
+                   help="measure the dances as generated, not re-timed onto their songs' "
+                        "beats as sample.py writes them (and no 'no beat sync' row)")
     p.add_argument("--cache", help="feature cache folder (default ~/.cache/dancejax)")
     p.add_argument("--precision", choices=("f32", "auto", "bf16"), default="f32",
                    help="matrix products of the dances (default f32: figures that compare "
                         "across machines; auto: what sample.py uses here)")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
     p.add_argument("--debug", action="store_true", help="show tracebacks")
-    return p
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    return errors.run(evaluate_command, build_parser().parse_args(argv))
+    p = argparse.ArgumentParser(
+        prog="python -m dancejax evaluate",
+        description="Score a model's dances on the validation songs against real motion.")
+    add_arguments(p)
+    return errors.run(evaluate_command, p.parse_args(argv))
 
 
 if __name__ == "__main__":

@@ -14,12 +14,12 @@ from dancejax.motion import beats as beats_lib, ground, skeleton
 from dancejax.audio import decode, recognizer
 from dancejax.nn import checkpoint, precision as precision_lib
 from dancejax.corpus import clips, dataset as dataset_lib, files
-from dancejax.dance import generate, post, settings
+from dancejax.dance import beat_sync as beat_sync_lib, generate, post, settings
 from dancejax.evaluate.references import EvaluateError, build_references
 from dancejax.evaluate.scores import (NOVELTY_FRAC, Segment, Songs, figures, loudness, mean_pose,
                                       yardstick)
 
-DEFAULT_CHECKPOINT = Path(__file__).resolve().parents[2] / "models" / "default"
+DEFAULT_CHECKPOINT = checkpoint.bundled_model()  # the installed copy, from any folder
 # The long test: 11 minutes at 30 fps (the thesis's was 13,000 frames, 7.2 minutes): freezing,
 # and how far a travelling dancer gets from the start.
 LONG_FRAMES = 19800
@@ -71,7 +71,7 @@ class _Dances:
                  seeds: dict[tuple[int, Path], int] | None = None, precision: str = "f32",
                  filt: tuple[int, float] = (post.DEFAULT_FILTER_ORDER,
                                             post.DEFAULT_CUTOFF_HZ),
-                 sampling: tuple[int, float] = (0, 1.0)):
+                 sampling: tuple[int, float] = (0, 1.0), beat_sync: bool = True):
         fps = loaded.config.fps
         keys = [(gid, path, False) for gid, path in dict.fromkeys(jobs)]
         keys += [(gid, path, True) for gid, path in longs] if long_frames > 0 else []
@@ -89,20 +89,37 @@ class _Dances:
             seed_genre_ids=[seeds.get(k[:2], k[0]) for k in keys],
             seed=sampling[0], temperature=sampling[1],
             graphdef=precision_lib.graphdef_for(loaded.graphdef, loaded.params, precision))
+        # With beat_sync, every dance as sample.py writes it (re-timed onto its song's
+        # beats, the long one onto the looped song's) and, in ``plain``, as generated.
         self.segments: dict[tuple[int, Path], Segment] = {}
         self.long: dict[int, Segment] = {}
+        self.plain: dict[tuple[int, Path], Segment] = {}
+        self.plain_long: dict[int, Segment] = {}
+        self.synced: dict[tuple[int, Path], beat_sync_lib.BeatSync] = {}
         for (gid, path, is_long), dance, f in zip(keys, out, feats):
-            root, q = measured(loaded, dance.poses, raw, dance.root, *filt)
-            seg = Segment(quats=q, raw_root=dance.poses[:, 0], root=root,
-                          music_beats=np.zeros(0) if is_long else songs_info.beats(path)[0],
-                          loudness=loudness(f))
-            if is_long:
-                self.long[gid] = seg
-            else:
-                self.segments[(gid, path)] = seg
+            beats = (songs_info.looped_beats(path, 0, long_frames) if is_long
+                     else songs_info.beats(path)[0])
+            key = gid if is_long else (gid, path)
+            plain = self._segment(loaded, dance, raw, filt, beats, f, is_long)
+            (self.plain_long if is_long else self.plain)[key] = plain
+            if beat_sync:
+                dance, synced = beat_sync_lib.beat_sync(loaded.skeleton, dance, beats, fps)
+                if not is_long:
+                    self.synced[key] = synced
+            (self.long if is_long else self.segments)[key] = (
+                self._segment(loaded, dance, raw, filt, beats, f, is_long) if beat_sync
+                else plain)
 
-    def of(self, gid: int, paths: Sequence[Path]) -> list[Segment]:
-        return [self.segments[(gid, p)] for p in paths]
+    @staticmethod
+    def _segment(loaded, dance, raw: bool, filt: tuple[int, float], beats: np.ndarray,
+                 feats: np.ndarray, is_long: bool) -> Segment:
+        root, q = measured(loaded, dance.poses, raw, dance.root, *filt)
+        return Segment(quats=q, raw_root=dance.poses[:, 0], root=root,
+                       music_beats=np.zeros(0) if is_long else beats,
+                       loudness=loudness(feats))
+
+    def of(self, gid: int, paths: Sequence[Path], plain: bool = False) -> list[Segment]:
+        return [(self.plain if plain else self.segments)[(gid, p)] for p in paths]
 
 
 def _generate(loaded: checkpoint.Bundle, by_genre: dict[str, list[Path]],
@@ -110,7 +127,7 @@ def _generate(loaded: checkpoint.Bundle, by_genre: dict[str, list[Path]],
               songs_info: Songs, heard: dict[Path, generate.Choice] | None = None,
               precision: str = "f32", filt: tuple[int, float] = (
                   post.DEFAULT_FILTER_ORDER, post.DEFAULT_CUTOFF_HZ),
-              sampling: tuple[int, float] = (0, 1.0)) -> _Dances:
+              sampling: tuple[int, float] = (0, 1.0), beat_sync: bool = True) -> _Dances:
     """Each genre danced to its songs (with the long test) and to every other genre's
     songs; and, given ``heard``, each song danced in the genre chosen for it."""
     every = [p for v in by_genre.values() for p in v]
@@ -121,7 +138,7 @@ def _generate(loaded: checkpoint.Bundle, by_genre: dict[str, list[Path]],
         seeds[(c.genre, p)] = c.seed_genre
     longs = [(genres.index(g), v[0]) for g, v in by_genre.items() if v]
     return _Dances(loaded, jobs, longs, long_frames, raw, cache, songs_info, seeds, precision,
-                   filt, sampling)
+                   filt, sampling, beat_sync)
 
 
 def check_match(loaded, dataset: dataset_lib.Dataset, where: str) -> None:
@@ -134,16 +151,23 @@ def check_match(loaded, dataset: dataset_lib.Dataset, where: str) -> None:
         raise EvaluateError(f"{where}: the model's skeleton is not the corpus's")
 
 
-def evaluate(checkpoint_path: str | os.PathLike, data_root: str | os.PathLike = "data", *,
+def evaluate(checkpoint_path: str | os.PathLike | None, data_root: str | os.PathLike = "data", *,
              songs: Sequence[str | os.PathLike] | None = None, song_genre: str | None = None,
              baseline_checkpoint: str | os.PathLike | None = None,
              long_frames: int = LONG_FRAMES, raw: bool = False,
              cache_dir: str | os.PathLike | None = None, progress: bool = False,
              precision: str = "f32", filter_order: int = post.DEFAULT_FILTER_ORDER,
              cutoff: float = post.DEFAULT_CUTOFF_HZ, seed: int = 0,
-             temperature: float = 1.0,
+             temperature: float = 1.0, beat_sync: bool = True,
              log: Callable[[str], None] = lambda s: None) -> dict[str, Any]:
-    """Run the whole evaluation; returns the results (the JSON that is written).
+    """Run the whole evaluation of the model at ``checkpoint_path`` (None: the bundled
+    model); returns the results (the JSON that is written).
+
+    ``beat_sync``: every dance is re-timed onto its song's beats, as sample.py writes it
+    (:func:`dancejax.dance.beat_sync.beat_sync`; the long one onto its looped song's), and
+    each genre gets a ``model, no beat sync`` row, the same dances as generated; the model
+    row's ``beat_sync`` holds what the warp did. Off with ``raw`` (the model's own output).
+    Recorded as ``results["beat_sync"]``.
 
     ``filter_order``, ``cutoff``: the low-pass filter of the measured BVH, as sample.py's
     ``--filter-order``/``--cutoff`` (order 0: unfiltered; ignored with ``raw``); recorded as
@@ -168,12 +192,7 @@ def evaluate(checkpoint_path: str | os.PathLike, data_root: str | os.PathLike = 
         raise EvaluateError(str(e)) from None
     filt, sampling = (filter_order, cutoff), (int(seed), float(temperature))
     cache = Path(cache_dir) if cache_dir else io.default_cache_dir()
-    loaded = checkpoint.Bundle.load(checkpoint_path)
-    try:  # the dances are measured at the model's rate
-        post.check_filter(loaded.config.fps, filter_order, cutoff)
-    except settings.SampleError as e:
-        raise EvaluateError(str(e)) from None
-    replica = checkpoint.Bundle.load(baseline_checkpoint) if baseline_checkpoint else None
+    checkpoint_path, loaded, replica = _models(checkpoint_path, baseline_checkpoint, filt)
     given = [Path(s) for s in songs or []]
     for p in given:
         decode.duration(p)  # every song opens, before the long work
@@ -192,21 +211,17 @@ def evaluate(checkpoint_path: str | os.PathLike, data_root: str | os.PathLike = 
     every = [p for v in by_genre.values() for p in v]
     heard = (dict(zip(every, generate.choose_genres(loaded, every, None)))
              if loaded.recognizer is not None else None)
+    sync = bool(beat_sync) and not raw
     gen = _generate(loaded, by_genre, dataset.genres, long_frames, raw, cache, songs_info,
-                    heard, precision, filt, sampling)
+                    heard, precision, filt, sampling, sync)
     rep = None
     if replica is not None:
         log("generating with the replica")
         rep = _generate(replica, by_genre, dataset.genres, long_frames, raw, cache, songs_info,
-                        precision=precision, filt=filt)
+                        precision=precision, filt=filt, beat_sync=sync)
     results = _header(loaded, refs, checkpoint_path, data_root, baseline_checkpoint,
                       long_frames, raw, notes)
-    if precision != "f32":  # f32 results keep their layout
-        results["precision"] = precision
-    if not raw:
-        results["filter"] = {"order": filter_order, "cutoff_hz": cutoff}
-    results.update({"sampling": dict(zip(("seed", "temperature"), sampling))}
-                   if sampling != (0, 1.0) else {})  # the defaults keep the layout
+    _record_settings(results, precision, raw, filt, sync, sampling)
     results["recognizer"] = _recognizer_figures(loaded, dataset, cache, log)
     real = _RealClips(dataset, songs_info)
     for g, paths in by_genre.items():
@@ -214,6 +229,33 @@ def evaluate(checkpoint_path: str | os.PathLike, data_root: str | os.PathLike = 
         results["genres"][g] = _score_genre(g, paths, refs, gen, rep, real, long_frames,
                                             by_genre, heard)
     return results
+
+
+def _models(checkpoint_path, baseline_checkpoint, filt: tuple[int, float]
+            ) -> tuple[Any, checkpoint.Bundle, checkpoint.Bundle | None]:
+    """``(the checkpoint's path, the model, the replica or None)``: the bundled model where
+    no path is given; EvaluateError for a filter the model's frame rate cannot take."""
+    if checkpoint_path is None:
+        checkpoint_path = checkpoint.bundled_model()
+    loaded = checkpoint.Bundle.load(checkpoint_path)
+    try:  # the dances are measured at the model's rate
+        post.check_filter(loaded.config.fps, *filt)
+    except settings.SampleError as e:
+        raise EvaluateError(str(e)) from None
+    replica = checkpoint.Bundle.load(baseline_checkpoint) if baseline_checkpoint else None
+    return checkpoint_path, loaded, replica
+
+
+def _record_settings(results: dict, precision: str, raw: bool, filt: tuple[int, float],
+                     sync: bool, sampling: tuple[int, float]) -> None:
+    """How the dances were made, in ``results`` (the defaults keep the older layout)."""
+    if precision != "f32":  # f32 results keep their layout
+        results["precision"] = precision
+    if not raw:
+        results["filter"] = {"order": filt[0], "cutoff_hz": filt[1]}
+    results["beat_sync"] = sync
+    results.update({"sampling": dict(zip(("seed", "temperature"), sampling))}
+                   if sampling != (0, 1.0) else {})  # the defaults keep the layout
 
 
 def _recognizer_figures(loaded: checkpoint.Bundle, dataset: dataset_lib.Dataset,
@@ -342,6 +384,10 @@ def _score_genre(g: str, paths: list[Path], refs, gen: _Dances, rep: _Dances | N
     ref = refs.genres[gi]
     segs = gen.of(gi, paths)
     rows: dict[str, Any] = {"model": figures(segs, ref, refs, long=gen.long.get(gi))}
+    if gen.synced:  # the same dances as generated, before the warp
+        rows["no beat sync"] = figures(gen.of(gi, paths, plain=True), ref, refs,
+                                       long=gen.plain_long.get(gi))
+        rows["model"]["beat_sync"] = _sync_figures([gen.synced[(gi, p)] for p in paths])
     others = [p for h, v in by_genre.items() if h != g for p in v]
     rows["other songs"] = (dict(figures(gen.of(gi, others), ref, refs),
                                 songs=[p.name for p in others])
@@ -359,30 +405,44 @@ def _score_genre(g: str, paths: list[Path], refs, gen: _Dances, rep: _Dances | N
     rows["other genre"] = (dict(figures([real.segment(others[0], refs)], ref, refs),
                                 clip=others[0].clip, genre=others[0].genre)
                            if others else "no validation clip of another genre")
-    _add_beat_gain(rows, gen, gi, paths, by_genre, real.songs_info, refs)
+    for key, plain in (("model", False), ("no beat sync", True)):
+        if isinstance(rows.get(key), dict):
+            rows[key]["beat_align_gain"] = _beat_gain(gen.plain if plain else gen.segments,
+                                                      gi, paths, by_genre, real.songs_info,
+                                                      refs)
     extra = [(ex.clip, files.take_of(Path(ex.clip)), ex.quats) for ex in same]
     return {"songs": [p.name for p in paths], "rows": rows,
             "genre_effect_deg": _genre_effect(gen, gi, paths, len(real.genres)),
             "real clips": yardstick(ref, extra, refs)}
 
 
-def _add_beat_gain(rows: dict, gen: _Dances, gi: int, paths: list[Path],
-                   by_genre: dict[str, list[Path]], songs_info: Songs, refs) -> None:
-    """``beat_align_gain`` of the model row: its Beat Align score against its own songs'
-    beats less the mean of the same dances against every other song's beats (a dance that
-    follows its music scores more on its own; chance scores the same on any)."""
+def _sync_figures(synced: Sequence[beat_sync_lib.BeatSync]) -> dict[str, Any]:
+    """What the beat sync did to a genre's dances, all songs together."""
+    return {"music_beats": sum(s.music_beats for s in synced),
+            "dance_beats": sum(s.dance_beats for s in synced),
+            "matched": sum(s.matched for s in synced),
+            "matched_half": sum(s.matched_half for s in synced),
+            "max_speedup": max(s.max_speedup for s in synced),
+            "min_speedup": min(s.min_speedup for s in synced)}
+
+
+def _beat_gain(segments: dict[tuple[int, Path], Segment], gi: int, paths: list[Path],
+               by_genre: dict[str, list[Path]], songs_info: Songs, refs) -> float | None:
+    """``beat_align_gain`` of a genre's dances to its songs: their Beat Align score
+    against their own songs' beats less the mean of the same dances against every other
+    song's beats (a dance that follows its music scores more on its own; chance scores the
+    same on any)."""
     others = [p for v in by_genre.values() for p in v]
     gains = []
     for p in paths:
-        seg = gen.segments[(gi, p)]
+        seg = segments[(gi, p)]
         dance_beats = beats_lib.motion_beats(refs.pinned(seg.quats), refs.fps)
         own = beats_lib.beat_align_score(seg.music_beats, dance_beats, fps=refs.fps)
         other = [beats_lib.beat_align_score(songs_info.beats(q)[0], dance_beats, fps=refs.fps)
                  for q in others if q != p]
         if other and np.isfinite(own):
             gains.append(own - float(np.nanmean(other)))
-    if isinstance(rows.get("model"), dict):
-        rows["model"]["beat_align_gain"] = float(np.mean(gains)) if gains else None
+    return float(np.mean(gains)) if gains else None
 
 
 def _heard_row(gen: _Dances, paths: list[Path], heard, ref, refs, genres) -> Any:
@@ -400,13 +460,15 @@ def _heard_row(gen: _Dances, paths: list[Path], heard, ref, refs, genres) -> Any
 
 def _genre_effect(gen: _Dances, gi: int, paths: list[Path], num_genres: int) -> float | None:
     """Mean angle (degrees) per joint and frame between this genre's dance to each of its
-    songs and every other genre's dance to the same song: how much ``--genre`` changes."""
+    songs and every other genre's dance to the same song: how much ``--genre`` changes.
+    On the dances as generated: the beat sync re-times each on its own, and frames of two
+    timings would differ by more than the genre input does."""
     angles = []
     for p in paths:
-        mine = gen.segments[(gi, p)].quats.astype(np.float64)
+        mine = gen.plain[(gi, p)].quats.astype(np.float64)
         for h in range(num_genres):
-            if h != gi and (h, p) in gen.segments:
-                other = gen.segments[(h, p)].quats.astype(np.float64)
+            if h != gi and (h, p) in gen.plain:
+                other = gen.plain[(h, p)].quats.astype(np.float64)
                 dot = np.clip(np.abs(np.sum(mine * other, axis=-1)), 0.0, 1.0)
                 angles.append(np.degrees(2.0 * np.arccos(dot)).mean())
     return float(np.mean(angles)) if angles else None

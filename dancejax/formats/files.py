@@ -1,22 +1,25 @@
 """Dance files by their name: a ``.bvh``, ``.bvh.gz`` or ``.glb`` is read and written as its
 name says (:func:`read_dance`, :func:`write_dance`; a name of another type is a
 :class:`ConvertError` before any work), and so is a character to dance on
-(:func:`load_rig`, :func:`write_rig`): ``python -m dancejax convert``, ``retarget``,
-``view``, ``sample.py`` and live's ``--bvh`` all check names here."""
+(:func:`load_rig`, :func:`write_rig`), and a dance file onto a character file
+(:func:`retarget_file`): ``dancejax convert``, ``retarget``, ``view``, ``sample.py`` and
+live's ``--bvh`` all check names here."""
 
 from __future__ import annotations
 
 import os
+from collections.abc import Callable
 from pathlib import Path
 
 from dancejax.core import paths
 from dancejax.core.errors import DancejaxError
-from dancejax.motion import bvh
-from dancejax.motion.retarget import Rig, rig_of_motion
+from dancejax.motion import bvh, skeleton
+from dancejax.motion.body_parts import Rig, rig_of_motion
+from dancejax.motion.retarget import plan, retarget
 from dancejax.formats import gltf
 
 __all__ = ["READABLE", "WRITABLE", "ConvertError", "check_suffix", "load_rig", "read_dance",
-           "write_dance", "write_rig"]
+           "retarget_file", "write_dance", "write_rig"]
 
 DANCE_SUFFIXES = (".bvh.gz", ".bvh", ".glb")
 READABLE = (".bvh", ".bvh.gz", ".glb")
@@ -72,3 +75,24 @@ def write_rig(motion: bvh.Motion, rig: Rig, out: str | os.PathLike, suffix: str,
     if suffix == ".glb" and check_suffix(rig.path, READABLE, "rig") == ".glb":
         return gltf.write_onto(rig.path, motion, out, overwrite=overwrite, meta=meta)
     return write_dance(motion, out, overwrite=overwrite, meta=meta)
+
+
+def retarget_file(dance_path: str | os.PathLike, rig_path: str | os.PathLike,
+                  out: str | os.PathLike, *, map_path: str | os.PathLike | None = None,
+                  overwrite: bool = False, meta: dict | None = None,
+                  show: Callable[[str], None] | None = None) -> tuple[Path, str]:
+    """Read a dance and a rig, write the rig's dance to ``out`` (``.bvh``, ``.bvh.gz`` or
+    ``.glb``; a glb rig's meshes go into a glb output); returns the path and the map as
+    :func:`dancejax.motion.retarget.format_map` prints it (given to ``show`` too, before
+    the dance is made). Nothing is written when anything fails."""
+    suffix = check_suffix(out, WRITABLE, "output")
+    if not overwrite and (Path(out).exists() or Path(out).is_symlink()):
+        raise FileExistsError(17, "file exists; pass --overwrite to replace it", os.fspath(out))
+    rig = load_rig(rig_path)
+    dance = read_dance(dance_path)
+    how = plan(skeleton.Skeleton.from_motion(dance), rig, map_path=map_path,
+               dance_name=os.fspath(dance_path))
+    if show is not None:
+        show(how.shown)
+    done = retarget(dance, rig, how=how)
+    return write_rig(done.motion, rig, out, suffix, overwrite=overwrite, meta=meta), done.plan.shown

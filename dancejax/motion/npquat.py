@@ -1,13 +1,15 @@
-"""The few quaternion operations that run in NumPy float64 (wxyz ``(..., 4)``, as
+"""The few quaternion (and direction) operations that run in NumPy float64 (wxyz ``(..., 4)``, as
 :mod:`dancejax.motion.quat` states the convention): a rig's rest pose and bone map, a glb's
 keyframes. Work this small costs microseconds in NumPy; eager JAX would compile a program
 for every new shape, seconds per rig."""
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
 
-__all__ = ["conj", "mul", "rotate", "slerp"]
+__all__ = ["arc", "conj", "mul", "rotate", "slerp", "unit", "world"]
 
 
 def mul(a, b) -> np.ndarray:
@@ -47,3 +49,28 @@ def slerp(a, b, u):
     wb = np.where(small, u, np.sin(u * theta) / safe)
     out = wa[:, None] * a + wb[:, None] * b
     return out / np.maximum(np.linalg.norm(out, axis=-1, keepdims=True), 1e-30)
+
+
+def unit(v: np.ndarray) -> np.ndarray:
+    """Vectors ``(..., 3)`` scaled to length 1 (a zero vector stays zero)."""
+    n = np.linalg.norm(v, axis=-1, keepdims=True)
+    return v / np.where(n > 1e-12, n, 1.0)
+
+
+def arc(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """The shortest rotation ``(4,)`` turning direction ``a (3,)`` onto ``b (3,)``."""
+    a, b = unit(a), unit(b)
+    c = float(np.dot(a, b))
+    if c < -1.0 + 1e-9:  # opposite: half a turn about any axis normal to a
+        axis = np.cross(a, [1.0, 0, 0] if abs(a[0]) < 0.9 else [0, 1.0, 0])
+        return np.concatenate([[0.0], unit(axis)])
+    q = np.concatenate([[1.0 + c], np.cross(a, b)])
+    return q / np.linalg.norm(q)
+
+
+def world(parents: Sequence[int], local: np.ndarray) -> np.ndarray:
+    """Local rotations ``(..., J, 4)`` -> world rotations ``(..., J, 4)`` (parents first)."""
+    g = np.empty_like(local, dtype=np.float64)
+    for j, p in enumerate(parents):
+        g[..., j, :] = local[..., j, :] if p < 0 else mul(g[..., p, :], local[..., j, :])
+    return g

@@ -86,7 +86,7 @@ def test_ten_minutes_do_not_drift():
     exact = np.array([Fraction(int(t) * SR) / Fraction(fps) for t in range(0, frames + 1, 997)])
     err = np.abs(s[::997] - exact.astype(np.float64))
     assert err.max() <= 0.5 and s[-1] <= n
-    centres = stft._stft_centres(s)
+    centres = stft.stft_centres(s)
     assert np.all(np.diff(centres.reshape(-1)) > 0)
     assert np.all(centres >= s[:-1, None]) and np.all(centres < s[1:, None])
 

@@ -29,7 +29,10 @@ from dancejax.corpus import clips
 from dancejax.dance import generate as generation, post as post_lib, sampling, settings
 from dancejax.training import checkpointer
 
+from conftest import make_bvh_text, make_song
 from shared import GENRES, expected_frames, export_random_model, tiny_skeleton
+from dancejax.audio import decode, rhythm
+from dancejax.dance import beat_sync
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -251,10 +254,57 @@ def test_cli_genre_note_and_default_checkpoint(models, songs, tmp_path, capsys):
                  "--out", str(tmp_path / "h.bvh")])
     assert code == 0 and ("note: no --genre given and this model has no music-genre recognizer; "
                           "dancing 'indian'") in capsys.readouterr().out
-    spec = importlib.util.spec_from_file_location("sample_script", REPO / "sample.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    assert module.DEFAULT_CHECKPOINT == REPO / "models" / "default"
+    # no --checkpoint: the bundled model, the package's own copy (not a path from the folder
+    # the command runs in; tests/test_wheel.py runs it from an installed wheel)
+    import argparse
+
+    from dancejax.apps import cli
+
+    p = argparse.ArgumentParser()
+    cli.add_sample_arguments(p)
+    assert p.parse_args(["song.ogg"]).checkpoint is None
+    assert checkpoint.bundled_model() == REPO / "dancejax" / "models" / "default"
+
+
+def test_dancejax_sample_takes_songs_as_words_and_o(models, songs, tmp_path, capsys):
+    """`dancejax sample SONG... -o OUT` (git-style), the same command as sample.py's
+    `--audio SONG... --out OUT`: the same file, byte for byte."""
+    from dancejax.apps import cli
+
+    words, flags = tmp_path / "words.bvh", tmp_path / "flags.bvh"
+    assert cli.main(["sample", str(songs[1.0]), "-o", str(words), "--checkpoint",
+                     str(models["genre"]), "--genre", "salsa", "--seed", "2"]) == 0
+    assert _sample_main()(["--audio", str(songs[1.0]), "--out", str(flags), "--checkpoint",
+                           str(models["genre"]), "--genre", "salsa", "--seed", "2"]) == 0
+    assert words.read_bytes() == flags.read_bytes()
+    out_dir = tmp_path / "both"  # words and --audio together: every song
+    assert cli.main(["sample", str(songs[1.0]), "--audio", str(songs[2.5]), "--out-dir",
+                     str(out_dir), "--checkpoint", str(models["plain"])]) == 0
+    assert sorted(p.name for p in out_dir.iterdir()) == ["song0.bvh", "song1.bvh"]
+    capsys.readouterr()
+    assert cli.main(["sample", "-o", str(tmp_path / "none.bvh")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith("error: no song given"), err
+    assert not (tmp_path / "none.bvh").exists()
+
+
+def test_dance_is_what_sample_writes(models, songs, tmp_path):
+    """The API's `dancejax.dance(song, ...)` -> Motion is the dance `sample` writes for it
+    (the same genre, seed and filter), in memory; a loaded Bundle or a path alike."""
+    import dancejax
+
+    out = tmp_path / "d.bvh"
+    sampling.sample(models["genre"], [songs[2.5]], [out], genre="salsa", seed=4, log=print)
+    written = bvh.read(out)
+    for model in (models["genre"], Bundle.load(models["genre"])):
+        motion = dancejax.dance(songs[2.5], model=model, genre="salsa", seed=4)
+        assert isinstance(motion, dancejax.Motion)
+        assert motion.names == written.names and motion.num_frames == written.num_frames
+        np.testing.assert_allclose(motion.values, written.values, atol=1e-4)
+    other = dancejax.dance(songs[2.5], model=models["genre"], genre="indian", seed=4)
+    assert not np.allclose(other.values, written.values, atol=1e-3)
+    with pytest.raises(settings.SampleError, match="seed"):
+        dancejax.dance(songs[2.5], model=models["genre"], seed=-1)
 
 
 # ----------------------------------------------------------------------------------------
@@ -296,7 +346,7 @@ def test_heard_line_and_genre_of_each_song(heard_model, tmp_path, capsys):
     assert [(loaded.genres[c.genre], c.how) for c in choices] == [("indian", "heard"),
                                                                 ("salsa", "heard")]
     assert main(["--checkpoint", str(heard_model["path"]), "--audio", str(songs["slow"]),
-                 str(songs["fast"]), "--out-dir", str(tmp_path / "d")]) == 0
+                 str(songs["fast"]), "--out-dir", str(tmp_path / "d"), "--no-beat-sync"]) == 0
     out = capsys.readouterr().out
     assert "dancing indian (slow.wav)" in out and "dancing salsa (fast.wav)" in out
     feats = [clips.song_features(songs[k], 30, None) for k in ("slow", "fast")]
@@ -357,10 +407,11 @@ def test_a_travelling_model_moves_the_root_and_in_place_keeps_it(tmp_path, songs
     loaded = Bundle.load(path)
     main = _sample_main()
     song = str(songs[2.5])
+    # the model's own timing, to compare with its root output (the warp: below)
     assert main(["--checkpoint", str(path), "--audio", song, "--out",
-                 str(tmp_path / "go.bvh")]) == 0
+                 str(tmp_path / "go.bvh"), "--no-beat-sync"]) == 0
     assert main(["--checkpoint", str(path), "--audio", song, "--out",
-                 str(tmp_path / "still.bvh"), "--in-place"]) == 0
+                 str(tmp_path / "still.bvh"), "--in-place", "--no-beat-sync"]) == 0
     go, still = (bvh.read(tmp_path / f"{n}.bvh") for n in ("go", "still"))
     r_go, q_go = skeleton.motion_to_pose(go)
     r_still, q_still = skeleton.motion_to_pose(still)
@@ -375,3 +426,35 @@ def test_a_travelling_model_moves_the_root_and_in_place_keeps_it(tmp_path, songs
     np.testing.assert_allclose(r_go[:, [0, 2]], post_lib.lowpass(want, 30.0)[:, [0, 2]],
                                atol=1e-2)
     np.testing.assert_allclose(np.abs(np.sum(q_go * q_still, -1)), 1.0, atol=1e-4)  # same poses
+
+
+# ----------------------------------------------------------------------------------------
+# On the beat
+
+
+def test_beat_sync_is_on_by_default_and_no_beat_sync_gives_the_dance_as_generated(
+        models, songs, tmp_path, capsys):
+    """sample.py re-times each dance onto its song's beats (post.beat_sync of generate's
+    dance, the song's librosa beats), says what it did under --debug, and writes the
+    model's own timing with --no-beat-sync."""
+    main = _sample_main()
+    song = tmp_path / "eight.wav"  # long enough for the warp to reach a few beats
+    make_song(song, 8.0, seed=0)
+    base = ["--checkpoint", str(models["plain"]), "--audio", str(song)]
+    assert main(base + ["--out", str(tmp_path / "synced.bvh"), "--debug"]) == 0
+    assert re.search(r"^beat sync: synced\.bvh: \d+ of \d+ music beats matched",
+                     capsys.readouterr().out, re.M)
+    assert main(base + ["--out", str(tmp_path / "plain.bvh"), "--no-beat-sync",
+                        "--debug"]) == 0
+    assert "beat sync" not in capsys.readouterr().out
+    loaded = Bundle.load(models["plain"])
+    (dance,) = generation.generate_dances(loaded, [clips.song_features(song, 30, None)])
+    beats = rhythm.beat_times(decode.load(song))
+    warped, synced = beat_sync.beat_sync(loaded.skeleton, dance, beats, 30.0)
+    for name, want in (("plain", dance), ("synced", warped)):
+        got = skeleton.motion_to_pose(bvh.read(tmp_path / f"{name}.bvh"))[1]
+        expect = skeleton.motion_to_pose(post_lib.to_motion(loaded, want.poses))[1]
+        assert len(got) == expected_frames(song)
+        np.testing.assert_allclose(np.abs(np.sum(got * expect, -1)), 1.0, atol=1e-4)
+    assert synced.matched > 0  # the warp did something, which --no-beat-sync leaves out
+    assert np.abs(warped.poses - dance.poses).max() > 1e-3

@@ -12,12 +12,13 @@ import numpy as np
 import pytest
 from shared import export_random_model, tiny_skeleton
 
-from dancejax.audio import stft
+from dancejax.audio import stft as stft_lib, music_features
 from dancejax.nn import checkpoint, precision
 from dancejax.dance import generate
+from dancejax.audio import stft
 
 REPO = Path(__file__).resolve().parents[2]
-MODEL = REPO / "models" / "default"
+MODEL = REPO / "dancejax" / "models" / "default"
 SONG = REPO / "data" / "salsa" / "music" / "kmacleod_Cuban_Sandwich.ogg"  # 195 s
 
 
@@ -50,7 +51,7 @@ def test_asked_precision_and_bad_names():
 def test_bf16_products_keep_f32_parameters_and_a_close_dance(tmp_path):
     skel, root_pos, pose = tiny_skeleton()
     loaded = checkpoint.Bundle.load(export_random_model(tmp_path / "m", skel, pose, root_pos))
-    feats = [np.random.default_rng(0).uniform(0, 5, (70, stft.FEATURE_DIM))]
+    feats = [np.random.default_rng(0).uniform(0, 5, (70, stft_lib.FEATURE_DIM))]
     before = jax.tree.map(np.array, loaded.params)
     g16 = precision.graphdef_for(loaded.graphdef, loaded.params, "bf16")
     assert precision.graphdef_for(loaded.graphdef, loaded.params, "f32") is loaded.graphdef
@@ -68,7 +69,8 @@ def test_bf16_guard_on_the_bundled_model():
     """The issue's guard: over a 3-minute song the bundled model's bf16 dance stays within
     0.1 degrees mean and 1.5 degrees max of its f32 dance (every joint, every frame)."""
     loaded = checkpoint.Bundle.load(MODEL)
-    feats = [stft.feature_stream(SONG, loaded.fps, np.float16)[0:180 * 30]]
+    feats = [music_features.feature_stream(SONG, loaded.fps, np.float16,
+                                           loaded.config.audio_features)[0:180 * 30]]
     ref = generate.generate_poses(loaded, feats)[0]
     got = generate.generate_poses(
         loaded, feats, graphdef=precision.graphdef_for(loaded.graphdef, loaded.params,
