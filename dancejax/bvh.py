@@ -40,7 +40,8 @@ from dancejax import io
 from dancejax.errors import DancejaxError
 
 __all__ = ["BvhError", "CHANNEL_NAMES", "Hierarchy", "Motion", "channel_slices",
-           "check_hierarchy", "format", "parse", "read", "write"]
+           "check_hierarchy", "format", "frame_lines", "header", "parse", "read", "write",
+           "write_frames"]
 
 CHANNEL_NAMES = ("Xposition", "Yposition", "Zposition", "Xrotation", "Yrotation", "Zrotation")
 _CANONICAL = {c.lower(): c for c in CHANNEL_NAMES}
@@ -715,6 +716,19 @@ def frame_lines(values, precision: int | None = None) -> str:
     LF; none for F = 0): what :func:`write_frames` joins."""
     values = np.asarray(values, np.float64)
     return "".join(_frame_lines(values, precision)) if len(values) else ""
+
+
+def header(hierarchy: Motion, num_frames: int, *, count_width: int = 0) -> str:
+    """The text of a BVH before its frames, as :func:`write` writes it: the hierarchy and
+    frame time of ``hierarchy`` (its own frames ignored), then ``Frames: num_frames``, the
+    count left-aligned in ``count_width`` characters (spaces after it, which readers
+    ignore: room for a recording to write its final count over a provisional one, in
+    place)."""
+    if not isinstance(hierarchy, Motion):
+        raise TypeError(f"expected a Motion, got {type(hierarchy).__name__}")
+    before, count, after = _header(hierarchy, int(num_frames), None).rpartition(
+        f"\nFrames: {int(num_frames)}\n")  # the last: MOTION comes after the hierarchy
+    return f"{before}\nFrames: {int(num_frames):<{count_width}d}\n{after}"
 
 
 def write_frames(path: str | os.PathLike[str], hierarchy: Motion, num_frames: int,

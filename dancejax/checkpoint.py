@@ -35,15 +35,20 @@ message that names the path.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import functools
+import gc
 import hashlib
+import io as _text_io
 import json
 import os
 import re
 import shutil
+import sys
 import threading
 import time
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -297,14 +302,26 @@ class Bundle:
         _check_export_target(path, overwrite)
         try:
             path.parent.mkdir(parents=True, exist_ok=True)
-            with io.atomic_path(path, overwrite=True) as tmp:
+            # A full disk: atomic_path removes the partial folder, then raises
+            # io.DiskFullError naming path; what Orbax prints meanwhile is dropped.
+            with io.atomic_path(path, overwrite=True) as tmp, _library_output(None) as failed:
                 handler = ocp.CompositeCheckpointHandler(**{
                     PARAMS_ITEM: ocp.StandardCheckpointHandler(),
                     META_ITEM: ocp.JsonCheckpointHandler(META_FILE)})
-                with ocp.Checkpointer(handler) as checkpointer:  # synchronous
-                    checkpointer.save(tmp, args=ocp.args.Composite(**{
-                        PARAMS_ITEM: ocp.args.StandardSave(self.params),
-                        META_ITEM: ocp.args.JsonSave(meta)}))
+                threads_before = set(threading.enumerate())
+                try:
+                    with ocp.Checkpointer(handler) as checkpointer:  # synchronous
+                        checkpointer.save(tmp, args=ocp.args.Composite(**{
+                            PARAMS_ITEM: ocp.args.StandardSave(self.params),
+                            META_ITEM: ocp.args.JsonSave(meta)}))
+                except BaseException:
+                    failed()
+                    _join_new_threads(threads_before)  # before the folders are removed
+                    # Orbax writes into <tmp>.orbax-checkpoint-tmp, then renames it to tmp
+                    shutil.rmtree(tmp.with_name(tmp.name + TMP_SUFFIX), ignore_errors=True)
+                    raise
+        except io.DiskFullError:
+            raise
         except Exception as e:
             raise CheckpointError(f"{path}: export failed ({_one_line(e)})") from e
         return path
@@ -402,6 +419,124 @@ def _checked_meta(meta: Any) -> dict[str, Any]:
     return meta
 
 
+# --- what Orbax prints -------------------------------------------------------------------
+
+LIBRARY_LOG = "library.log"  # in a workdir: what Orbax printed while saving
+
+
+@contextlib.contextmanager
+def _library_output(log: Path | None) -> Iterator[Callable[[], None]]:
+    """What the libraries print while Orbax saves (any thread, through ``sys.stderr`` or a
+    handler holding the standard error stream) goes to ``log`` (appended; dropped where it
+    cannot be written, or ``log`` is None), not to the terminal. Yields ``failed()``, to
+    call when the save failed: the objects of the failed save are then collected before
+    the terminal is given back.
+
+    Why: a save that fails (a full disk) fails in Orbax's threads, and absl, asyncio and
+    tensorstore's callbacks into Orbax's closed event loops print hundreds of lines of
+    tracebacks (337 to 548 measured on a full 2 MB disk), the answer buried under them;
+    asyncio's "exception was never retrieved" comes when the failed save's futures are
+    collected. absl's handler holds the stream it found when it was made, so both
+    ``sys.stderr`` and file descriptor 2 are redirected.
+    """
+    captured = _text_io.StringIO()
+    spool = _redirect_fd(2)
+    terminal, sys.stderr = sys.stderr, captured
+    failures = []
+    try:
+        yield lambda: failures.append(True)
+    finally:
+        try:
+            if failures:
+                gc.collect()
+                _late_callbacks_to(log)
+        finally:
+            sys.stderr = terminal
+            text = captured.getvalue() + (spool() if spool is not None else "")
+        _append(log, text)
+
+
+def _append(log: Path | None, text: str) -> None:
+    if text and log is not None:
+        with contextlib.suppress(OSError), open(log, "a", encoding="utf-8") as f:
+            f.write(f"--- {time.strftime('%Y-%m-%d %H:%M:%S')}\n{text}")
+
+
+def _late_callbacks_to(log: Path | None) -> None:
+    """After a failed save, tensorstore may still call back into Orbax's event loops, closed
+    by then; each call is an unraisable ``RuntimeError: Event loop is closed``, which
+    Python prints as a bare traceback. From now on, those go to ``log`` (or nowhere), every
+    other unraisable error to the hook there was."""
+    previous = sys.unraisablehook
+    if getattr(previous, "_dancejax_late_callbacks", False):
+        return
+
+    def hook(unraisable) -> None:
+        e = unraisable.exc_value
+        if isinstance(e, RuntimeError) and str(e) == "Event loop is closed":
+            import traceback
+
+            _append(log, "".join(traceback.format_exception(e)))
+            return
+        previous(unraisable)
+
+    hook._dancejax_late_callbacks = True
+    sys.unraisablehook = hook
+
+
+def _redirect_fd(fd: int) -> Callable[[], str] | None:
+    """Point ``fd`` at an anonymous file in memory; returns the function that points it back
+    and returns what was written meanwhile (None where ``fd`` cannot be redirected)."""
+    try:
+        saved = os.dup(fd)
+    except OSError:
+        return None
+    try:
+        spool = os.memfd_create("dancejax-library-output") if hasattr(
+            os, "memfd_create") else os.open(os.devnull, os.O_RDWR)
+    except OSError:
+        os.close(saved)
+        return None
+    for stream in (sys.__stderr__, sys.__stdout__):  # what they hold goes where it was going
+        with contextlib.suppress(Exception):
+            stream.flush()
+    os.dup2(spool, fd)
+
+    def restore() -> str:
+        with contextlib.suppress(Exception):
+            sys.__stderr__.flush()  # a handler's line still in the buffer goes to the spool
+        os.dup2(saved, fd)
+        os.close(saved)
+        try:
+            os.lseek(spool, 0, os.SEEK_SET)
+            chunks = iter(lambda: os.read(spool, 1 << 16), b"")
+            return b"".join(chunks).decode("utf-8", "replace")
+        except OSError:
+            return ""
+        finally:
+            os.close(spool)
+
+    return restore
+
+
+def _join_new_threads(threads_before: set[threading.Thread], timeout_s: float = 60.0) -> None:
+    """Wait (up to ``timeout_s`` in all) for the threads started since ``threads_before``:
+    the writers of a save that failed, which go on after Orbax raised."""
+    deadline = time.monotonic() + timeout_s
+    for thread in set(threading.enumerate()) - threads_before:
+        while True:
+            try:
+                thread.join(max(deadline - time.monotonic(), 0.0))
+                break
+            except RuntimeError as e:
+                # started but not yet running: join() refuses it; try again
+                if "before it is started" not in str(e) or time.monotonic() >= deadline:
+                    break
+                time.sleep(0.01)
+            except Exception:  # noqa: BLE001 - Orbax's threads' join() raises what failed
+                break          # in them: it is over
+
+
 # --- training checkpoints ---------------------------------------------------------------
 
 
@@ -416,7 +551,10 @@ class Checkpointer:
         self.workdir = _abspath(workdir)
         self.directory = self.workdir / CHECKPOINTS_DIR
         try:
-            self.directory.mkdir(parents=True, exist_ok=True)
+            with io.disk_full(self.directory):
+                self.directory.mkdir(parents=True, exist_ok=True)
+        except io.DiskFullError:
+            raise
         except OSError as e:
             raise CheckpointError(f"{self.directory}: cannot create ({_one_line(e)})") from None
         # cleanup_tmp_directories stays False: another process (a sampler, a second
@@ -461,8 +599,11 @@ class Checkpointer:
         ``epoch``; returns the step folder once it is committed.
 
         Raises CheckpointError if the epoch exists already, the meta is invalid or the save
-        fails (a full disk, say). A failed save leaves nothing behind: its writer threads are
-        waited for and its partial folder is removed; earlier epochs are never touched.
+        fails; :class:`dancejax.io.DiskFullError` (an OSError naming the step folder and the
+        space left) if it failed for a full disk. A failed save leaves nothing behind: its
+        writer threads are waited for and its partial folder is removed; earlier epochs are
+        never touched. What Orbax prints meanwhile goes to ``<workdir>/library.log``, not
+        to the terminal (:func:`_library_output`).
         """
         epoch = _check_epoch(epoch)
         step_dir = self.step_dir(epoch)
@@ -474,15 +615,23 @@ class Checkpointer:
         args = ocp.args.Composite(**{STATE_ITEM: ocp.args.StandardSave(state),
                                      META_ITEM: ocp.args.JsonSave(meta)})
         threads_before = set(threading.enumerate())
-        try:
-            # force: save even when a higher epoch exists (Orbax would skip it silently).
-            saved = self._manager.save(epoch, args=args, force=True)
-            self._manager.wait_until_finished()
-        except Exception as e:  # Orbax raises many types, some from its commit thread
-            self._discard_failed_save(epoch, threads_before)
-            raise CheckpointError(f"{step_dir}: save failed ({_one_line(e)})") from e
+        failure: Exception | None = None
+        with _library_output(self.workdir / LIBRARY_LOG) as failed:
+            try:
+                # force: save even when a higher epoch exists (Orbax would skip it silently).
+                saved = self._manager.save(epoch, args=args, force=True)
+                self._manager.wait_until_finished()
+            except Exception as e:  # Orbax raises many types, some from its commit thread
+                failure = e
+            if failure is not None or not saved or not _is_complete(step_dir):
+                failed()
+                self._discard_failed_save(epoch, threads_before)
+        if failure is not None:
+            full = io.full_disk_errno(failure)
+            if full is not None:
+                raise io.DiskFullError(step_dir, full) from failure
+            raise CheckpointError(f"{step_dir}: save failed ({_one_line(failure)})") from failure
         if not saved or not _is_complete(step_dir):
-            self._discard_failed_save(epoch, threads_before)
             raise CheckpointError(f"{step_dir}: save of epoch {epoch} did not complete")
         return step_dir
 
@@ -493,16 +642,7 @@ class Checkpointer:
         the other items go on (measured with orbax-checkpoint 0.12: ~0.1 s for a small
         state); removing the folder under them would race. The folders are this save's
         own: ``save`` refused to start when the epoch's folder existed."""
-        deadline = time.monotonic() + timeout_s
-        for thread in set(threading.enumerate()) - threads_before:
-            while True:
-                try:
-                    thread.join(max(deadline - time.monotonic(), 0.0))
-                    break
-                except RuntimeError:  # started but not yet running: join() refuses it
-                    if time.monotonic() >= deadline:
-                        break
-                    time.sleep(0.01)
+        _join_new_threads(threads_before, timeout_s)
         for leftover in (self.directory / f"{epoch}{TMP_SUFFIX}", self.step_dir(epoch)):
             if leftover.is_dir() and not _is_complete(leftover):
                 shutil.rmtree(leftover, ignore_errors=True)

@@ -15,8 +15,8 @@ from dancejax import config as config_lib
 from dancejax.entry import enable_compilation_cache, program  # where they always were
 from dancejax.errors import DancejaxError, run
 
-__all__ = ["UsageError", "enable_compilation_cache", "parse_set", "program", "run",
-           "sample_command", "train_command", "train_config"]
+__all__ = ["UsageError", "enable_compilation_cache", "parse_set", "program", "resume_command",
+           "run", "sample_command", "train_command", "train_config"]
 
 # Flag name -> config key, for flags that map one to one.
 _TRAIN_FLAGS = {
@@ -77,11 +77,17 @@ def train_command(args: argparse.Namespace) -> int:
     started = time.monotonic()
     common = {"cache_dir": args.cache, "progress": not args.no_progress,
               "devices": args.devices, "stop_after": getattr(args, "stop_after", None)}
-    if resuming:
-        history = train_lib.resume(args.workdir, args.data, epoch=args.resume_from,
-                                   epochs=args.epochs, lr=args.lr, **common)
-    else:
-        history = train_lib.train(config, args.workdir, args.data, force=args.force, **common)
+    try:
+        if resuming:
+            history = train_lib.resume(args.workdir, args.data, epoch=args.resume_from,
+                                       epochs=args.epochs, lr=args.lr, **common)
+        else:
+            history = train_lib.train(config, args.workdir, args.data, force=args.force,
+                                      **common)
+    except train_lib.TrainError as e:
+        if not e.resumable:
+            raise
+        raise train_lib.TrainError(f"{e} with: {resume_command(args)}") from e
     if history:
         last = history[-1]
         epochs = sum(h["seconds"] for h in history)  # the whole run's, resumed pieces too
@@ -89,6 +95,28 @@ def train_command(args: argparse.Namespace) -> int:
               f"params_digest {last['params_digest'][:16]}; {epochs:,.0f} s of epochs in "
               f"all, {time.monotonic() - started:,.0f} s this command")
     return 0
+
+
+def resume_command(args: argparse.Namespace) -> str:
+    """The ``train.py --resume`` command line that continues the run ``args`` started
+    (its workdir and corpus as absolute paths; the flags a resumed run does not read from
+    the workdir: the feature cache, the device count, ``--stop-after``). Multi-host flags
+    are left out: each host resumes with its own."""
+    import os
+    import shlex
+    import sys
+
+    prog = sys.argv[0] if os.path.basename(sys.argv[0] or "") == "train.py" else "train.py"
+    cmd = ["python", prog, "--resume", "--workdir", os.path.abspath(args.workdir),
+           "--data", os.path.abspath(args.data)]
+    if args.cache:
+        cmd += ["--cache", os.path.abspath(args.cache)]
+    for flag in ("devices", "stop_after"):
+        if getattr(args, flag, None) is not None:
+            cmd += [f"--{flag.replace('_', '-')}", str(getattr(args, flag))]
+    if getattr(args, "no_progress", False):
+        cmd.append("--no-progress")
+    return shlex.join(cmd)
 
 
 def sample_command(args: argparse.Namespace) -> int:

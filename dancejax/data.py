@@ -173,7 +173,7 @@ def load_motion(path: str | os.PathLike, fps: float, cache_dir: Path | None = No
         return {"skeleton": np.array(json.dumps(skel.to_dict())), "root": root,
                 "quats": quats}
 
-    got = io.cached_arrays(entry, compute)
+    got = io.cached_arrays(entry, compute, what="feature cache")
     try:
         skel = skeleton.Skeleton.from_dict(json.loads(str(got["skeleton"])))
         return skel, got["root"], got["quats"]
@@ -209,17 +209,14 @@ def song_features(path: str | os.PathLike, fps: float, cache_dir: Path | None,
     """Raw features ``(T, A)`` float16 of one song, of ``kind``
     (:mod:`dancejax.music_features`: the STFT magnitudes, 6150, or the compact 80), through
     the cache (:func:`dancejax.io.cached_array`; first run and cached run give identical
-    arrays)."""
+    arrays; a cache that cannot be written is one warning, :class:`dancejax.io.CacheWarning`,
+    and the features are computed without it)."""
     path = Path(path)
     extra = () if kind == "stft" else (kind, music_features.FEATURE_VERSION)
     entry = _cache_entry(cache_dir, "features", path, fps, audio.SAMPLE_RATE, audio.N_FFT,
                          audio.STFT_PER_FRAME, *extra)
-    try:
-        return io.cached_array(entry, lambda: music_features.features(
-            path, fps=fps, kind=kind).astype(np.float16), name="features", strict=True)
-    except OSError as e:
-        raise DataError(f"{entry}: cannot write the feature cache ({e.strerror or e}); "
-                        f"free some space or choose another folder with --cache") from None
+    return io.cached_array(entry, lambda: music_features.features(
+        path, fps=fps, kind=kind).astype(np.float16), name="features", what="feature cache")
 
 
 def song_beats(path: str | os.PathLike, fps: float, cache_dir: Path | None) -> np.ndarray:
@@ -228,7 +225,7 @@ def song_beats(path: str | os.PathLike, fps: float, cache_dir: Path | None) -> n
     path = Path(path)
     entry = _cache_entry(cache_dir, "beats", path, audio.SAMPLE_RATE)
     return io.cached_array(entry, lambda: audio.beat_times(audio.load(path)),
-                           name="beats") * fps
+                           name="beats", what="feature cache") * fps
 
 
 def data_digest(root: str | os.PathLike) -> str:
@@ -438,7 +435,7 @@ def clip_labels(path: Path, skel: skeleton.Skeleton, root: np.ndarray, quats: np
         return {"root_feat": root_feat, "contacts": contacts,
                 "beats": beats.motion_beats(pinned, fps) * fps}
 
-    got = io.cached_arrays(entry, compute)
+    got = io.cached_arrays(entry, compute, what="feature cache")
     if set(got) != {"root_feat", "contacts", "beats"} or len(got["contacts"]) != len(root):
         got = compute()  # an entry of another layout, or of another skeleton's clip
     return got
@@ -757,8 +754,16 @@ def _command(args: argparse.Namespace) -> int:
         rows = summary(args.data)
         print(json.dumps(rows, indent=2) if args.json else format_summary(rows))
     if args.prepare:
+        import warnings
+
         cache = Path(args.cache) if args.cache else default_cache_dir()
-        ds = load_dataset(args.data, Config(), cache_dir=cache)
+        # Here the cache is what was asked for: a cache that cannot be written is an error.
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("error", io.CacheWarning)
+                ds = load_dataset(args.data, Config(), cache_dir=cache)
+        except io.CacheWarning as w:
+            raise DataError(f"{w.folder}: cannot write the {w.what}: {w.cause}") from None
         print(f"prepared {len(ds.train)} training and {len(ds.val)} validation "
               f"clips; features cached in {cache}")
     return 0

@@ -17,8 +17,10 @@ Dancer` turns it into frames as it arrives; each frame goes to
 * ``--serve PORT``: the viewer page in live mode at ``http://HOST:PORT/`` and the frames
   as JSON over a WebSocket at ``/ws`` (a client that stalls or goes loses only its own
   frames: each has a queue of 2 s, the oldest dropped when it is full);
-* ``--bvh OUT``: recorded (spooled to a temporary file, so a long session's memory stays
-  flat; written whole at the end, or on Ctrl-C or SIGTERM; 7 significant digits).
+* ``--bvh OUT``: recorded (written as it comes into a hidden file beside OUT, so a long
+  session's memory stays flat; made whole and moved to OUT at the end, or on Ctrl-C or
+  SIGTERM; 7 significant digits). A full disk stops the session: OUT holds the frames
+  recorded up to the last whole one, and the one error line says how many.
 
 It prints its latency (the audio a frame waits for, its look-ahead, plus the compute)
 and its real-time factor (audio seconds per second of compute) every few seconds.
@@ -29,11 +31,12 @@ from __future__ import annotations
 import argparse
 import asyncio
 import collections
+import contextlib
 import json
 import math
+import os
 import signal
 import sys
-import tempfile
 import threading
 import time
 from collections.abc import Iterator
@@ -42,7 +45,7 @@ from pathlib import Path
 
 import numpy as np
 
-from dancejax import audio, bvh, errors, gltf, post, precision
+from dancejax import audio, bvh, errors, gltf, io, post, precision
 from dancejax.errors import DancejaxError
 
 __all__ = ["LiveError", "OscSender", "Recorder", "WebServer", "main", "osc_frame"]
@@ -56,7 +59,8 @@ FORMATS = {"s16": np.dtype("<i2"), "f32": np.dtype("<f4")}
 
 
 class LiveError(DancejaxError, ValueError):
-    """A live session that cannot start: a bad flag, a missing optional package."""
+    """A live session that cannot start (a bad flag, a missing optional package), or a
+    recording stopped by a full disk."""
 
 
 def _need(module: str, what: str, package: str):
@@ -275,30 +279,104 @@ class WebServer:
 
 
 class Recorder:
-    """The frames' BVH channel rows, spooled to an anonymous temporary file as text and
-    written whole to ``path`` by :meth:`close` (:func:`dancejax.bvh.write_frames`)."""
+    """The frames as BVH, written as they come into a hidden file beside ``path`` (on the
+    disk the recording goes to, so that a long session's memory stays flat) and moved into
+    place by :meth:`close`: the header first, its frame count left open
+    (:func:`dancejax.bvh.header`'s room, filled in at the end), then each frame's channel
+    row (7 significant digits). ``.bvh.gz``: compressed into ``path`` at the end.
+
+    A full disk: :meth:`send` keeps the rows written whole (the file is cut after the last
+    one), stops recording and raises :class:`dancejax.io.DiskFullError`; :meth:`close`
+    still makes a whole BVH of what was kept and returns where (a ``.bvh.gz`` there is no
+    room to compress stays an uncompressed ``.bvh`` beside it)."""
+
+    _COUNT_WIDTH = 12  # characters kept for the frame count in the header
 
     def __init__(self, path: Path, hierarchy: bvh.Motion, overwrite: bool):
-        self.path, self.hierarchy, self.overwrite = path, hierarchy, overwrite
+        import secrets
+
+        self.path, self.overwrite = path, overwrite
         self.frames = 0
-        self._spool = tempfile.TemporaryFile()
+        self.full: io.DiskFullError | None = None
+        self._tmp = path.with_name(f".{path.name}.{secrets.token_hex(4)}.rec")
+        head = bvh.header(hierarchy, 0, count_width=self._COUNT_WIDTH).encode("utf-8")
+        self._count_at = head.rindex(b"\nFrames: ") + len(b"\nFrames: ")
+        self._size = 0
+        self._fd: int | None = os.open(self._tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)
+        try:
+            with io.disk_full(path):
+                self._append(head)
+        except BaseException:
+            self.discard()
+            raise
+
+    def _append(self, data: bytes) -> None:
+        """Write ``data`` at the end of the file; an OSError carries ``.landed``, the bytes
+        of ``data`` that were written before it."""
+        done = 0
+        while done < len(data):
+            try:
+                done += os.write(self._fd, data[done:])
+            except OSError as e:
+                e.landed = done
+                raise
+        self._size += done
 
     def send(self, frames) -> None:
-        if len(frames.index):
-            self._spool.write(bvh.frame_lines(frames.values, 7).encode("utf-8"))
-            self.frames += len(frames.index)
+        if self.full is not None or not len(frames.index):
+            return
+        block = bvh.frame_lines(frames.values, 7).encode("utf-8")
+        try:
+            self._append(block)
+        except OSError as e:
+            code = io.full_disk_errno(e)
+            if code is None:
+                raise
+            whole = block[:e.landed].rfind(b"\n") + 1  # the rows that landed whole
+            self.frames += block[:whole].count(b"\n")
+            self._size += whole
+            os.ftruncate(self._fd, self._size)
+            self.full = io.DiskFullError(self.path, code)
+            raise self.full from e
+        self.frames += len(frames.index)
 
     def close(self) -> Path | None:
-        """Write the BVH (nothing when no frame came) and drop the spool."""
+        """Fill in the frame count and move the BVH into place; returns where the recording
+        is (``path``, or the plain ``.bvh`` a full disk left), or None when no frame came."""
         try:
-            if not self.frames:
+            if self._fd is None or not self.frames:
                 return None
-            self._spool.seek(0)
-            chunks = iter(lambda: self._spool.read(1 << 20), b"")
-            return bvh.write_frames(self.path, self.hierarchy, self.frames, chunks,
-                                    overwrite=self.overwrite)
+            os.pwrite(self._fd, f"{self.frames:<{self._COUNT_WIDTH}d}".encode(),
+                      self._count_at)  # in place: needs no new space
+            os.fsync(self._fd)
+            os.close(self._fd)
+            self._fd = None
+            if self.path.suffix.lower() != ".gz":
+                return self._move(self.path, self.overwrite)
+            try:
+                with open(self._tmp, "rb") as f:
+                    io.write_chunks(self.path, iter(lambda: f.read(1 << 20), b""),
+                                    overwrite=self.overwrite, gzip_level=6)
+            except io.DiskFullError as e:  # no room to compress it: keep it plain
+                self.full = self.full or e
+                return self._move(self.path.with_suffix(""), False)
+            return self.path
         finally:
-            self._spool.close()
+            self.discard()
+
+    def _move(self, path: Path, overwrite: bool) -> Path:
+        """The finished file to ``path``, as :func:`dancejax.io.atomic_path` moves one."""
+        with io.atomic_path(path, overwrite=overwrite) as final:
+            os.replace(self._tmp, final)
+        return path
+
+    def discard(self) -> None:
+        """Drop the recording (the hidden file too)."""
+        if self._fd is not None:
+            os.close(self._fd)
+            self._fd = None
+        with contextlib.suppress(OSError):
+            self._tmp.unlink()
 
 
 # ----------------------------------------------------------------------------- the session
@@ -369,14 +447,21 @@ def _sinks(args, d, out: Path | None) -> list:
 
     sinks: list = []
     start = d.start_motion()
-    if args.osc is not None:
-        sinks.append(OscSender(args.osc, start.names))
-    if args.serve is not None:
-        html = page.page_html(start, title="dancejax live", live="/ws")
-        sinks.append(WebServer(html, args.host, args.serve, d.fps))
-        print(f"live page: http://{args.host}:{sinks[-1].port}/", file=sys.stderr, flush=True)
-    if out is not None:
+    if out is not None:  # first: a disk with no room for its header stops before the rest
         sinks.append(Recorder(out, start, args.overwrite))
+    try:
+        if args.osc is not None:
+            sinks.append(OscSender(args.osc, start.names))
+        if args.serve is not None:
+            html = page.page_html(start, title="dancejax live", live="/ws")
+            sinks.append(WebServer(html, args.host, args.serve, d.fps))
+            print(f"live page: http://{args.host}:{sinks[-1].port}/", file=sys.stderr,
+                  flush=True)
+    except BaseException:
+        for s in sinks:
+            if isinstance(s, Recorder):
+                s.discard()
+        raise
     return sinks
 
 
@@ -405,6 +490,7 @@ def _session(args: argparse.Namespace, out: Path | None) -> int:
     d.warm_up()
     sinks = _sinks(args, d, out)
     web = next((s for s in sinks if isinstance(s, WebServer)), None)
+    recorder = next((s for s in sinks if isinstance(s, Recorder)), None)
     meter, last_status, stopped = Meter(), time.monotonic(), False
     try:
         try:
@@ -426,17 +512,25 @@ def _session(args: argparse.Namespace, out: Path | None) -> int:
                 s.send(frames)
         except KeyboardInterrupt:
             stopped, seconds, total = True, d.received_s, d.frames
-        print(f"{'stopped (Ctrl-C)' if stopped else 'done'}: {seconds:.1f} s of music, "
-              f"{total} frames; worst latency {1000 * meter.all_worst:.0f} ms", file=sys.stderr)
+        except io.DiskFullError as e:  # the recording's disk: it stops the session
+            if recorder is None or e is not recorder.full:
+                raise
+        if recorder is None or recorder.full is None:
+            print(f"{'stopped (Ctrl-C)' if stopped else 'done'}: {seconds:.1f} s of music, "
+                  f"{total} frames; worst latency {1000 * meter.all_worst:.0f} ms",
+                  file=sys.stderr)
     finally:
         for s in sinks:
             if isinstance(s, WebServer):
                 s.close()
-            elif isinstance(s, Recorder):
-                written = s.close()
-                if written is not None:
-                    print(f"wrote {written} ({s.frames} frames at {d.fps:g} fps)",
-                          file=sys.stderr)
+        written = recorder.close() if recorder is not None else None
+    if recorder is not None and recorder.full is not None:
+        kept = (f"{written} holds its first {recorder.frames} frames "
+                f"({recorder.frames / d.fps:.1f} s)" if written is not None
+                else "no frame was recorded")
+        raise LiveError(f"{recorder.full}; the recording stopped there: {kept}")
+    if written is not None:
+        print(f"wrote {written} ({recorder.frames} frames at {d.fps:g} fps)", file=sys.stderr)
     return 0
 
 

@@ -23,6 +23,9 @@ Python and CPU (:func:`cache_folder`), and lets one process at a time write it:
 - A child that dies by a signal means a damaged cache (an older version's, or a numba
   bug's): one line says so, the folder is emptied and compiled afresh. If a fresh compile
   dies too, the error says so in one line, naming the folder.
+- A folder that cannot be written (a read-only home, a full disk: the child's numba fails
+  to save, or ``ready.json`` cannot be written) is one ``warning:`` line, and librosa runs
+  with no numba cache on disk for that process (slower to start; nothing half-written).
 
 :func:`librosa` is how dancejax imports librosa. A program that imported librosa itself
 before calling dancejax keeps its own settings for the librosa modules it loaded.
@@ -31,6 +34,7 @@ before calling dancejax keeps its own settings for the librosa modules it loaded
 from __future__ import annotations
 
 import contextlib
+import errno
 import functools
 import hashlib
 import importlib.metadata
@@ -38,6 +42,7 @@ import importlib.util
 import json
 import os
 import shutil
+import signal
 import subprocess
 import sys
 from collections.abc import Iterator
@@ -137,6 +142,8 @@ def _build(folder: Path, lock_fd: int) -> None:
                   "about a minute)", file=sys.stderr, flush=True)
         before = _listing(folder)
         proc = _warm_child(folder, lock_fd)
+        if proc.returncode == -signal.SIGXFSZ:  # past the file-size limit (ulimit -f)
+            raise io.DiskFullError(folder, errno.EFBIG)
         died = signal_message(proc.returncode)
         if died is not None:
             crashed += 1
@@ -150,6 +157,9 @@ def _build(folder: Path, lock_fd: int) -> None:
             _empty(folder)
             continue
         if proc.returncode != 0:
+            full = io.full_disk_errno(proc.stderr)
+            if full is not None:  # the child's numba could not write its cache
+                raise io.DiskFullError(folder, full)
             last = (proc.stderr.strip().splitlines() or [f"exit code {proc.returncode}"])[-1]
             raise NumbaCacheError(f"{folder}: compiling librosa's numba functions failed: "
                                   f"{last}")
@@ -211,13 +221,37 @@ def _point_numba_at(folder: Path) -> None:
         sys.modules["numba"].config.CACHE_DIR = str(folder)
 
 
+def _without_disk_cache() -> Path:
+    """numba with no cache on disk for this process: it neither reads nor writes one
+    (librosa's functions are compiled in memory as they are first called). numba has no
+    switch for that, so its ``Cache`` loads and saves nothing from here on, as its own
+    ``NullCache`` (numba 0.6x; the class has kept these two methods since 0.3x). numba still
+    wants a writable folder to choose as the cache's place when librosa is imported: a
+    private temporary one, else the folder it already has."""
+    import tempfile
+
+    from numba.core import caching
+
+    caching.Cache.load_overload = caching.NullCache.load_overload
+    caching.Cache.save_overload = caching.NullCache.save_overload
+    try:
+        folder = Path(tempfile.mkdtemp(prefix="dancejax-numba-"))
+    except OSError:
+        return cache_folder()
+    import atexit
+
+    atexit.register(shutil.rmtree, folder, ignore_errors=True)  # holds empty folders only
+    return folder
+
+
 @functools.cache
 def librosa() -> ModuleType:
     """The librosa module, with its numba cache in a ready folder of dancejax's own.
 
     Use ``librosa = numba_cache.librosa()`` where one would ``import librosa``. Where the
-    cache folder cannot be made (a read-only home), librosa compiles into a private
-    temporary folder for this process (slower, never shared)."""
+    cache cannot be made ready (a read-only home, a full disk), one ``warning:`` line, and
+    librosa runs without a cache on disk (:func:`_without_disk_cache`: slower to start,
+    each run compiles)."""
     child = os.environ.get(_CHILD_ENV)
     if child:  # the warm-up child: the parent holds the lock
         folder = Path(child)
@@ -225,12 +259,11 @@ def librosa() -> ModuleType:
         try:
             folder = ensure_ready(cache_folder())
         except OSError as e:
-            import tempfile
-
-            folder = Path(tempfile.mkdtemp(prefix="dancejax-numba-"))
-            print(f"warning: {e.filename or ''}: cannot keep librosa's numba cache there "
-                  f"({e.strerror or e}); compiling into {folder} for this run",
-                  file=sys.stderr, flush=True)
+            where = e.filename or cache_folder()
+            print(f"warning: {where}: cannot write librosa's numba cache: "
+                  f"{io.write_cause(e, where)}; going on without it (each run compiles librosa's "
+                  f"functions again)", file=sys.stderr, flush=True)
+            folder = _without_disk_cache()
     _point_numba_at(folder)
     import librosa as module
 

@@ -172,7 +172,8 @@ def song_windows(path: str | os.PathLike, copies: int = 0, *,
         if cache_dir is not None:
             key = hashlib.sha256(f"{digest}:{k}:{FEATURE_VERSION}:{audio.SAMPLE_RATE}".encode())
             entry = Path(cache_dir) / f"genre-{key.hexdigest()[:24]}.npz"
-        out.append(io.cached_array(entry, compute(k), name="windows"))
+        out.append(io.cached_array(entry, compute(k), name="windows",
+                                   what="feature cache"))
     return out
 
 

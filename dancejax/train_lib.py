@@ -14,6 +14,7 @@ starting, resuming and restarting a run there: :mod:`dancejax.workdir`.
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
 import time
@@ -27,7 +28,7 @@ import optax
 from flax import nnx
 from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
 
-from dancejax import bvh, checkpoint, data, generate, losses, model, recognizer, skeleton
+from dancejax import bvh, checkpoint, data, generate, io, losses, model, recognizer, skeleton
 from dancejax import workdir as wd
 from dancejax.config import Config
 from dancejax.workdir import TrainError
@@ -348,17 +349,28 @@ def train(config: Config, workdir: str | os.PathLike, data_root: str | os.PathLi
             state, record = loop.epoch(state, epoch, final=epoch == last)
             history.append(record)
     except (OSError, checkpoint.CheckpointError) as e:  # a full disk, a vanished folder, ...
-        saved = ckpt.epochs()
-        what = str(e) if isinstance(e, checkpoint.CheckpointError) or e.filename else (
-            f"{workdir}: {e}")
-        raise TrainError(f"{' '.join(what.split())}; training stopped; the checkpoints "
-                         f"already saved are intact (last: "
-                         f"{'epoch ' + str(saved[-1]) if saved else 'none'})") from e
+        raise _stopped(e, workdir, ckpt.epochs()) from e
     finally:
         if loop is not None:
             loop.close()
         ckpt.close()
     return history
+
+
+def _stopped(e: Exception, workdir: Path, saved: list[int]) -> TrainError:
+    """The one line of a run stopped by ``e`` (an OSError or a failed checkpoint): what
+    failed (a full disk: which file, the space left), what is intact, and what to do."""
+    full = io.full_disk_errno(e)
+    if full is not None and not isinstance(e, io.DiskFullError):
+        e = io.DiskFullError(getattr(e, "filename", None) or workdir, full)
+    what = str(e) if isinstance(e, checkpoint.CheckpointError) or e.filename else (
+        f"{workdir}: {e}")
+    last = f"epoch {saved[-1]}" if saved else "none"
+    mend = "free some space" if full is not None else "once that is mended"
+    then = (f"; {mend}, then resume" if saved else
+            f"; {mend}, then start again (nothing to resume from)")
+    return TrainError(f"{' '.join(what.split())}; training stopped; the checkpoints already "
+                      f"saved are intact (last: {last}){then}", resumable=bool(saved))
 
 
 def fit_recognizer(config: Config, train_songs: Mapping[str, Sequence[Path]],
@@ -400,14 +412,43 @@ def _start(bundle: checkpoint.Bundle, workdir: Path, ckpt: checkpoint.Checkpoint
     return graphdef, jax.device_put(state, replicated), history
 
 
+class _TensorBoard:
+    """The run's curves, as a TensorBoard event file in ``folder``, written and flushed in
+    the calling thread once per epoch (tensorboardX's ``EventsWriter``). Not its
+    ``SummaryWriter``: that one writes in a thread of its own, which a full disk ends (a
+    traceback on the terminal) and whose queue then blocks the next epoch forever
+    (tensorboardX 2.6). A full disk is :class:`dancejax.io.DiskFullError` naming the
+    file."""
+
+    def __init__(self, folder: Path):
+        from tensorboardX.event_file_writer import EventsWriter
+
+        folder.mkdir(parents=True, exist_ok=True)
+        with io.disk_full(folder):
+            self._writer = EventsWriter(str(folder / "events"))
+        self.path = Path(getattr(self._writer, "_file_name", folder))
+
+    def add(self, scalars: Mapping[str, float], step: int) -> None:
+        from tensorboardX.proto.event_pb2 import Event
+        from tensorboardX.summary import scalar
+
+        with io.disk_full(self.path):
+            for tag, value in scalars.items():
+                self._writer.write_event(Event(wall_time=time.time(), step=step,
+                                               summary=scalar(tag, float(value))))
+            self._writer.flush()
+
+    def close(self) -> None:
+        with contextlib.suppress(OSError):  # every epoch was flushed; this one has no news
+            self._writer.close()
+
+
 class _Loop:
     """One epoch at a time: the steps, the record, the logs, the checkpoint, the sample."""
 
     def __init__(self, bundle: checkpoint.Bundle, dataset: data.Dataset, graphdef, mesh: Mesh,
                  workdir: Path, ckpt: checkpoint.Checkpointer, lead: bool, progress: bool,
                  log: Callable[[str], None]):
-        from tensorboardX import SummaryWriter
-
         config = bundle.config
         self.bundle, self.dataset, self.graphdef, self.mesh = bundle, dataset, graphdef, mesh
         self.workdir, self.ckpt, self.lead, self.progress = workdir, ckpt, lead, progress
@@ -418,7 +459,7 @@ class _Loop:
         self.val_examples = dataset.val or dataset.train[:1]
         self.val_batches = [data.windows(ex, dataset.stats, config.seq_len + 1)
                             for ex in self.val_examples]
-        self.writer = SummaryWriter(str(workdir / "tb")) if lead else None
+        self.writer = _TensorBoard(workdir / "tb") if lead else None
 
     def close(self) -> None:
         if self.writer is not None:
@@ -438,10 +479,8 @@ class _Loop:
         record["params_digest"] = params_digest(state["params"])
         if self.lead:
             wd.append_history(self.workdir, record)
-            for k, v in record.items():
-                if k not in ("epoch", "step", "params_digest"):
-                    self.writer.add_scalar(k.replace("_", "/", 1), v, epoch)
-            self.writer.flush()
+            self.writer.add({k.replace("_", "/", 1): v for k, v in record.items()
+                             if k not in ("epoch", "step", "params_digest")}, epoch)
         if epoch % config.save_every == 0 or epoch == config.epochs or final:
             meta = self.bundle.replace(info=dict(self.bundle.info, epoch=epoch)).meta()
             self.ckpt.save(epoch, state, meta)

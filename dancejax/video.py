@@ -20,9 +20,11 @@ advance; the caller can fall back to :func:`dancejax.viz.render_video`'s GIF).
 from __future__ import annotations
 
 import contextlib
+import errno
 import math
 import os
 import shutil
+import signal
 import subprocess
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -265,7 +267,8 @@ def render_video(motion: bvh.Motion, path: str | os.PathLike, *,
     Whole or not at all (:func:`dancejax.io.atomic_path`); FileExistsError if ``path``
     exists and ``overwrite`` is False. VideoError, before any work, where ffmpeg is
     missing, ``path`` does not end in .mp4 or the song cannot be read; OSError if ffmpeg
-    fails.
+    fails (:class:`dancejax.io.DiskFullError`, naming ``path``, where it found the disk
+    full).
     """
     path = Path(os.fspath(path))
     if not isinstance(motion, bvh.Motion):
@@ -313,9 +316,14 @@ def _pipe(ffmpeg: str, frames, path: Path, width: int, height: int, seconds: flo
             proc.stdin.close()
         err = proc.stderr.read().decode(errors="replace")
         proc.wait()
+    if proc.returncode == -signal.SIGXFSZ:  # past the file-size limit (ulimit -f)
+        raise io.DiskFullError(name, errno.EFBIG)
     died = errors.signal_message(proc.returncode)
     if died is not None:
         raise OSError(f"{name}: ffmpeg died by {died}; run the command again, and if it dies "
                       "again, reinstall ffmpeg")
     if proc.returncode != 0:
+        full = io.full_disk_errno(err)  # ffmpeg's own "No space left on device"
+        if full is not None:
+            raise io.DiskFullError(name, full)
         raise OSError(f"{name}: ffmpeg failed ({' '.join(err.split())[:300] or proc.returncode})")

@@ -8,11 +8,15 @@ Layout::
     workdir/checkpoints/N/     Orbax checkpoint of epoch N (+ config, skeleton, stats)
     workdir/samples/           validation predictions as BVH, every export_every epochs
     workdir/tb/                TensorBoard event files
+    workdir/library.log        what Orbax and the libraries under it printed while a
+                               checkpoint was saved (a failed save's tracebacks)
     workdir/discarded/<time>/  later epochs set aside when a run restarts from an earlier one
 
 The rules: nothing is created before the corpus has loaded; another run's workdir is
 refused unless ``force``; a restart from epoch N moves (never deletes) the later epochs;
-a resumed run must be fed the corpus it was trained on.
+a resumed run must be fed the corpus it was trained on; a run stopped by a full disk
+(:class:`dancejax.io.DiskFullError`, naming the file) keeps every checkpoint it saved, and
+``--resume`` continues it once there is room.
 """
 
 from __future__ import annotations
@@ -36,7 +40,13 @@ HISTORY = "history.jsonl"
 
 
 class TrainError(DancejaxError, RuntimeError):
-    """Training cannot go on; the message says why and what is safe on disk."""
+    """Training cannot go on; the message says why and what is safe on disk. ``resumable``:
+    a stop (a full disk, a vanished folder) that ``--resume`` continues once its cause is
+    mended, from a checkpoint that is there."""
+
+    def __init__(self, message: str, *, resumable: bool = False):
+        super().__init__(message)
+        self.resumable = resumable
 
 
 def check_writable(workdir: Path) -> None:
@@ -78,7 +88,11 @@ def read_history(workdir: Path) -> list[dict]:
 
 
 def append_history(workdir: Path, record: dict) -> None:
-    with open(workdir / HISTORY, "a") as f:
+    """One line more in ``history.jsonl`` (a line cut by a full disk or a kill is dropped
+    when it is read: :func:`read_history`); a full disk is
+    :class:`dancejax.io.DiskFullError` naming the file."""
+    path = workdir / HISTORY
+    with io.disk_full(path), open(path, "a") as f:
         f.write(json.dumps(record) + "\n")
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import os
 import tempfile
 from pathlib import Path
@@ -179,6 +180,24 @@ def _isolated_cache(tmp_path, monkeypatch):
     """Never touch the user's ~/.cache from tests."""
     monkeypatch.setenv("DANCEJAX_CACHE", str(tmp_path / "default-cache"))
     yield
+
+
+@contextlib.contextmanager
+def small_disk(limit: int):
+    """A disk with ``limit`` bytes of room for each file, without root: no file of this
+    process (or of a child it starts) grows past ``limit`` (``RLIMIT_FSIZE``; SIGXFSZ
+    ignored, so a write past it fails with EFBIG in every thread, as on a full disk)."""
+    import resource
+    import signal
+
+    soft, hard = resource.getrlimit(resource.RLIMIT_FSIZE)
+    handler = signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+    resource.setrlimit(resource.RLIMIT_FSIZE, (limit, hard))
+    try:
+        yield
+    finally:
+        resource.setrlimit(resource.RLIMIT_FSIZE, (soft, hard))
+        signal.signal(signal.SIGXFSZ, handler)
 
 
 def shared_data_or_skip() -> Path:

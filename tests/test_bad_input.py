@@ -21,7 +21,7 @@ import numpy as np
 import pytest
 
 from conftest import build_corpus, use_two_joint_skeleton
-from dancejax import audio, bvh, data
+from dancejax import audio, bvh, data, io
 from dancejax.config import get_config
 
 REPO = Path(__file__).resolve().parents[1]
@@ -229,7 +229,7 @@ def test_silent_song_in_a_corpus_is_usable_with_one_warning(tmp_path, capfd):
     assert all(np.isfinite(v).all() for v in batch.values())
 
 
-def test_prepare_leaves_no_partial_cache_entry_when_a_write_fails(tmp_path, monkeypatch):
+def test_a_cache_write_that_fails_leaves_no_partial_entry_and_goes_on(tmp_path, monkeypatch):
     cache = tmp_path / "cache"
 
     def savez_then_fail(path, **arrays):
@@ -238,9 +238,10 @@ def test_prepare_leaves_no_partial_cache_entry_when_a_write_fails(tmp_path, monk
 
     monkeypatch.setattr(data.np, "savez", savez_then_fail)
     song = build_corpus(tmp_path / "c") / "salsa" / "music" / "song0.wav"
-    with pytest.raises(data.DataError, match=r"features-.*\.npz: cannot write the feature "
-                                             r"cache \(No space left on device\)"):
-        data.song_features(song, 30.0, cache)
+    with pytest.warns(io.CacheWarning, match=rf"{re.escape(str(cache))}: cannot write the "
+                                             r"feature cache: no space left on device \("):
+        got = data.song_features(song, 30.0, cache)
+    np.testing.assert_array_equal(got, data.song_features(song, 30.0, None))
     assert list(cache.iterdir()) == []
 
 

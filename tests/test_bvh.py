@@ -381,10 +381,10 @@ def test_write_failure_leaves_nothing(tmp_path, monkeypatch):
         raise OSError(28, "No space left on device")
 
     monkeypatch.setattr(os, "fsync", broken_fsync)
-    with pytest.raises(OSError, match="No space"):
-        bvh.write(m, tmp_path / "clip.bvh")
-    with pytest.raises(OSError, match="No space"):
-        bvh.write(m, tmp_path / "clip.bvh.gz", overwrite=True)
+    for name in ("clip.bvh", "clip.bvh.gz"):  # one line naming the file (dancejax.io)
+        with pytest.raises(OSError, match=rf"{re.escape(str(tmp_path / name))}: no space "
+                                          r"left on device \("):
+            bvh.write(m, tmp_path / name, overwrite=name.endswith(".gz"))
     assert list(tmp_path.iterdir()) == []
     monkeypatch.undo()
     with pytest.raises(FileNotFoundError):

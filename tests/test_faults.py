@@ -3,8 +3,10 @@
 - ``train.py`` killed with SIGKILL mid-run, then ``--resume``: it continues from the last
   complete checkpoint (a half-written one is never chosen) and ends bit for bit where an
   uninterrupted run ends.
-- A full disk or an unwritable workdir: a clear error; the checkpoints already there stay
-  intact and loadable.
+- A full disk (a checkpoint, the history, the TensorBoard file) or an unwritable workdir:
+  one line naming the file, the room left and the ``--resume`` command; the libraries'
+  tracebacks go to the workdir's library.log; the checkpoints already there stay intact and
+  loadable, and the resumed run ends where an uninterrupted one ends.
 - A resumed run fed another corpus (other skeleton, other genres) stops before training.
 - ``config.json`` is validated (invalid JSON, unknown keys, wrong types, missing fields).
 - No pickle, no eval.
@@ -21,6 +23,7 @@ import importlib.util
 import json
 import os
 import re
+import shlex
 import shutil
 import signal
 import subprocess
@@ -32,7 +35,7 @@ import numpy as np
 import orbax.checkpoint as ocp
 import pytest
 
-from conftest import build_corpus, use_two_joint_skeleton
+from conftest import build_corpus, small_disk, use_two_joint_skeleton
 from dancejax import checkpoint, data, train_lib
 from dancejax import workdir as workdir_lib
 from dancejax.config import get_config
@@ -198,6 +201,12 @@ def short_run(workdir: Path, corpus: Path, cache: Path) -> int:
                        "1", "--export-every", "3"])
 
 
+def resume_command(workdir: Path, corpus: Path, cache: Path) -> str:
+    """The command the one line of a stopped :func:`short_run` names."""
+    return shlex.join(["python", "train.py", "--resume", "--workdir", str(workdir), "--data",
+                       str(corpus), "--cache", str(cache), "--no-progress"])
+
+
 def assert_epoch_1_intact(workdir: Path) -> None:
     assert complete_epochs(workdir) == [1]
     assert sorted(p.name for p in (workdir / "checkpoints").iterdir()) == ["1"]
@@ -221,13 +230,62 @@ def test_disk_full_inside_a_checkpoint_save(no_compile, corpus, cache, tmp_path,
     monkeypatch.setattr(ocp.JsonCheckpointHandler, "_save_fn", save_fn)
     workdir = tmp_path / "full"
     rc = short_run(workdir, corpus, cache)
-    err = capfd.readouterr().err
-    assert rc == 2
-    # Orbax logs its thread's failure first (absl ERROR lines); the answer is the last line.
-    assert re.fullmatch(r"error: \S+/checkpoints/2: save failed \(\[Errno 28\] No space left "
-                        r"on device\); training stopped; the checkpoints already saved are "
-                        r"intact \(last: epoch 1\)", err.strip().splitlines()[-1]), err
+    line = one_line_error(rc, capfd.readouterr().err)
+    assert re.fullmatch(rf"error: {workdir}/checkpoints/2: no space left on device \(.* free "
+                        rf"on that disk\); training stopped; the checkpoints already saved "
+                        rf"are intact \(last: epoch 1\); free some space, then resume with: "
+                        rf"{re.escape(resume_command(workdir, corpus, cache))}", line), line
     assert_epoch_1_intact(workdir)  # and epoch 2's partial folder is gone
+
+
+# train.py with the counting steps, its disk full (a file-size limit) from epoch 2's save on.
+_FILLS_AT_EPOCH_2 = """
+import runpy, sys
+sys.path[:0] = [{tests!r}, {repo!r}]
+from conftest import small_disk
+from test_faults import _counting_steps, _no_export
+from dancejax import checkpoint, train_lib
+train_lib.make_steps, train_lib.export_sample = _counting_steps, _no_export
+real = checkpoint.Checkpointer.save
+def save(self, epoch, state, meta):
+    if epoch < 2:
+        return real(self, epoch, state, meta)
+    with small_disk(64_000):  # a checkpoint of the tiny model: 1.1 MB
+        return real(self, epoch, state, meta)
+checkpoint.Checkpointer.save = save
+sys.argv = [{train!r}, *sys.argv[1:]]
+runpy.run_path({train!r}, run_name="__main__")
+"""
+
+
+def test_a_full_disk_in_a_real_save_is_one_line_on_the_terminal(no_compile, corpus, cache,
+                                                                 tmp_path, monkeypatch):
+    """As a user sees it, a process on a terminal: Orbax's and tensorstore's writes fail in
+    their threads, and what absl, asyncio and tensorstore print about it (hundreds of lines,
+    on a really full disk too) goes to the workdir's library.log; the terminal gets the one
+    line. Then --resume finishes the run."""
+    workdir = tmp_path / "full"
+    code = _FILLS_AT_EPOCH_2.format(tests=str(REPO / "tests"), repo=str(REPO),
+                                    train=str(REPO / "train.py"))
+    proc = subprocess.run([sys.executable, "-c", code, "--data", str(corpus), "--workdir",
+                           str(workdir), "--cache", str(cache), "--no-progress", "--config",
+                           "tiny", "--epochs", "3", "--save-every", "1", "--export-every",
+                           "3"], capture_output=True, text=True, timeout=300,
+                          env={**os.environ, "JAX_PLATFORMS": "cpu"})
+    line = one_line_error(proc.returncode, proc.stderr)
+    assert re.fullmatch(rf"error: {workdir}/checkpoints/2: file too large for the file system "
+                        rf"or for this process's file-size limit, ulimit -f \(.* free on that "
+                        rf"disk\); training stopped; the checkpoints already saved are intact "
+                        rf"\(last: epoch 1\); free some space, then resume with: python "
+                        rf"{re.escape(str(REPO / 'train.py'))} --resume --workdir .*", line), line
+    log = (workdir / "library.log").read_text()
+    assert "ERROR:absl:" in log and "File too large" in log, log[-2000:]
+    assert_epoch_1_intact(workdir)
+    monkeypatch.setattr(train_lib, "export_sample", _no_export)
+    assert train_main(["--resume", "--workdir", workdir, "--data", corpus, "--cache", cache,
+                       "--no-progress"]) == 0
+    assert complete_epochs(workdir) == [1, 2, 3]
+    assert [h["epoch"] for h in read_history(workdir)] == [1, 2, 3]
 
 
 def test_disk_full_when_appending_to_the_history(no_compile, corpus, cache, tmp_path,
@@ -244,9 +302,68 @@ def test_disk_full_when_appending_to_the_history(no_compile, corpus, cache, tmp_
     monkeypatch.setattr(workdir_lib, "open", full_disk_open, raising=False)
     workdir = tmp_path / "full"
     line = one_line_error(short_run(workdir, corpus, cache), capfd.readouterr().err)
-    assert line == (f"error: {workdir}: [Errno 28] No space left on device; training "
-                    f"stopped; the checkpoints already saved are intact (last: epoch 1)")
+    assert re.fullmatch(rf"error: {workdir}/history.jsonl: no space left on device \(.* free "
+                        rf"on that disk\); training stopped; the checkpoints already saved "
+                        rf"are intact \(last: epoch 1\); free some space, then resume with: "
+                        rf"{re.escape(resume_command(workdir, corpus, cache))}", line), line
     assert_epoch_1_intact(workdir)
+
+
+def test_disk_full_in_the_tensorboard_file_stops_with_one_line(no_compile, corpus, cache,
+                                                               tmp_path, monkeypatch, capfd):
+    """tensorboardX's own writer thread died on a full disk, and the next epoch then waited
+    on its queue for ever: the curves are written in the loop's thread."""
+    from tensorboardX import record_writer
+
+    real = record_writer.RecordWriter.write
+    workdir = tmp_path / "full"
+
+    def write(self, data):  # the disk fills in epoch 2 (recorded in the history first)
+        if len(read_history(workdir)) >= 2:
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+        return real(self, data)
+
+    monkeypatch.setattr(record_writer.RecordWriter, "write", write)
+    line = one_line_error(short_run(workdir, corpus, cache), capfd.readouterr().err)
+    assert re.fullmatch(rf"error: {workdir}/tb/events\.out\.tfevents\.\S+: no space left on "
+                        rf"device \(.* free on that disk\); training stopped; the checkpoints "
+                        rf"already saved are intact \(last: epoch 1\); free some space, then "
+                        rf"resume with: .*", line), line
+    assert_epoch_1_intact(workdir)
+
+
+def test_a_full_disk_then_resume_ends_like_the_uninterrupted_run(tiny_run, tmp_path,
+                                                                  monkeypatch, capfd):
+    """conftest's 4-epoch tiny run (saved every 2 epochs), its disk full when epoch 4 is
+    saved: Orbax's and tensorstore's real writes fail (past a file-size limit, EFBIG) in
+    their threads. One line; then, the space freed, the --resume command it names
+    continues and ends with the parameters of the run that was never stopped."""
+    real_save = checkpoint.Checkpointer.save
+
+    def save(self, epoch, state, meta):
+        if epoch < 4:
+            return real_save(self, epoch, state, meta)
+        with small_disk(64_000):  # a checkpoint of the tiny model: 1.1 MB
+            return real_save(self, epoch, state, meta)
+
+    monkeypatch.setattr(checkpoint.Checkpointer, "save", save)
+    workdir = tmp_path / "run"
+    rc = train_main(["--data", tiny_run.corpus, "--workdir", workdir, "--cache", tiny_run.cache,
+                     "--config", "tiny", "--no-progress"])
+    line = one_line_error(rc, capfd.readouterr().err)
+    m = re.fullmatch(rf"error: {workdir}/checkpoints/4: file too large for the file system or "
+                     rf"for this process's file-size limit, ulimit -f \(.* free on that disk\); "
+                     rf"training stopped; the checkpoints already saved are intact \(last: "
+                     rf"epoch 2\); free some space, then resume with: (.*)", line)
+    assert m, line
+    assert sorted(p.name for p in (workdir / "checkpoints").iterdir()) == ["2"]
+    monkeypatch.undo()  # the space freed
+    command = shlex.split(m.group(1))
+    assert command[:3] == ["python", "train.py", "--resume"]
+    assert train_main(command[2:]) == 0
+    want = [h["params_digest"] for h in tiny_run.history]
+    assert [h["params_digest"] for h in read_history(workdir)] == want
+    assert complete_epochs(workdir) == [2, 4]
 
 
 @pytest.mark.parametrize("case", ["parent_is_a_file", "workdir_is_a_file", "not_writable"])

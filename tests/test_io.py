@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import re
 
 import numpy as np
 import pytest
@@ -67,9 +68,25 @@ def test_write_failure_leaves_nothing(tmp_path, monkeypatch):
         raise OSError(28, "No space left on device")
 
     monkeypatch.setattr(os, "fsync", no_space)
-    with pytest.raises(OSError, match="No space"):
+    with pytest.raises(io.DiskFullError) as e:
         io.write_text(tmp_path / "x.txt", "text")
+    # one line: the file, the cause, the room left once the temporary file is gone
+    assert re.fullmatch(rf"{re.escape(str(tmp_path / 'x.txt'))}: no space left on device "
+                        rf"\(\d+(\.\d)? [kMG]B free on that disk\)", str(e.value)), str(e.value)
+    assert isinstance(e.value, OSError) and e.value.errno == 28
     assert list(tmp_path.iterdir()) == []
+
+
+def test_a_cache_folder_that_cannot_be_written_warns_once(tmp_path):
+    blocker = tmp_path / "a_file"
+    blocker.write_text("not a folder")
+    with pytest.warns(io.CacheWarning) as caught:
+        for k in range(3):  # three entries, one warning: the folder is named once
+            got = io.cached_array(blocker / "cache" / f"e{k}.npz", lambda: np.arange(k))
+            np.testing.assert_array_equal(got, np.arange(k))
+    assert len(caught) == 1
+    assert str(caught[0].message) == (f"{blocker / 'cache'}: cannot write the cache: not a "
+                                      f"directory; going on without it")
 
 
 @pytest.mark.parametrize("error, code", [(errors.DancejaxError("x.bvh: bad"), 2),
