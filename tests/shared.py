@@ -96,7 +96,8 @@ Frame Time: 0.0333333
 """
 
 
-# What every Blender glTF import script starts with (tests/formats/test_gltf.py's and tests/motion/test_retarget.py's).
+# What every Blender glTF import script starts with (tests/formats/test_gltf.py's and
+# tests/motion/test_retarget.py's).
 BLENDER_GLTF_PREAMBLE = r'''
 import json, sys
 try:

@@ -21,9 +21,10 @@ import numpy as np
 import pytest
 
 from conftest import build_corpus, use_two_joint_skeleton
+from dancejax.core import io
 from dancejax.motion import bvh
 from dancejax.audio import decode, stft
-from dancejax.corpus import batches, clips, dataset, files, summary
+from dancejax.corpus import batches, clips, dataset, summary
 from dancejax.core.config import get_config
 
 REPO = Path(__file__).resolve().parents[1]
@@ -231,7 +232,7 @@ def test_silent_song_in_a_corpus_is_usable_with_one_warning(tmp_path, capfd):
     assert all(np.isfinite(v).all() for v in batch.values())
 
 
-def test_prepare_leaves_no_partial_cache_entry_when_a_write_fails(tmp_path, monkeypatch):
+def test_a_cache_write_that_fails_leaves_no_partial_entry_and_goes_on(tmp_path, monkeypatch):
     cache = tmp_path / "cache"
 
     def savez_then_fail(path, **arrays):
@@ -240,9 +241,10 @@ def test_prepare_leaves_no_partial_cache_entry_when_a_write_fails(tmp_path, monk
 
     monkeypatch.setattr(dataset.np, "savez", savez_then_fail)
     song = build_corpus(tmp_path / "c") / "salsa" / "music" / "song0.wav"
-    with pytest.raises(files.DataError, match=r"features-.*\.npz: cannot write the feature "
-                                             r"cache \(No space left on device\)"):
-        clips.song_features(song, 30.0, cache)
+    with pytest.warns(io.CacheWarning, match=rf"{re.escape(str(cache))}: cannot write the "
+                                             r"feature cache: no space left on device \("):
+        got = clips.song_features(song, 30.0, cache)
+    np.testing.assert_array_equal(got, clips.song_features(song, 30.0, None))
     assert list(cache.iterdir()) == []
 
 

@@ -17,8 +17,10 @@ Dancer` turns it into frames as it arrives; each frame goes to
 * ``--serve PORT``: the viewer page in live mode at ``http://HOST:PORT/`` and the frames
   as JSON over a WebSocket at ``/ws`` (a client that stalls or goes loses only its own
   frames: each has a queue of 2 s, the oldest dropped when it is full);
-* ``--bvh OUT``: recorded (spooled to a temporary file, so a long session's memory stays
-  flat; written whole at the end, or on Ctrl-C or SIGTERM; 7 significant digits).
+* ``--bvh OUT``: recorded (written as it comes into a hidden file beside OUT, so a long
+  session's memory stays flat; made whole and moved to OUT at the end, or on Ctrl-C or
+  SIGTERM; 7 significant digits). A full disk stops the session: OUT holds the frames
+  recorded up to the last whole one, and the one error line says how many.
 
 It prints its latency (the audio a frame waits for, its look-ahead, plus the compute)
 and its real-time factor (audio seconds per second of compute) every few seconds.
@@ -27,53 +29,27 @@ and its real-time factor (audio seconds per second of compute) every few seconds
 from __future__ import annotations
 
 import argparse
-import asyncio
 import collections
-import json
-import math
 import signal
 import sys
-import tempfile
 import threading
 import time
 from collections.abc import Iterator
-from http import HTTPStatus
 from pathlib import Path
 
 import numpy as np
 
-from dancejax.core import errors
-from dancejax.core.errors import DancejaxError
-from dancejax.motion import bvh
+from dancejax.core import errors, io
 from dancejax.formats import files
 from dancejax.audio import decode
 from dancejax.nn import precision
 from dancejax.dance import post
+from dancejax.apps.live_sinks import LiveError, OscSender, Recorder, WebServer, need
 
-__all__ = ["LiveError", "OscSender", "Recorder", "WebServer", "add_arguments", "main",
-           "osc_frame", "session"]
+__all__ = ["add_arguments", "device_blocks", "file_blocks", "main", "session", "stdin_blocks"]
 
-OSC_FRAME = "/dancejax/frame"
-OSC_SKELETON = "/dancejax/skeleton"
-NAMES_EVERY_S = 5.0
-CLIENT_QUEUE_S = 2.0  # frames a stalled page may fall behind before its oldest drop
 STATUS_EVERY_S = 2.0
 FORMATS = {"s16": np.dtype("<i2"), "f32": np.dtype("<f4")}
-
-
-class LiveError(DancejaxError, ValueError):
-    """A live session that cannot start: a bad flag, a missing optional package."""
-
-
-def _need(module: str, what: str, package: str):
-    """Import an optional package, or a one-line LiveError saying how to get it."""
-    import importlib
-
-    try:
-        return importlib.import_module(module)
-    except (ImportError, OSError) as e:  # sounddevice raises OSError without PortAudio
-        raise LiveError(f"{what} needs {package} ({str(e).splitlines()[0]}): pip install "
-                        f"'dancejax[live]'") from None
 
 
 # ----------------------------------------------------------------------------- sources
@@ -138,7 +114,7 @@ def stdin_blocks(stream, rate: int, channels: int, fmt: str, block: int | None
 def device_blocks(device: str, block: int | None) -> Iterator[tuple[np.ndarray, int]]:
     """A sound device's input (``sounddevice``), mono blocks (default 10 ms) at its
     default rate."""
-    sd = _need("sounddevice", "--input", "sounddevice and PortAudio")
+    sd = need("sounddevice", "--input", "sounddevice and PortAudio")
     dev = int(device) if device.isdigit() else (None if device == "default" else device)
     try:
         sr = int(sd.query_devices(dev, "input")["default_samplerate"])
@@ -157,154 +133,6 @@ def device_blocks(device: str, block: int | None) -> Iterator[tuple[np.ndarray, 
 
 
 # ----------------------------------------------------------------------------- sinks
-
-
-def osc_frame(index: int, t: float, root, quats) -> list:
-    """The arguments of one ``/dancejax/frame`` message: ``[frame, time, root x, y, z,
-    w0, x0, y0, z0, w1, ...]`` (see the module docstring)."""
-    return [int(index), float(t), *map(float, np.ravel(root)), *map(float, np.ravel(quats))]
-
-
-class OscSender:
-    """Frames as OSC messages over UDP to ``host:port`` (python-osc)."""
-
-    def __init__(self, target: str, names):
-        host, _, port = target.rpartition(":")
-        if not host or not port.isdigit() or not 0 < int(port) < 65536:
-            raise LiveError(f"--osc {target}: expected HOST:PORT, e.g. 127.0.0.1:9000")
-        udp = _need("pythonosc.udp_client", "--osc", "python-osc")
-        self.client = udp.SimpleUDPClient(host, int(port))
-        self.names, self._names_at = list(names), -math.inf
-
-    def send(self, frames) -> None:
-        for i, t, root, q in zip(frames.index, frames.time, frames.root, frames.quats):
-            if t - self._names_at >= NAMES_EVERY_S:
-                self.client.send_message(OSC_SKELETON, self.names)
-                self._names_at = t
-            try:
-                self.client.send_message(OSC_FRAME, osc_frame(i, t, root, q))
-            except OSError:  # nobody listening yet (ICMP refused): the dance goes on
-                pass
-
-
-class WebServer:
-    """The live page at ``/`` and the frames at ``/ws`` (websockets, in a thread of its
-    own, so a slow client never holds up the dance)."""
-
-    def __init__(self, page_html: str, host: str, port: int, fps: float):
-        self._ws = _need("websockets.asyncio.server", "--serve", "websockets")
-        self.page, self.host, self.port = page_html, host, port
-        self._clients: set[asyncio.Queue] = set()
-        self._size = max(1, int(CLIENT_QUEUE_S * fps))
-        self._loop = asyncio.new_event_loop()
-        self._ready = threading.Event()
-        self._stop: asyncio.Future | None = None
-        self._error: BaseException | None = None
-        self._thread = threading.Thread(target=self._main, daemon=True, name="dancejax-web")
-        self._thread.start()
-        self._ready.wait(10)
-        if self._error is not None:
-            raise LiveError(f"--serve {port}: {self._error}") from None
-
-    @property
-    def clients(self) -> int:
-        return len(self._clients)
-
-    def _main(self) -> None:
-        asyncio.set_event_loop(self._loop)
-        try:
-            self._loop.run_until_complete(self._serve())
-        except OSError as e:
-            self._error = e.strerror or e
-            self._ready.set()
-
-    async def _serve(self) -> None:
-        self._stop = self._loop.create_future()
-        async with self._ws.serve(self._client, self.host, self.port,
-                                  process_request=self._http, compression=None) as server:
-            self.port = server.sockets[0].getsockname()[1]  # port 0: the one chosen
-            self._ready.set()
-            await self._stop
-
-    def _http(self, connection, request):
-        if request.path.split("?")[0] == "/ws":
-            return None  # the WebSocket handshake goes on
-        if request.path.split("?")[0] not in ("/", "/index.html"):
-            return connection.respond(HTTPStatus.NOT_FOUND, "not found: the page is at /\n")
-        response = connection.respond(HTTPStatus.OK, self.page)
-        del response.headers["Content-Type"]
-        response.headers["Content-Type"] = "text/html; charset=utf-8"
-        return response
-
-    async def _client(self, ws) -> None:
-        """One page: its queue's frames sent in order until it goes (noticed at once,
-        not at the next frame)."""
-        mine: asyncio.Queue = asyncio.Queue(self._size)
-        self._clients.add(mine)
-        closed = asyncio.ensure_future(ws.wait_closed())
-        try:
-            while True:
-                nxt = asyncio.ensure_future(mine.get())
-                await asyncio.wait({nxt, closed}, return_when=asyncio.FIRST_COMPLETED)
-                if closed.done():
-                    nxt.cancel()
-                    return
-                await ws.send(nxt.result())
-        except Exception:  # noqa: BLE001 - a client gone is no error for the dance
-            pass
-        finally:
-            self._clients.discard(mine)
-            closed.cancel()
-
-    def _publish(self, messages: list[str]) -> None:
-        for q in list(self._clients):
-            for m in messages:
-                if q.full():  # stalled: drop its oldest frame, not anyone else's
-                    q.get_nowait()
-                q.put_nowait(m)
-
-    def send(self, frames) -> None:
-        if not len(frames.index) or not self._clients:
-            return
-        messages = [json.dumps({"frame": int(i), "time": round(float(t), 4),
-                                "root": np.round(r, 4).tolist(),
-                                "quats": np.round(q.ravel(), 5).tolist()})
-                    for i, t, r, q in zip(frames.index, frames.time, frames.root,
-                                          frames.quats)]
-        self._loop.call_soon_threadsafe(self._publish, messages)
-
-    def close(self) -> None:
-        if self._stop is not None:
-            self._loop.call_soon_threadsafe(
-                lambda: self._stop.done() or self._stop.set_result(None))
-        self._thread.join(5)
-
-
-class Recorder:
-    """The frames' BVH channel rows, spooled to an anonymous temporary file as text and
-    written whole to ``path`` by :meth:`close` (:func:`dancejax.motion.bvh.write_frames`)."""
-
-    def __init__(self, path: Path, hierarchy: bvh.Motion, overwrite: bool):
-        self.path, self.hierarchy, self.overwrite = path, hierarchy, overwrite
-        self.frames = 0
-        self._spool = tempfile.TemporaryFile()
-
-    def send(self, frames) -> None:
-        if len(frames.index):
-            self._spool.write(bvh.frame_lines(frames.values, 7).encode("utf-8"))
-            self.frames += len(frames.index)
-
-    def close(self) -> Path | None:
-        """Write the BVH (nothing when no frame came) and drop the spool."""
-        try:
-            if not self.frames:
-                return None
-            self._spool.seek(0)
-            chunks = iter(lambda: self._spool.read(1 << 20), b"")
-            return bvh.write_frames(self.path, self.hierarchy, self.frames, chunks,
-                                    overwrite=self.overwrite)
-        finally:
-            self._spool.close()
 
 
 # ----------------------------------------------------------------------------- the session
@@ -375,14 +203,21 @@ def _sinks(args, d, out: Path | None) -> list:
 
     sinks: list = []
     start = d.start_motion()
-    if args.osc is not None:
-        sinks.append(OscSender(args.osc, start.names))
-    if args.serve is not None:
-        html = page.page_html(start, title="dancejax live", live="/ws")
-        sinks.append(WebServer(html, args.host, args.serve, d.fps))
-        print(f"live page: http://{args.host}:{sinks[-1].port}/", file=sys.stderr, flush=True)
-    if out is not None:
+    if out is not None:  # first: a disk with no room for its header stops before the rest
         sinks.append(Recorder(out, start, args.overwrite))
+    try:
+        if args.osc is not None:
+            sinks.append(OscSender(args.osc, start.names))
+        if args.serve is not None:
+            html = page.page_html(start, title="dancejax live", live="/ws")
+            sinks.append(WebServer(html, args.host, args.serve, d.fps))
+            print(f"live page: http://{args.host}:{sinks[-1].port}/", file=sys.stderr,
+                  flush=True)
+    except BaseException:
+        for s in sinks:
+            if isinstance(s, Recorder):
+                s.discard()
+        raise
     return sinks
 
 
@@ -411,6 +246,7 @@ def _session(args: argparse.Namespace, out: Path | None) -> int:
     d.warm_up()
     sinks = _sinks(args, d, out)
     web = next((s for s in sinks if isinstance(s, WebServer)), None)
+    recorder = next((s for s in sinks if isinstance(s, Recorder)), None)
     meter, last_status, stopped = Meter(), time.monotonic(), False
     try:
         try:
@@ -432,17 +268,25 @@ def _session(args: argparse.Namespace, out: Path | None) -> int:
                 s.send(frames)
         except KeyboardInterrupt:
             stopped, seconds, total = True, d.received_s, d.frames
-        print(f"{'stopped (Ctrl-C)' if stopped else 'done'}: {seconds:.1f} s of music, "
-              f"{total} frames; worst latency {1000 * meter.all_worst:.0f} ms", file=sys.stderr)
+        except io.DiskFullError as e:  # the recording's disk: it stops the session
+            if recorder is None or e is not recorder.full:
+                raise
+        if recorder is None or recorder.full is None:
+            print(f"{'stopped (Ctrl-C)' if stopped else 'done'}: {seconds:.1f} s of music, "
+                  f"{total} frames; worst latency {1000 * meter.all_worst:.0f} ms",
+                  file=sys.stderr)
     finally:
         for s in sinks:
             if isinstance(s, WebServer):
                 s.close()
-            elif isinstance(s, Recorder):
-                written = s.close()
-                if written is not None:
-                    print(f"wrote {written} ({s.frames} frames at {d.fps:g} fps)",
-                          file=sys.stderr)
+        written = recorder.close() if recorder is not None else None
+    if recorder is not None and recorder.full is not None:
+        kept = (f"{written} holds its first {recorder.frames} frames "
+                f"({recorder.frames / d.fps:.1f} s)" if written is not None
+                else "no frame was recorded")
+        raise LiveError(f"{recorder.full}; the recording stopped there: {kept}")
+    if written is not None:
+        print(f"wrote {written} ({recorder.frames} frames at {d.fps:g} fps)", file=sys.stderr)
     return 0
 
 

@@ -19,8 +19,6 @@ import numpy as np
 from dancejax.core import io
 from dancejax.motion import beats, bvh, ground, skeleton
 from dancejax.audio import decode, music_features, rhythm, stft
-from dancejax.corpus.files import DataError
-
 
 
 # Bump when the feature computation changes, so that old cache entries are not reused.
@@ -62,7 +60,7 @@ def load_motion(path: str | os.PathLike, fps: float, cache_dir: Path | None = No
         return {"skeleton": np.array(json.dumps(skel.to_dict())), "root": root,
                 "quats": quats}
 
-    got = io.cached_arrays(entry, compute)
+    got = io.cached_arrays(entry, compute, what="feature cache")
     try:
         skel = skeleton.Skeleton.from_dict(json.loads(str(got["skeleton"])))
         return skel, got["root"], got["quats"]
@@ -98,17 +96,14 @@ def song_features(path: str | os.PathLike, fps: float, cache_dir: Path | None,
     """Raw features ``(T, A)`` float16 of one song, of ``kind``
     (:mod:`dancejax.audio.music_features`: the STFT magnitudes, 6150, or the compact 80), through
     the cache (:func:`dancejax.core.io.cached_array`; first run and cached run give identical
-    arrays)."""
+    arrays; a cache that cannot be written is one warning,
+    :class:`dancejax.core.io.CacheWarning`, and the features are computed without it)."""
     path = Path(path)
     extra = () if kind == "stft" else (kind, music_features.FEATURE_VERSION)
     entry = _cache_entry(cache_dir, "features", path, fps, decode.SAMPLE_RATE, stft.N_FFT,
                          stft.STFT_PER_FRAME, *extra)
-    try:
-        return io.cached_array(entry, lambda: music_features.features(
-            path, fps=fps, kind=kind).astype(np.float16), name="features", strict=True)
-    except OSError as e:
-        raise DataError(f"{entry}: cannot write the feature cache ({e.strerror or e}); "
-                        f"free some space or choose another folder with --cache") from None
+    return io.cached_array(entry, lambda: music_features.features(
+        path, fps=fps, kind=kind).astype(np.float16), name="features", what="feature cache")
 
 
 def song_beats(path: str | os.PathLike, fps: float, cache_dir: Path | None) -> np.ndarray:
@@ -117,7 +112,7 @@ def song_beats(path: str | os.PathLike, fps: float, cache_dir: Path | None) -> n
     path = Path(path)
     entry = _cache_entry(cache_dir, "beats", path, decode.SAMPLE_RATE)
     return io.cached_array(entry, lambda: rhythm.beat_times(decode.load(path)),
-                           name="beats") * fps
+                           name="beats", what="feature cache") * fps
 
 
 def clip_labels(path: Path, skel: skeleton.Skeleton, root: np.ndarray, quats: np.ndarray,
@@ -134,7 +129,7 @@ def clip_labels(path: Path, skel: skeleton.Skeleton, root: np.ndarray, quats: np
         return {"root_feat": root_feat, "contacts": contacts,
                 "beats": beats.motion_beats(pinned, fps) * fps}
 
-    got = io.cached_arrays(entry, compute)
+    got = io.cached_arrays(entry, compute, what="feature cache")
     if set(got) != {"root_feat", "contacts", "beats"} or len(got["contacts"]) != len(root):
         got = compute()  # an entry of another layout, or of another skeleton's clip
     return got

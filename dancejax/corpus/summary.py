@@ -77,8 +77,16 @@ def command(args: argparse.Namespace) -> int:
         rows = summary(args.data)
         print(json.dumps(rows, indent=2) if args.json else format_summary(rows))
     if args.prepare:
+        import warnings
+
         cache = Path(args.cache) if args.cache else io.default_cache_dir()
-        ds = load_dataset(args.data, Config(), cache_dir=cache)
+        # Here the cache is what was asked for: a cache that cannot be written is an error.
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("error", io.CacheWarning)
+                ds = load_dataset(args.data, Config(), cache_dir=cache)
+        except io.CacheWarning as w:
+            raise DataError(f"{w.folder}: cannot write the {w.what}: {w.cause}") from None
         print(f"prepared {len(ds.train)} training and {len(ds.val)} validation "
               f"clips; features cached in {cache}")
     return 0

@@ -39,7 +39,7 @@ missing epoch, existing export folder) raises :class:`CheckpointError` with a on
 message that names the path.
 
 One concept, a trained model's saved form (its meta checked, its arrays restored, its
-folders resolved), so one module of about 500 lines.
+folders resolved), so one module of about 550 lines.
 """
 
 from __future__ import annotations
@@ -49,6 +49,8 @@ import functools
 import json
 import os
 import re
+import shutil
+import threading
 from pathlib import Path
 from typing import Any
 
@@ -59,6 +61,7 @@ import orbax.checkpoint as ocp
 from flax import nnx
 
 from dancejax.core import config as config_lib, errors, io
+from dancejax.core.library_output import join_new_threads, library_output
 from dancejax.core.config import Config
 from dancejax.core.errors import DancejaxError
 from dancejax.motion.skeleton import Skeleton
@@ -322,14 +325,26 @@ class Bundle:
         _check_export_target(path, overwrite)
         try:
             path.parent.mkdir(parents=True, exist_ok=True)
-            with io.atomic_path(path, overwrite=True) as tmp:
+            # A full disk: atomic_path removes the partial folder, then raises
+            # io.DiskFullError naming path; what Orbax prints meanwhile is dropped.
+            with io.atomic_path(path, overwrite=True) as tmp, library_output(None) as failed:
                 handler = ocp.CompositeCheckpointHandler(**{
                     PARAMS_ITEM: ocp.StandardCheckpointHandler(),
                     META_ITEM: ocp.JsonCheckpointHandler(META_FILE)})
-                with ocp.Checkpointer(handler) as checkpointer:  # synchronous
-                    checkpointer.save(tmp, args=ocp.args.Composite(**{
-                        PARAMS_ITEM: ocp.args.StandardSave(self.params),
-                        META_ITEM: ocp.args.JsonSave(meta)}))
+                threads_before = set(threading.enumerate())
+                try:
+                    with ocp.Checkpointer(handler) as checkpointer:  # synchronous
+                        checkpointer.save(tmp, args=ocp.args.Composite(**{
+                            PARAMS_ITEM: ocp.args.StandardSave(self.params),
+                            META_ITEM: ocp.args.JsonSave(meta)}))
+                except BaseException:
+                    failed()
+                    join_new_threads(threads_before)  # before the folders are removed
+                    # Orbax writes into <tmp>.orbax-checkpoint-tmp, then renames it to tmp
+                    shutil.rmtree(tmp.with_name(tmp.name + TMP_SUFFIX), ignore_errors=True)
+                    raise
+        except io.DiskFullError:
+            raise
         except Exception as e:
             raise CheckpointError(f"{path}: export failed ({errors.one_line(e, 300)})") from e
         return path

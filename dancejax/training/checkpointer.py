@@ -4,7 +4,9 @@ Orbax arrays beside the model's meta, one folder per saved epoch
 :func:`params_digest`, the fingerprint of a run's parameters in ``history.jsonl``.
 
 A save is synchronous from the caller's view and leaves nothing behind when it fails
-(a full disk, say): its writer threads are waited for and its partial folder removed.
+(a full disk, say): its writer threads are waited for and its partial folder removed; what
+Orbax and the libraries under it print meanwhile goes to ``<workdir>/library.log``
+(:data:`LIBRARY_LOG`), not to the terminal.
 """
 
 from __future__ import annotations
@@ -14,7 +16,6 @@ import json
 import os
 import shutil
 import threading
-import time
 from pathlib import Path
 from typing import Any
 
@@ -22,12 +23,15 @@ import jax
 import numpy as np
 import orbax.checkpoint as ocp
 
-from dancejax.core import errors
+from dancejax.core import errors, io
+from dancejax.core.library_output import join_new_threads, library_output
 from dancejax.nn.checkpoint import (CHECKPOINTS_DIR, CheckpointError, META_FILE, META_ITEM,
                                     STATE_ITEM, TMP_SUFFIX, absolute, check_epoch, checked_meta,
                                     complete_epochs, is_complete, read_meta)
 
-__all__ = ["Checkpointer", "params_digest"]
+__all__ = ["Checkpointer", "LIBRARY_LOG", "params_digest"]
+
+LIBRARY_LOG = "library.log"  # in a workdir: what Orbax printed while saving
 
 
 class Checkpointer:
@@ -41,7 +45,10 @@ class Checkpointer:
         self.workdir = absolute(workdir)
         self.directory = self.workdir / CHECKPOINTS_DIR
         try:
-            self.directory.mkdir(parents=True, exist_ok=True)
+            with io.disk_full(self.directory):
+                self.directory.mkdir(parents=True, exist_ok=True)
+        except io.DiskFullError:
+            raise
         except OSError as e:
             raise CheckpointError(f"{self.directory}: cannot create "
                                   f"({errors.one_line(e, 300)})") from None
@@ -87,8 +94,11 @@ class Checkpointer:
         ``epoch``; returns the step folder once it is committed.
 
         Raises CheckpointError if the epoch exists already, the meta is invalid or the save
-        fails (a full disk, say). A failed save leaves nothing behind: its writer threads are
-        waited for and its partial folder is removed; earlier epochs are never touched.
+        fails; :class:`dancejax.core.io.DiskFullError` (an OSError naming the step folder and
+        the space left) if it failed for a full disk. A failed save leaves nothing behind: its
+        writer threads are waited for and its partial folder is removed; earlier epochs are
+        never touched. What Orbax prints meanwhile goes to ``<workdir>/library.log``, not
+        to the terminal (:func:`dancejax.core.library_output.library_output`).
         """
         epoch = check_epoch(epoch)
         step_dir = self.step_dir(epoch)
@@ -100,15 +110,24 @@ class Checkpointer:
         args = ocp.args.Composite(**{STATE_ITEM: ocp.args.StandardSave(state),
                                      META_ITEM: ocp.args.JsonSave(meta)})
         threads_before = set(threading.enumerate())
-        try:
-            # force: save even when a higher epoch exists (Orbax would skip it silently).
-            saved = self._manager.save(epoch, args=args, force=True)
-            self._manager.wait_until_finished()
-        except Exception as e:  # Orbax raises many types, some from its commit thread
-            self._discard_failed_save(epoch, threads_before)
-            raise CheckpointError(f"{step_dir}: save failed ({errors.one_line(e, 300)})") from e
+        failure: Exception | None = None
+        with library_output(self.workdir / LIBRARY_LOG) as failed:
+            try:
+                # force: save even when a higher epoch exists (Orbax would skip it silently).
+                saved = self._manager.save(epoch, args=args, force=True)
+                self._manager.wait_until_finished()
+            except Exception as e:  # Orbax raises many types, some from its commit thread
+                failure = e
+            if failure is not None or not saved or not is_complete(step_dir):
+                failed()
+                self._discard_failed_save(epoch, threads_before)
+        if failure is not None:
+            full = io.full_disk_errno(failure)
+            if full is not None:
+                raise io.DiskFullError(step_dir, full) from failure
+            raise CheckpointError(f"{step_dir}: save failed "
+                                  f"({errors.one_line(failure, 300)})") from failure
         if not saved or not is_complete(step_dir):
-            self._discard_failed_save(epoch, threads_before)
             raise CheckpointError(f"{step_dir}: save of epoch {epoch} did not complete")
         return step_dir
 
@@ -119,16 +138,7 @@ class Checkpointer:
         the other items go on (measured with orbax-checkpoint 0.12: ~0.1 s for a small
         state); removing the folder under them would race. The folders are this save's
         own: ``save`` refused to start when the epoch's folder existed."""
-        deadline = time.monotonic() + timeout_s
-        for thread in set(threading.enumerate()) - threads_before:
-            while True:
-                try:
-                    thread.join(max(deadline - time.monotonic(), 0.0))
-                    break
-                except RuntimeError:  # started but not yet running: join() refuses it
-                    if time.monotonic() >= deadline:
-                        break
-                    time.sleep(0.01)
+        join_new_threads(threads_before, timeout_s)
         for leftover in (self.directory / f"{epoch}{TMP_SUFFIX}", self.step_dir(epoch)):
             if leftover.is_dir() and not is_complete(leftover):
                 shutil.rmtree(leftover, ignore_errors=True)

@@ -1,5 +1,6 @@
 """python -m dancejax live: OSC frames in order, the live page in a real browser over the
-WebSocket, a stalled client, Ctrl-C mid-stream, raw PCM on stdin, bad flags."""
+WebSocket, Ctrl-C mid-stream, raw PCM on stdin, a sound device, bad flags. The server's
+own tests (a stalled client): tests/apps/test_live_sinks.py."""
 
 from __future__ import annotations
 
@@ -21,7 +22,7 @@ from dancejax.motion import bvh, skeleton
 from dancejax.formats import page
 from dancejax.nn import checkpoint
 from dancejax.dance import dancer
-from dancejax.apps import live
+from dancejax.apps import live, live_sinks
 
 REPO = Path(__file__).resolve().parents[2]
 MODEL = REPO / "dancejax" / "models" / "default"
@@ -72,8 +73,8 @@ def test_osc_frames_arrive_in_order_none_missing(clip, tmp_path):
         done.set()
         thread.join()
     assert code == 0
-    frames = [m for m in got if m.address == live.OSC_FRAME]
-    names = [m for m in got if m.address == live.OSC_SKELETON]
+    frames = [m for m in got if m.address == live_sinks.OSC_FRAME]
+    names = [m for m in got if m.address == live_sinks.OSC_SKELETON]
     assert [m.params[0] for m in frames] == list(range(120))  # 4 s at 30 fps, in order
     assert names and names[0].params == list(checkpoint.Bundle.load(MODEL).skeleton.names)
     first = frames[10].params
@@ -219,66 +220,6 @@ def test_bad_flags_are_one_line_and_write_nothing(clip, tmp_path, capsys):
     assert existing.read_text() == "mine"
     assert sorted(p.name for p in tmp_path.iterdir() if p.name != "default-cache") == [
         "dance.bvh"]
-
-
-def _frames(n: int, joints: int = 43) -> dancer.Frames:
-    q = np.tile(np.array([1.0, 0, 0, 0], np.float32), (n, joints, 1))
-    idx = np.arange(n)
-    return dancer.Frames(index=idx, time=idx / 30.0, root=np.zeros((n, 3), np.float32),
-                         quats=q, raw=q, values=np.zeros((n, 132)),
-                         lookahead=np.zeros(n))
-
-
-def test_a_stalled_and_a_closed_client_do_not_hold_up_a_reading_one():
-    from websockets.sync.client import connect
-
-    server = live.WebServer("<html>live</html>", "127.0.0.1", 0, 30.0)
-    try:
-        url = f"ws://127.0.0.1:{server.port}/ws"
-        stalled = socket.create_connection(("127.0.0.1", server.port))
-        stalled.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1024)
-        stalled.sendall(b"GET /ws HTTP/1.1\r\nHost: x\r\nUpgrade: websocket\r\n"
-                        b"Connection: Upgrade\r\nSec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==\r\n"
-                        b"Sec-WebSocket-Version: 13\r\n\r\n")
-        assert b"101" in stalled.recv(12)  # then it never reads again
-        with connect(url):
-            pass  # a page that came and went
-        with connect(url) as reader:
-            deadline = time.monotonic() + 10
-            while server.clients < 2 and time.monotonic() < deadline:
-                time.sleep(0.01)
-            assert server.clients == 2  # the stalled one and the reader; the closed one left
-            got = []
-            for k in range(400):
-                server.send(_frames(1)._replace(index=np.array([k])))
-                time.sleep(0.004)
-                while True:
-                    try:
-                        got.append(json.loads(reader.recv(timeout=0))["frame"])
-                    except TimeoutError:
-                        break
-            end = time.monotonic() + 5
-            while len(got) < 400 and time.monotonic() < end:
-                got.append(json.loads(reader.recv(timeout=5))["frame"])
-            assert got == list(range(400))  # every frame, in order, beside a stalled client
-        stalled.close()
-    finally:
-        server.close()
-
-
-def test_the_server_serves_the_page_and_404s_the_rest():
-    import urllib.error
-    import urllib.request
-
-    server = live.WebServer("<html>the page</html>", "127.0.0.1", 0, 30.0)
-    try:
-        with urllib.request.urlopen(f"http://127.0.0.1:{server.port}/") as r:
-            assert r.read() == b"<html>the page</html>"
-            assert r.headers["Content-Type"].startswith("text/html")
-        with pytest.raises(urllib.error.HTTPError, match="404"):
-            urllib.request.urlopen(f"http://127.0.0.1:{server.port}/other")
-    finally:
-        server.close()
 
 
 def test_the_live_page_is_the_player_with_a_websocket():

@@ -12,7 +12,6 @@ from dancejax.core import config
 from dancejax.motion import bvh
 from dancejax.audio import stft as stft_lib, music_features
 from dancejax.nn import checkpoint
-from dancejax.corpus import dataset
 from dancejax.dance import sampling
 from dancejax.corpus import clips
 from dancejax.audio import decode

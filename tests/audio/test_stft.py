@@ -18,7 +18,7 @@ from dancejax.audio import decode, rhythm, stft, numba_cache
 from dancejax.audio.decode import AudioError
 
 SR = decode.SAMPLE_RATE
-DATA = Path(__file__).resolve().parents[2] / "data"  # the bundled corpus (copied from ../shared/data)
+DATA = Path(__file__).resolve().parents[2] / "data"  # the bundled corpus
 FORMATS = {"wav": ("WAV", "PCM_16"), "flac": ("FLAC", "PCM_16"), "ogg": ("OGG", "VORBIS")}
 
 

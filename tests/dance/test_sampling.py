@@ -29,7 +29,7 @@ from dancejax.corpus import clips
 from dancejax.dance import generate as generation, post as post_lib, sampling, settings
 from dancejax.training import checkpointer
 
-from conftest import make_bvh_text, make_song
+from conftest import make_song
 from shared import GENRES, expected_frames, export_random_model, tiny_skeleton
 from dancejax.audio import decode, rhythm
 from dancejax.dance import beat_sync

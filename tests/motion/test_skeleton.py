@@ -18,7 +18,7 @@ from dancejax.motion import bvh, quat
 from dancejax.motion import skeleton as sk
 
 DATA = Path(__file__).resolve().parents[1] / "data"
-SHARED = Path(__file__).resolve().parents[2] / "data"  # the bundled corpus (copied from ../shared/data)
+SHARED = Path(__file__).resolve().parents[2] / "data"  # the bundled corpus
 CMU_FRAME_TIME = 0.00833333  # as written in the CMU files: 120.0000048 fps
 
 

@@ -15,7 +15,6 @@ from shared import export_random_model, tiny_skeleton
 from dancejax.audio import stft as stft_lib, music_features
 from dancejax.nn import checkpoint, precision
 from dancejax.dance import generate
-from dancejax.audio import stft
 
 REPO = Path(__file__).resolve().parents[2]
 MODEL = REPO / "dancejax" / "models" / "default"

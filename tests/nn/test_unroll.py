@@ -7,10 +7,8 @@ import numpy as np
 import pytest
 from flax import nnx
 
-from dancejax.core.config import get_config
 from dancejax.nn import cell, unroll
-from dancejax.nn.cell import DanceModel, count_params
-from dancejax.nn.recurrence import Carry
+from dancejax.nn.cell import DanceModel
 from dancejax.nn.unroll import FinalState, feed_mask
 from dancejax.dance import generate as generate_lib
 
