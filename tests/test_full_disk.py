@@ -280,7 +280,7 @@ def test_live_on_a_full_disk_says_what_the_recording_kept(tmp_path, capfd):
     make_song(clip, 4.0, seed=2)
     out = tmp_path / "rec.bvh"
     with small_disk(60_000):
-        rc = live.main(["--model", str(REPO / "models" / "default"), "--audio", str(clip),
+        rc = live.main(["--model", str(checkpoint.bundled_model()), "--audio", str(clip),
                         "--fast", "--quiet", "--genre", "salsa", "--bvh", str(out)])
     line = one_error_line(rc, capfd.readouterr().err)
     m = re.fullmatch(rf"error: {re.escape(str(out))}: {EFBIG}, ulimit -f \(.* free on that "
