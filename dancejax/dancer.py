@@ -22,8 +22,9 @@ What it does with each block, in order:
   continuous in time.
 
 Streaming equals offline: ``Frames.raw`` of a whole song, in blocks of any size, equals
-``dancejax.generate.generate_dances`` of the file (same genre and seed) to float
-rounding (``tests/test_dancer.py``). What differs is the filter: offline runs the
+``dancejax.generate.generate_dances`` of the file (same genre, seed and precision) to
+float rounding (``tests/test_dancer.py``; ``auto`` picks f32 live and may pick bf16
+offline: :mod:`dancejax.precision`). What differs is the filter: offline runs the
 zero-phase ``sosfiltfilt`` on Euler angles, which looks into the future; live runs
 causally, so the smoothed pose lags the raw one by the filter's group delay (about 40 ms
 at the default 6 Hz, order 2). A model that travels dances on the spot live (its root
@@ -203,7 +204,7 @@ class Dancer:
                               f"{genre_ramp!r}")
         try:
             post.check_filter(bundle.fps, filter_order, cutoff)
-            chosen, self.precision_why = precision_lib.resolve(precision)
+            chosen, self.precision_why = precision_lib.resolve(precision, path="live")
         except ValueError as e:
             raise DancerError(str(e)) from None
         self.bundle, self.seed, self.temperature = bundle, seed, float(temperature)
@@ -255,7 +256,9 @@ class Dancer:
         checkpoint); ``kwargs`` as :class:`Dancer`: genre (None: the model's "unknown
         genre" if it learned one, else an even blend of its genres), seed (the starting
         pose's jitter and a sampling model's draws, as ``sample.py --seed``), temperature,
-        precision, cutoff, filter_order, genre_ramp."""
+        precision ("auto": f32 on every device unless ``DANCEJAX_PRECISION`` says otherwise,
+        :func:`dancejax.precision.resolve` with ``path="live"``; :attr:`precision` and
+        ``precision_why`` say which), cutoff, filter_order, genre_ramp."""
         return cls(checkpoint.Bundle.load(path), name=os.fspath(path), **kwargs)
 
     # --- the genre -------------------------------------------------------------------

@@ -402,6 +402,8 @@ def _session(args: argparse.Namespace, out: Path | None) -> int:
     d = dancer_lib.Dancer.load(args.model, genre=args.genre, seed=args.seed,
                                temperature=args.temperature, precision=args.precision,
                                cutoff=args.cutoff, filter_order=args.filter_order)
+    if args.debug:
+        print(f"precision: {d.precision} ({d.precision_why})", file=sys.stderr, flush=True)
     d.warm_up()
     sinks = _sinks(args, d, out)
     web = next((s for s in sinks if isinstance(s, WebServer)), None)
@@ -470,7 +472,8 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--bvh", metavar="OUT", help="record the dance as BVH")
     p.add_argument("--overwrite", action="store_true", help="replace an existing --bvh")
     p.add_argument("--quiet", action="store_true", help="no status lines")
-    p.add_argument("--debug", action="store_true", help="show tracebacks")
+    p.add_argument("--debug", action="store_true",
+                   help="show tracebacks, and the precision chosen")
     return p
 
 

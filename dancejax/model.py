@@ -188,11 +188,22 @@ class DanceModel(nnx.Module):
     # --- pieces -----------------------------------------------------------------------
 
     def encode(self, audio: Array) -> Array:
-        """Audio features ``(..., A)`` -> embeddings ``(..., E)``: Dense + ReLU per layer."""
-        x = audio
+        """Audio features ``(..., A)`` -> embeddings ``(..., E)``: Dense + ReLU per layer.
+
+        One row (a live frame: batch 1, one frame a call) is computed as two, itself and a
+        row of zeros, so that the first layer's product (the large one) gets the kernel a
+        chunk's gets: XLA:CPU computes a one-row product as a matrix-vector product whose
+        sums run in another order (1e-4 apart on the bundled model's first layer), while
+        the rows of a product of two or more rows come out the same bits whatever their
+        number (its default YNNPACK kernels, f32 and bf16, measured; its Eigen kernels
+        from 8 rows on). The smaller layers after it still differ in the last bits."""
+        single = math.prod(audio.shape[:-1]) == 1
+        x = audio.reshape(1, -1) if single else audio
+        if single:
+            x = jnp.concatenate([x, jnp.zeros_like(x)])
         for layer in self.encoder:
             x = jax.nn.relu(layer(x))
-        return x
+        return x[:1].reshape(*audio.shape[:-1], -1) if single else x
 
     def embed_genre(self, genre: Array | None, batch_size: int) -> Array | None:
         """``genre (B,) int`` -> ``(B, genre_embedding)``; None when the model has none.
