@@ -181,6 +181,47 @@ def _isolated_cache(tmp_path, monkeypatch):
     yield
 
 
+# --- precision ---------------------------------------------------------------------------
+# The tests that make one dance two ways (streaming against offline, a song alone against
+# in a batch, chunked against one scan, a sampling model's draws) make both in the
+# precision ``auto`` resolves to for generation: bf16 on a CPU that multiplies it natively,
+# f32 elsewhere, and whatever DANCEJAX_PRECISION says where it is set (.ci/run runs them
+# again in the other precision, so every machine walks both paths).
+# The tolerance of such an agreement, per precision, from the largest differences measured
+# on a CPU with native bf16 (AVX512-BF16, Zen 4; BENCHMARKS.md "Precision"): on these tests'
+# cases (the bundled model's 3-s clip in blocks of 1, 533, 4096 and at random, a 16-kHz
+# clip, seed 3, a sampling model at T = 1 and 0, a song alone against batched) at most
+# 1.8e-6 in f32 and 2.3e-6 in bf16; 2.9e-6 in emulated bf16 (XLA_FLAGS=--xla_cpu_max_isa=AVX2
+# --xla_cpu_experimental_ynn_fusion_type=). A 10-minute stream stays within
+# 1.4e-6 (f32) and 1.9e-5 (bf16) of sample.py's, not growing with the length. bf16 rounds
+# only the audio encoder's first product's inputs, the same bits in every shape, so its
+# agreement is of f32's order (dancejax/precision.py); every product in bf16 gave 1.1e-3.
+AGREEMENT = {"f32": 1e-5, "bf16": 1e-5}
+
+
+def precision_under_test() -> str:
+    """"f32" or "bf16": the precision the tests compare two ways of dancing in."""
+    from dancejax import precision
+
+    return precision.resolve("auto")[0]
+
+
+def in_test_precision(graphdef, params):
+    """``graphdef`` to run ``params`` in at :func:`precision_under_test`."""
+    from dancejax import precision
+
+    return precision.graphdef_for(graphdef, params, precision_under_test())
+
+
+def pytest_report_header(config):
+    from dancejax import precision
+
+    chosen, why = precision.resolve("auto")
+    live, live_why = precision.resolve("auto", path="live")
+    return (f"dancejax precision: generation {chosen} ({why}); live {live} ({live_why}); "
+            f"the agreement tests run in {chosen}")
+
+
 def shared_data_or_skip() -> Path:
     for root in (REPO_DATA, SHARED_DATA):
         if (root / "salsa" / "motion").is_dir():

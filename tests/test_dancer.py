@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 import scipy.signal
 import soundfile as sf
+from conftest import AGREEMENT, in_test_precision, precision_under_test
 
 from dancejax import (audio, checkpoint, dancer, generate, model, music_features, sample_lib,
                       skeleton)
@@ -37,11 +38,17 @@ def clip(tmp_path_factory) -> Path:
     return path
 
 
-def offline(bundle, path: Path, genre: str = "salsa", seed: int = 0) -> np.ndarray:
-    """sample.py's poses of the whole file, hemisphere-continuous."""
+PRECISION = precision_under_test()  # both sides of every streaming = offline test
+TOL = AGREEMENT[PRECISION]
+
+
+def offline(bundle, path: Path, genre: str = "salsa", seed: int = 0, **kwargs) -> np.ndarray:
+    """sample.py's poses of the whole file, hemisphere-continuous, in PRECISION."""
     feats = music_features.feature_stream(path, bundle.fps, np.float16, "stft")
     (dance,) = generate.generate_dances(bundle, [feats], seed=seed,
-                                          genre_ids=[generate.genre_id(bundle, genre)])
+                                          genre_ids=[generate.genre_id(bundle, genre)],
+                                          graphdef=in_test_precision(bundle.graphdef,
+                                                                     bundle.params), **kwargs)
     return skeleton.make_continuous(dance.poses)
 
 
@@ -59,7 +66,7 @@ def stream(d: dancer.Dancer, y: np.ndarray, sr: int, sizes) -> dancer.Frames:
 
 @pytest.fixture(scope="module")
 def live(bundle):
-    return dancer.Dancer(bundle, genre="salsa")
+    return dancer.Dancer(bundle, genre="salsa", precision=PRECISION)
 
 
 @pytest.mark.parametrize("sizes", [[1], [533], [4096], "random"])
@@ -70,7 +77,8 @@ def test_streaming_equals_offline(bundle, clip, live, sizes):
     frames = stream(live, y, sr, sizes)
     want = offline(bundle, clip)
     assert frames.raw.shape == want.shape == (90, 43, 4)
-    assert np.abs(frames.raw - want).max() <= 1e-5
+    assert np.abs(frames.raw - want).max() <= TOL
+    np.testing.assert_allclose(np.linalg.norm(frames.raw, axis=-1), 1.0, atol=1e-6)
     np.testing.assert_array_equal(frames.index, np.arange(90))
     assert live.frames == 0  # flush reset it: the next song starts afresh
 
@@ -80,7 +88,7 @@ def test_a_16khz_mono_song_needs_no_resampler(bundle, tmp_path, live):
     path = tmp_path / "mono16k.wav"
     sf.write(path, y, 16000, subtype="FLOAT")
     frames = stream(live, y, 16000, [700])
-    assert np.abs(frames.raw - offline(bundle, path)).max() <= 1e-5
+    assert np.abs(frames.raw - offline(bundle, path)).max() <= TOL
 
 
 def test_the_smoothing_is_the_causal_filter_and_the_values_are_its_euler_angles(
@@ -145,7 +153,7 @@ def test_a_genre_change_blends_over_the_ramp_and_compiles_nothing(bundle, clip):
 
 def test_reset_and_a_second_song_give_the_first_songs_dance(bundle, clip):
     y, sr = sf.read(clip, dtype="float32", always_2d=True)
-    d = dancer.Dancer(bundle, genre="salsa", seed=3)
+    d = dancer.Dancer(bundle, genre="salsa", seed=3, precision=PRECISION)
     one = stream(d, y, sr, [2048])
     two = stream(d, y, sr, [999])
     np.testing.assert_allclose(one.quats, two.quats, atol=1e-6)
@@ -153,7 +161,7 @@ def test_reset_and_a_second_song_give_the_first_songs_dance(bundle, clip):
     d.reset()
     three = stream(d, y, sr, [4096])
     np.testing.assert_allclose(one.quats, three.quats, atol=1e-6)
-    assert np.abs(one.raw - offline(bundle, clip, seed=3)).max() <= 1e-5  # sample.py --seed 3
+    assert np.abs(one.raw - offline(bundle, clip, seed=3)).max() <= TOL  # sample.py --seed 3
 
 
 def test_lookahead_is_the_features_wait(bundle, live):
@@ -187,12 +195,11 @@ def test_a_sampling_model_streams_the_draws_it_makes_offline(bundle, clip):
     mix = bundle.replace(config=cfg, params=params, recognizer=None)
     y, sr = sf.read(clip, dtype="float32", always_2d=True)
     for seed, temperature in ((5, 1.0), (5, 0.0)):
-        d = dancer.Dancer(mix, genre="salsa", seed=seed, temperature=temperature)
+        d = dancer.Dancer(mix, genre="salsa", seed=seed, temperature=temperature,
+                          precision=PRECISION)
         frames = stream(d, y, sr, [3000])
-        feats = music_features.feature_stream(clip, mix.fps, np.float16, "stft")
-        (want,) = generate.generate_dances(mix, [feats], genre_ids=[1], seed=seed,
-                                             temperature=temperature)
-        assert np.abs(frames.raw - skeleton.make_continuous(want.poses)).max() <= 1e-5
+        want = offline(mix, clip, seed=seed, temperature=temperature)
+        assert np.abs(frames.raw - want).max() <= TOL
     assert np.abs(frames.raw[1:] - frames.raw[:-1]).max() > 0  # it moves
 
 
@@ -200,6 +207,22 @@ def test_a_model_on_compact_features_cannot_stream(bundle):
     cfg = dataclasses.replace(bundle.config, audio_features="compact", audio_dim=80)
     with pytest.raises(dancer.DancerError, match="compact"):
         dancer.Dancer(bundle.replace(config=cfg))
+
+
+def test_live_auto_is_f32_unless_forced(bundle, monkeypatch):
+    """auto on the live path: f32 on every device (bf16 one-frame products were slower on a
+    CPU with native bf16, BENCHMARKS.md); DANCEJAX_PRECISION overrides it, a name does not."""
+    monkeypatch.delenv("DANCEJAX_PRECISION", raising=False)
+    d = dancer.Dancer(bundle, genre="salsa")
+    assert (d.precision, d.precision_why) == (
+        "f32", "auto, live: one frame per call, where bf16 is slower")
+    monkeypatch.setenv("DANCEJAX_PRECISION", "bf16")
+    d = dancer.Dancer(bundle, genre="salsa")
+    assert (d.precision, d.precision_why) == ("bf16", "auto: DANCEJAX_PRECISION=bf16")
+    assert dancer.Dancer(bundle, genre="salsa", precision="f32").precision == "f32"
+    monkeypatch.setenv("DANCEJAX_PRECISION", "fp8")
+    with pytest.raises(dancer.DancerError, match="DANCEJAX_PRECISION must be one of"):
+        dancer.Dancer(bundle, genre="salsa")
 
 
 def test_no_genre_is_an_even_blend_of_the_genres(bundle):

@@ -8,6 +8,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from conftest import AGREEMENT, in_test_precision, precision_under_test
 from flax import nnx
 
 from dancejax import config as config_lib
@@ -41,9 +42,10 @@ def net():
 
 
 def dances(m, audio, seed, **kwargs) -> np.ndarray:
+    """The dances of ``m``, in the precision the agreement tests use (conftest)."""
     graphdef, params = model_lib.split(m)
-    out = model_lib.generate(graphdef, params, np.asarray(audio), seed,
-                             genre=jnp.arange(len(seed)) % 2, **kwargs)
+    out = model_lib.generate(in_test_precision(graphdef, params), params, np.asarray(audio),
+                             seed, genre=jnp.arange(len(seed)) % 2, **kwargs)
     return np.stack([d.poses for d in out])
 
 
@@ -178,13 +180,15 @@ def test_chunks_and_batches_draw_what_one_piece_draws(net, data):
     """Frame t draws from fold_in(key, t): chunking changes nothing, and a song alone is
     the same song in a batch."""
     audio, seed, _ = data
+    tol = AGREEMENT[precision_under_test()]
     whole = dances(net, audio, seed, key=jax.random.key(4))
     np.testing.assert_allclose(dances(net, audio, seed, key=jax.random.key(4), chunk_size=3),
-                               whole, atol=1e-5)
+                               whole, atol=tol)
     graphdef, params = model_lib.split(net)
-    (alone,) = model_lib.generate(graphdef, params, np.asarray(audio[1:2]), seed[1:2],
-                                  genre=jnp.array([1]), key=jax.random.key(4))
-    np.testing.assert_allclose(alone.poses, whole[1], atol=1e-5)
+    (alone,) = model_lib.generate(in_test_precision(graphdef, params), params,
+                                  np.asarray(audio[1:2]), seed[1:2], genre=jnp.array([1]),
+                                  key=jax.random.key(4))
+    np.testing.assert_allclose(alone.poses, whole[1], atol=tol)
 
 
 def test_sampling_compiles_once_per_chunk_size(net, data):

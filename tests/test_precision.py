@@ -1,5 +1,6 @@
-"""Precision of generation (dancejax.precision): what ``auto`` picks and why, bf16 products
-that leave the parameters alone, and the quality guard on the bundled model."""
+"""Precision of generation (dancejax.precision): what ``auto`` picks per path and why, the
+DANCEJAX_PRECISION switch, bf16 products that leave the parameters alone and touch only the
+audio encoder's first layer, and the quality guard on the bundled model."""
 
 from __future__ import annotations
 
@@ -10,7 +11,7 @@ from pathlib import Path
 import jax
 import numpy as np
 import pytest
-from test_sample import export_random_model, tiny_skeleton
+from test_sample import _sample_main, export_random_model, tiny_skeleton
 
 from dancejax import audio, checkpoint, generate, precision
 
@@ -33,7 +34,11 @@ SONG = REPO / "data" / "salsa" / "music" / "kmacleod_Cuban_Sandwich.ogg"  # 195 
     (dict(platform="tpu"), ("bf16", "auto: TPU matrix units (bf16 native)")),
 ])
 def test_auto_picks_bf16_only_on_native_bf16_hardware(detect, want):
-    assert precision.resolve("auto", **detect) == want
+    assert precision.resolve("auto", environ={}, **detect) == want
+    assert precision.resolve("auto", path="batch", environ={}, **detect) == want
+    # one frame per call: f32 on every device, bf16 units or not
+    assert precision.resolve("auto", path="live", environ={}, **detect) == (
+        "f32", "auto, live: one frame per call, where bf16 is slower")
 
 
 def test_asked_precision_and_bad_names():
@@ -42,7 +47,31 @@ def test_asked_precision_and_bad_names():
                                                                                 "asked for")
     with pytest.raises(ValueError, match="precision must be one of"):
         precision.resolve("fp8")
+    with pytest.raises(ValueError, match="path must be one of batch, live"):
+        precision.resolve("auto", path="offline")
     assert precision.resolve("auto")[0] in ("f32", "bf16")  # this machine, detected
+
+
+@pytest.mark.parametrize("path", precision.PATHS)
+def test_the_environment_decides_what_auto_means(path):
+    native = dict(platform="cpu", cpu_flags=frozenset({"avx512_bf16"}))
+    none = dict(platform="cpu", cpu_flags=frozenset({"avx2"}))
+    for value in ("f32", "bf16", " bf16 "):
+        env = {precision.ENV: value}
+        want = (value.strip(), f"auto: DANCEJAX_PRECISION={value.strip()}")
+        assert precision.forced(env) == value.strip()
+        assert precision.resolve("auto", path=path, environ=env, **native) == want
+        assert precision.resolve("auto", path=path, environ=env, **none) == want
+        # a precision asked for by name is never overridden
+        assert precision.resolve("f32", path=path, environ=env) == ("f32", "asked for")
+    for value in ("", "auto"):  # unset: detection
+        assert precision.forced({precision.ENV: value}) is None
+        assert precision.resolve("auto", path=path, environ={precision.ENV: value},
+                                 **none)[0] == "f32"
+    with pytest.raises(ValueError, match="DANCEJAX_PRECISION must be one of auto, f32, "
+                                         "bf16, got 'fp8'"):
+        precision.resolve("auto", path=path, environ={precision.ENV: "fp8"})
+    assert precision.resolve("bf16", environ={precision.ENV: "fp8"}) == ("bf16", "asked for")
 
 
 def test_bf16_products_keep_f32_parameters_and_a_close_dance(tmp_path):
@@ -52,6 +81,15 @@ def test_bf16_products_keep_f32_parameters_and_a_close_dance(tmp_path):
     before = jax.tree.map(np.array, loaded.params)
     g16 = precision.graphdef_for(loaded.graphdef, loaded.params, "bf16")
     assert precision.graphdef_for(loaded.graphdef, loaded.params, "f32") is loaded.graphdef
+    # bf16 goes to the audio encoder's first product only (dancejax/precision.py: why)
+    from flax import nnx
+
+    from dancejax import model as model_lib
+
+    net = model_lib.merge(g16, loaded.params)
+    bf16 = [path for path, node in nnx.iter_graph(net)
+            if isinstance(node, nnx.Linear) and node.dtype is not None]
+    assert bf16 == [("encoder", 0)] and net.encoder[0].preferred_element_type == np.float32
     ref = generate.generate_poses(loaded, feats)[0]
     got = generate.generate_poses(loaded, feats, graphdef=g16)[0]
     jax.tree.map(np.testing.assert_array_equal, before, jax.tree.map(np.array, loaded.params))
@@ -95,6 +133,28 @@ def test_sample_precision_flag(tmp_path):
                         "--audio", str(song), "--out", str(tmp_path / "e.bvh"),
                         "--precision", "fp8"], capture_output=True, text=True, cwd=str(REPO))
     assert r.returncode == 2 and "fp8" in r.stderr and not (tmp_path / "e.bvh").exists()
+
+
+def test_the_environment_switch_in_sample(tmp_path, monkeypatch, capsys):
+    """DANCEJAX_PRECISION decides what sample.py's default (auto) means; a bad value is one
+    line and exit 2, before any work."""
+    skel, root_pos, pose = tiny_skeleton()
+    model = export_random_model(tmp_path / "m", skel, pose, root_pos)
+    from conftest import make_song
+
+    song = tmp_path / "s.wav"
+    make_song(song, 2.0, seed=0)
+    main = _sample_main()
+    for value, want in (("f32", "precision: f32 (auto: DANCEJAX_PRECISION=f32)"),
+                        ("fp16", "error: DANCEJAX_PRECISION must be one of auto, f32, bf16, "
+                                 "got 'fp16'")):
+        monkeypatch.setenv(precision.ENV, value)
+        out = tmp_path / f"{value}.bvh"
+        code = main(["--checkpoint", str(model), "--audio", str(song), "--out", str(out),
+                     "--genre", "salsa"] + ["--debug"] * (value == "f32"))
+        got = capsys.readouterr()
+        assert want in got.out + got.err, got
+        assert (code == 0) == out.exists() == (value == "f32") and code in (0, 2)
 
 
 def test_every_entry_point_keeps_compiled_programs(tmp_path):

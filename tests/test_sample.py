@@ -24,7 +24,7 @@ import pytest
 import scipy.signal
 import soundfile as sf
 
-from conftest import make_bvh_text, make_song
+from conftest import AGREEMENT, in_test_precision, make_bvh_text, make_song, precision_under_test
 from dancejax import audio, bvh, checkpoint, data, post, quat, sample_lib, skeleton, train_lib
 from dancejax import generate as generation
 from dancejax import model as model_lib
@@ -161,12 +161,16 @@ def test_load_model_rejects_another_skeleton(tmp_path):
 def test_batching_equals_each_song_alone(loaded, loaded_genre):
     rng = np.random.default_rng(0)
     feats = [random_features(rng, n) for n in (23, 40, 7)]
+    tol = 2 * AGREEMENT[precision_under_test()]
     for model, genres in ((loaded, [0, 0, 0]), (loaded_genre, [1, 0, 1])):
-        together = generation.generate_poses(model, feats, genre_ids=genres, chunk_size=16)
+        g16 = in_test_precision(model.graphdef, model.params)
+        together = generation.generate_poses(model, feats, genre_ids=genres, chunk_size=16,
+                                             graphdef=g16)
         for f, g, q in zip(feats, genres, together):
-            alone = generation.generate_poses(model, [f], genre_ids=[g], chunk_size=16)[0]
+            alone = generation.generate_poses(model, [f], genre_ids=[g], chunk_size=16,
+                                              graphdef=g16)[0]
             assert q.shape == (len(f), 4, 4)
-            np.testing.assert_allclose(q, alone, atol=2e-5)
+            np.testing.assert_allclose(q, alone, atol=tol)
             np.testing.assert_allclose(np.linalg.norm(q, axis=-1), 1.0, atol=1e-5)
     # the genre embedding changes the dance
     a, b = (generation.generate_poses(loaded_genre, feats[:1], genre_ids=[g])[0]
@@ -180,13 +184,16 @@ def test_chunked_generation_equals_one_scan(which, loaded, loaded_genre):
     rng = np.random.default_rng(1)
     feats = random_features(rng, 150)
     genre = 1
-    reference = generate(model.graphdef, model.params,
+    g16 = in_test_precision(model.graphdef, model.params)
+    reference = generate(g16, model.params,
                          [data.normalize_audio(feats, model.stats)],
                          jnp.asarray(model.stats.seed_poses[genre][None]),
                          genre=jnp.asarray([genre], jnp.int32))[0].poses
+    tol = 2 * AGREEMENT[precision_under_test()]
     for chunk in ((1, 7, 1024) if which == "plain" else (7,)):
-        got = generation.generate_poses(model, [feats], genre_ids=[genre], chunk_size=chunk)[0]
-        np.testing.assert_allclose(got, np.asarray(reference), atol=2e-5, err_msg=str(chunk))
+        got = generation.generate_poses(model, [feats], genre_ids=[genre], chunk_size=chunk,
+                                        graphdef=g16)[0]
+        np.testing.assert_allclose(got, np.asarray(reference), atol=tol, err_msg=str(chunk))
 
 
 def test_one_compiled_chunk_shape_for_every_length(loaded):
@@ -543,7 +550,11 @@ def test_heard_line_and_genre_of_each_song(heard_model, tmp_path, capsys):
     out = capsys.readouterr().out
     assert "dancing indian (slow.wav)" in out and "dancing salsa (fast.wav)" in out
     feats = [data.song_features(songs[k], 30, None) for k in ("slow", "fast")]
-    want = generation.generate_poses(loaded, feats, genre_ids=[0, 1])
+    # sample.py danced them in the precision auto picks here: so are these, one at a time
+    # (a song alone is the song in a batch, to AGREEMENT)
+    g16 = in_test_precision(loaded.graphdef, loaded.params)
+    want = [generation.generate_poses(loaded, [f], genre_ids=[g], graphdef=g16)[0]
+            for f, g in zip(feats, (0, 1))]
     for name, q in zip(("slow", "fast"), want):
         got = skeleton.motion_to_pose(bvh.read(tmp_path / "d" / f"{name}.bvh"))[1]
         expect = skeleton.motion_to_pose(sample_lib.to_motion(loaded, q))[1]

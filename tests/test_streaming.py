@@ -10,7 +10,7 @@ import jax
 import numpy as np
 import pytest
 import soundfile as sf
-from conftest import make_bvh_text, make_song
+from conftest import in_test_precision, make_bvh_text, make_song
 from test_sample import export_random_model, tiny_skeleton
 
 from dancejax import audio, bvh, checkpoint, generate, numba_cache, recognizer
@@ -67,8 +67,9 @@ def test_generation_from_streamed_features_equals_from_the_array(tmp_path):
     loaded = checkpoint.Bundle.load(export_random_model(tmp_path / "m", skel, pose, root_pos))
     path = _stereo_song(tmp_path / "g.wav", seconds=3.0)
     stream = audio.feature_stream(path, loaded.fps, np.float16)
-    got = generate.generate_dances(loaded, [stream], chunk_size=32)[0]
-    want = generate.generate_dances(loaded, [np.asarray(stream)], chunk_size=32)[0]
+    g = in_test_precision(loaded.graphdef, loaded.params)
+    got = generate.generate_dances(loaded, [stream], chunk_size=32, graphdef=g)[0]
+    want = generate.generate_dances(loaded, [np.asarray(stream)], chunk_size=32, graphdef=g)[0]
     np.testing.assert_array_equal(got.poses, want.poses)
 
 
