@@ -34,9 +34,14 @@ What is timed:
   the recurrence's time per step and the weight bandwidth and FLOP rate it reaches.
   ``roofline_*``: what the cores reach on a bare matrix-vector chain (bytes) and a large
   matrix product (FLOPs), to hold those against.
-* ``bf16_*``: a what-if, not dancejax's default: every matrix product fed bfloat16 inputs
-  with float32 accumulation (:func:`bf16_graphdef`), its speed, and how far it moves the
-  bundled model's dance (``bf16_angle_diff_deg``).
+* ``bf16_*``: ``--precision bf16`` whatever the hardware (:func:`bf16_graphdef`: the audio
+  encoder's first product fed bfloat16 inputs with float32 accumulation), its speed, and
+  how far it moves the bundled model's dance (``bf16_angle_diff_deg``).
+* ``precision_*``: what ``auto`` rests on (:mod:`dancejax.precision`), bf16 against f32
+  timed back to back, in rounds that alternate them (so a busy machine slows both alike):
+  batched generation (``generate.generate_poses``) and the live ``Dancer`` (one frame per
+  compiled call), and whether ``auto`` picks the faster one on each path here
+  (``precision_auto_follows``).
 """
 
 from __future__ import annotations
@@ -110,7 +115,7 @@ def _skeleton():
 
 
 def bf16_graphdef(graphdef, params):
-    """The model with bf16 products (:func:`dancejax.precision.graphdef_for`)."""
+    """The model at ``--precision bf16`` (:func:`dancejax.precision.graphdef_for`)."""
     from dancejax import precision
 
     return precision.graphdef_for(graphdef, params, "bf16")
@@ -281,7 +286,8 @@ def job_train(preset: str, name: str, batched: bool = False, bf16: bool = False,
         what = ("ONE batched call, one key (diagnostic, not the training semantics)"
                 if batched else "train_lib.make_steps")
         if bf16:
-            what = "WHAT-IF bf16 matmul inputs, f32 accumulation and parameters; " + what
+            what = ("WHAT-IF --precision bf16 (the encoder's first product: bf16 inputs, f32 "
+                    "accumulation and parameters); " + what)
         what += "".join(f", {k}={v}" for k, v in (overrides or {}).items())
         note = (f"{what}, {preset} preset, batch {cfg.batch_size} x {cfg.seq_len} frames, "
                 f"loss {cfg.loss}, backward {cfg.backward}, median of {opt.train_steps} "
@@ -680,6 +686,81 @@ def job_live(opt: Options) -> Iterator[dict]:
                       f"(the cores idle between frames: colder caches than back to back)")
 
 
+def _alternate(runs: dict[str, Callable[[], float]], rounds: int) -> dict[str, list[float]]:
+    """Each of ``runs`` once to warm up, then ``rounds`` rounds of each in turn: per name its
+    figures (whatever each call returns)."""
+    for fn in runs.values():
+        fn()
+    out: dict[str, list[float]] = {k: [] for k in runs}
+    for _ in range(rounds):
+        for k, fn in runs.items():
+            out[k].append(fn())
+    return out
+
+
+def job_precision(opt: Options) -> Iterator[dict]:
+    """bf16 against f32 per path, back to back (see the module docstring)."""
+    import soundfile as sf
+
+    from dancejax import checkpoint, dancer, generate, precision
+
+    rounds = max(opt.repeats, 3)
+    gen = {}
+    for preset, batch in (("thesis", 16), ("default", 1)):
+        loaded = _random_model(preset)
+        feats = _raw_features(min(opt.frames, 2 * CHUNK))
+        graphdefs = {p: precision.graphdef_for(loaded.graphdef, loaded.params, p)
+                     for p in ("f32", "bf16")}
+
+        def one(g, loaded=loaded, feats=feats, batch=batch):
+            t0 = time.perf_counter()
+            generate.generate_poses(loaded, [feats] * batch, chunk_size=CHUNK, graphdef=g)
+            return batch * len(feats) / (time.perf_counter() - t0)
+
+        fps = _alternate({p: (lambda g=g: one(g)) for p, g in graphdefs.items()}, rounds)
+        med = {p: statistics.median(v) for p, v in fps.items()}
+        ratio = med["bf16"] / med["f32"]
+        gen[(preset, batch)] = ratio
+        yield figure(f"precision_gen_{preset}_b{batch}_bf16_over_f32", ratio, "x",
+                     f32_fps=round(med["f32"], 1), bf16_fps=round(med["bf16"], 1),
+                     runs={p: [round(x, 1) for x in v] for p, v in fps.items()},
+                     note=f"generate.generate_poses, {batch} x {len(feats)} frames, random "
+                          f"{preset} parameters; frames/s, median of {rounds} rounds that "
+                          f"alternate bf16 and f32")
+    bundle = (checkpoint.Bundle.load(BUNDLED_MODEL) if BUNDLED_MODEL.is_dir()
+              else _random_model("default"))
+    y, sr = sf.read(SONG, dtype="float32", always_2d=True)
+    y = y[sr * 20:sr * 30]
+    live = {p: dancer.Dancer(bundle, genre="salsa", precision=p).warm_up()
+            for p in ("f32", "bf16")}
+
+    def feed(d):
+        c0, n = d.compute_s, 0
+        for i in range(0, len(y), 441):
+            n += len(d.feed(y[i:i + 441], sr).index)
+        n += len(d.flush().index)
+        return 1000.0 * (d.compute_s - c0) / n
+
+    ms = _alternate({p: (lambda d=d: feed(d)) for p, d in live.items()}, rounds)
+    med = {p: statistics.median(v) for p, v in ms.items()}
+    live_ratio = med["f32"] / med["bf16"]  # > 1: bf16 faster
+    yield figure("precision_live_bf16_over_f32", live_ratio, "x",
+                 f32_ms_per_frame=round(med["f32"], 3), bf16_ms_per_frame=round(med["bf16"], 3),
+                 runs_ms={p: [round(x, 3) for x in v] for p, v in ms.items()},
+                 note=f"Dancer.feed, {bundle.path.name}, 10 s at {sr} Hz stereo in 10-ms "
+                      f"blocks, one frame per compiled call; speed ratio (f32 ms a frame / "
+                      f"bf16 ms a frame), median of {rounds} alternating rounds")
+    batch_pick, batch_why = precision.resolve("auto", path="batch", environ={})
+    live_pick, live_why = precision.resolve("auto", path="live", environ={})
+    faster_batch = "bf16" if all(r > 1.0 for r in gen.values()) else "f32"
+    faster_live = "bf16" if live_ratio > 1.0 else "f32"
+    yield figure("precision_auto_follows", batch_pick == faster_batch and live_pick == faster_live,
+                 "", batch=f"{batch_pick} ({batch_why}); faster here: {faster_batch}",
+                 live=f"{live_pick} ({live_why}); faster here: {faster_live}",
+                 note="whether auto picks the faster precision on each path on this machine "
+                      "(DANCEJAX_PRECISION unset)")
+
+
 def _rss_mb() -> float:
     with open("/proc/self/status") as f:
         return next(int(line.split()[1]) for line in f if line.startswith("VmRSS")) / 1024
@@ -775,6 +856,8 @@ JOBS: tuple[Job, ...] = (
                                                     "peer_train_fps_thesis_b32", 2.0),
         needs=("bf16_train_fps_thesis_b32", "peer_train_fps_thesis_b32")),
     Job(("bf16_angle_diff_deg",), job_bf16_quality),
+    Job(("precision_gen_thesis_b16_bf16_over_f32", "precision_gen_default_b1_bf16_over_f32",
+         "precision_live_bf16_over_f32", "precision_auto_follows"), job_precision),
     Job(("cold_sample_first_s", "cold_sample_s"), job_cold_sample),
     Job(("sample_peak_mb",), job_sample_peak),
     Job(("sample_peak_hour_mb",), job_sample_peak_hour),
@@ -818,9 +901,14 @@ def machine_line(opt: Options) -> dict:
         load = [round(x, 2) for x in os.getloadavg()]
     except OSError:  # pragma: no cover
         load = None
+    from dancejax import precision
+
+    flags = sorted(precision._cpu_flags() & {"avx2", "avx512f", "avx512_bf16", "avx512_fp16",
+                                               "amx_bf16", "amx_tile"})
     return figure("machine", opt.threads, "threads", cpu=cpu, cpu_count=os.cpu_count(),
-                  loadavg=load, python=platform.python_version(), jax=jax.__version__,
-                  frames=opt.frames, repeats=opt.repeats, train_steps=opt.train_steps)
+                  cpu_flags=flags, native_bf16=precision.native_bf16(), loadavg=load,
+                  python=platform.python_version(), jax=jax.__version__, frames=opt.frames,
+                  repeats=opt.repeats, train_steps=opt.train_steps)
 
 
 def main(argv=None) -> int:
