@@ -12,13 +12,13 @@
   depend on its shape (a matrix-vector product for one frame, a matrix product for a
   chunk, one song or a batch of them), and now and then such a difference moves a value
   across a bf16 rounding boundary, which changes the next product's input by a whole bf16
-  step (2^-8 of it), a thousand times the f32 difference; in the recurrence the change
+  step (2^-8 of it), some 30,000 f32 steps; in the recurrence the change
   then feeds back. With every product in bf16 the bundled model's live frames differed
   from ``sample.py``'s by 1.1e-3 (one frame per call against a chunk) on a CPU with
   native bf16. The first layer's input is the normalised audio, computed element by
   element, the same bits in every shape; its output stays float32: streaming against
   offline then differs by at most 2.3e-6 on the tests' clips (f32: 1.8e-6), one song
-  alone against a batch by 4.2e-7 (BENCHMARKS.md, "Precision").
+  alone against a batch by 4.2e-7 (BENCHMARKS.md, "Precision per path").
 * ``auto`` (the default everywhere a dance is made): per path, from figures measured on a
   CPU with native bf16 (BENCHMARKS.md):
 

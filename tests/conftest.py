@@ -188,14 +188,15 @@ def _isolated_cache(tmp_path, monkeypatch):
 # f32 elsewhere, and whatever DANCEJAX_PRECISION says where it is set (.ci/run runs them
 # again in the other precision, so every machine walks both paths).
 # The tolerance of such an agreement, per precision, from the largest differences measured
-# on a CPU with native bf16 (AVX512-BF16, Zen 4; BENCHMARKS.md "Precision"): on these tests'
-# cases (the bundled model's 3-s clip in blocks of 1, 533, 4096 and at random, a 16-kHz
-# clip, seed 3, a sampling model at T = 1 and 0, a song alone against batched) at most
-# 1.8e-6 in f32 and 2.3e-6 in bf16; 2.9e-6 in emulated bf16 (XLA_FLAGS=--xla_cpu_max_isa=AVX2
-# --xla_cpu_experimental_ynn_fusion_type=). A 10-minute stream stays within
-# 1.4e-6 (f32) and 1.9e-5 (bf16) of sample.py's, not growing with the length. bf16 rounds
-# only the audio encoder's first product's inputs, the same bits in every shape, so its
-# agreement is of f32's order (dancejax/precision.py); every product in bf16 gave 1.1e-3.
+# on a CPU with native bf16 (AVX512-BF16, Zen 4; BENCHMARKS.md "Precision per path"): on
+# these tests' cases (the bundled model's 3-s clip in blocks of 1, 533, 4096 and at
+# random, a 16-kHz clip, seed 3, a sampling model at T = 1 and 0, a song alone against
+# batched) at most 1.8e-6 in f32 and 2.3e-6 in bf16; 2.9e-6 in emulated bf16
+# (XLA_FLAGS=--xla_cpu_max_isa=AVX2 --xla_cpu_experimental_ynn_fusion_type=). A 10-minute
+# stream stays within 1.4e-6 (f32) and 1.9e-5 (bf16) of sample.py's, not growing with the
+# length. bf16 rounds only the audio encoder's first product's inputs, the same bits in
+# every shape, so its agreement is of f32's order (dancejax/precision.py); every product
+# in bf16 gave 1.1e-3.
 AGREEMENT = {"f32": 1e-5, "bf16": 1e-5}
 
 
