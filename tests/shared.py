@@ -6,6 +6,7 @@ screenshot of the player page."""
 
 from __future__ import annotations
 
+import importlib.util
 import math
 import re
 import shutil
@@ -124,6 +125,16 @@ def figure_pixels(rgb: np.ndarray) -> np.ndarray:
     the floor and the bar are greys)."""
     r, g, b = rgb[..., 0], rgb[..., 1], rgb[..., 2]
     return ((r - b > 60) & (r - g > 60)) | ((b - r > 60) & (b - g > 20))
+
+
+def sample_main():
+    """``sample.py``'s ``main``, loaded from the checkout's script."""
+    spec = importlib.util.spec_from_file_location("sample_script",
+                                                  Path(__file__).resolve().parents[1] /
+                                                  "sample.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module.main
 
 
 def expected_frames(path: Path, fps: int = 30) -> int:

@@ -15,18 +15,23 @@ from dancejax.nn import cell, stats
 from dancejax.dance import generate as generation
 from dancejax.dance.generate import generate
 
+from conftest import AGREEMENT, in_test_precision, precision_under_test
 from shared import A, B, J, genre_model, loop_poses, random_features, unit  # noqa: F401
 
 
 def test_batching_equals_each_song_alone(loaded, loaded_genre):
     rng = np.random.default_rng(0)
     feats = [random_features(rng, n) for n in (23, 40, 7)]
+    tol = 2 * AGREEMENT[precision_under_test()]
     for model, genres in ((loaded, [0, 0, 0]), (loaded_genre, [1, 0, 1])):
-        together = generation.generate_poses(model, feats, genre_ids=genres, chunk_size=16)
+        g16 = in_test_precision(model.graphdef, model.params)
+        together = generation.generate_poses(model, feats, genre_ids=genres, chunk_size=16,
+                                             graphdef=g16)
         for f, g, q in zip(feats, genres, together):
-            alone = generation.generate_poses(model, [f], genre_ids=[g], chunk_size=16)[0]
+            alone = generation.generate_poses(model, [f], genre_ids=[g], chunk_size=16,
+                                              graphdef=g16)[0]
             assert q.shape == (len(f), 4, 4)
-            np.testing.assert_allclose(q, alone, atol=2e-5)
+            np.testing.assert_allclose(q, alone, atol=tol)
             np.testing.assert_allclose(np.linalg.norm(q, axis=-1), 1.0, atol=1e-5)
     # the genre embedding changes the dance
     a, b = (generation.generate_poses(loaded_genre, feats[:1], genre_ids=[g])[0]
@@ -40,14 +45,17 @@ def test_chunked_generation_equals_one_scan(which, loaded, loaded_genre):
     rng = np.random.default_rng(1)
     feats = random_features(rng, 150)
     genre = 1
-    reference = generate(model.graphdef, model.params,
+    g16 = in_test_precision(model.graphdef, model.params)
+    reference = generate(g16, model.params,
                          [stats.normalize_audio(feats, model.stats.audio_mean,
                                                 model.stats.audio_std)],
                          jnp.asarray(model.stats.seed_poses[genre][None]),
                          genre=jnp.asarray([genre], jnp.int32))[0].poses
+    tol = 2 * AGREEMENT[precision_under_test()]
     for chunk in ((1, 7, 1024) if which == "plain" else (7,)):
-        got = generation.generate_poses(model, [feats], genre_ids=[genre], chunk_size=chunk)[0]
-        np.testing.assert_allclose(got, np.asarray(reference), atol=2e-5, err_msg=str(chunk))
+        got = generation.generate_poses(model, [feats], genre_ids=[genre], chunk_size=chunk,
+                                        graphdef=g16)[0]
+        np.testing.assert_allclose(got, np.asarray(reference), atol=tol, err_msg=str(chunk))
 
 
 def test_one_compiled_chunk_shape_for_every_length(loaded):

@@ -8,7 +8,6 @@ fast.
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import math
 import re
@@ -29,8 +28,8 @@ from dancejax.corpus import clips
 from dancejax.dance import generate as generation, post as post_lib, sampling, settings
 from dancejax.training import checkpointer
 
-from conftest import make_song
-from shared import GENRES, expected_frames, export_random_model, tiny_skeleton
+from conftest import in_test_precision, make_song
+from shared import GENRES, expected_frames, export_random_model, sample_main, tiny_skeleton
 from dancejax.audio import decode, rhythm
 from dancejax.dance import beat_sync
 
@@ -134,7 +133,7 @@ def test_glb_out_and_an_unknown_type_is_refused_before_any_work(models, songs, t
                                                                 capsys):
     from dancejax.formats import gltf
 
-    main = _sample_main()
+    main = sample_main()
     out = tmp_path / "dance.glb"
     assert main(["--checkpoint", str(models["plain"]), "--audio", str(songs[1.0]), "--out",
                  str(out)]) == 0
@@ -168,16 +167,9 @@ def test_existing_output_needs_overwrite(models, songs, tmp_path):
 # sample.py
 
 
-def _sample_main():
-    spec = importlib.util.spec_from_file_location("sample_script", REPO / "sample.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module.main
-
-
 def test_cli_several_songs_to_out_dir(models, songs, tmp_path, capsys):
     out_dir = tmp_path / "dances"
-    code = _sample_main()(["--checkpoint", str(models["workdir"]), "--audio", str(songs[1.0]),
+    code = sample_main()(["--checkpoint", str(models["workdir"]), "--audio", str(songs[1.0]),
                            str(songs[2.5]), "--out-dir", str(out_dir), "--seed", "3",
                            "--plot"])
     assert code == 0, capsys.readouterr().err
@@ -188,7 +180,7 @@ def test_cli_several_songs_to_out_dir(models, songs, tmp_path, capsys):
 
 
 def _cli_error(argv, capsys) -> str:
-    code = _sample_main()(argv)
+    code = sample_main()(argv)
     err = capsys.readouterr().err
     assert code == 2, err
     assert err.count("\n") == 1 and err.startswith("error: "), err
@@ -245,7 +237,7 @@ def test_cli_subprocess_error_exit_code(tmp_path, songs):
 
 
 def test_cli_genre_note_and_default_checkpoint(models, songs, tmp_path, capsys):
-    main = _sample_main()
+    main = sample_main()
     code = main(["--checkpoint", str(models["genre"]), "--audio", str(songs[1.0]),
                  "--out", str(tmp_path / "g.bvh"), "--genre", "SALSA"])
     assert code == 0
@@ -274,7 +266,7 @@ def test_dancejax_sample_takes_songs_as_words_and_o(models, songs, tmp_path, cap
     words, flags = tmp_path / "words.bvh", tmp_path / "flags.bvh"
     assert cli.main(["sample", str(songs[1.0]), "-o", str(words), "--checkpoint",
                      str(models["genre"]), "--genre", "salsa", "--seed", "2"]) == 0
-    assert _sample_main()(["--audio", str(songs[1.0]), "--out", str(flags), "--checkpoint",
+    assert sample_main()(["--audio", str(songs[1.0]), "--out", str(flags), "--checkpoint",
                            str(models["genre"]), "--genre", "salsa", "--seed", "2"]) == 0
     assert words.read_bytes() == flags.read_bytes()
     out_dir = tmp_path / "both"  # words and --audio together: every song
@@ -334,7 +326,7 @@ def heard_model(tmp_path_factory, models):
 
 
 def test_heard_line_and_genre_of_each_song(heard_model, tmp_path, capsys):
-    main = _sample_main()
+    main = sample_main()
     songs = heard_model["songs"]
     assert main(["--checkpoint", str(heard_model["path"]), "--audio", str(songs["slow"]),
                  "--out", str(tmp_path / "a.bvh")]) == 0
@@ -350,7 +342,11 @@ def test_heard_line_and_genre_of_each_song(heard_model, tmp_path, capsys):
     out = capsys.readouterr().out
     assert "dancing indian (slow.wav)" in out and "dancing salsa (fast.wav)" in out
     feats = [clips.song_features(songs[k], 30, None) for k in ("slow", "fast")]
-    want = generation.generate_poses(loaded, feats, genre_ids=[0, 1])
+    # sample.py danced them in the precision auto picks here: so are these, one at a time
+    # (a song alone is the song in a batch, to AGREEMENT)
+    g16 = in_test_precision(loaded.graphdef, loaded.params)
+    want = [generation.generate_poses(loaded, [f], genre_ids=[g], graphdef=g16)[0]
+            for f, g in zip(feats, (0, 1))]
     for name, q in zip(("slow", "fast"), want):
         got = skeleton.motion_to_pose(bvh.read(tmp_path / "d" / f"{name}.bvh"))[1]
         expect = skeleton.motion_to_pose(post_lib.to_motion(loaded.skeleton, loaded.stats,
@@ -359,7 +355,7 @@ def test_heard_line_and_genre_of_each_song(heard_model, tmp_path, capsys):
 
 
 def test_genre_flag_overrides_what_is_heard(heard_model, tmp_path, capsys):
-    main = _sample_main()
+    main = sample_main()
     slow = heard_model["songs"]["slow"]
     assert main(["--checkpoint", str(heard_model["path"]), "--audio", str(slow), "--out",
                  str(tmp_path / "forced.bvh"), "--genre", "salsa"]) == 0
@@ -380,7 +376,7 @@ def test_a_song_it_cannot_place_is_a_warning(heard_model, tmp_path, monkeypatch,
         return recognizer.Heard("salsa", 0.52, {"indian": 0.48, "salsa": 0.52})
 
     monkeypatch.setattr(recognizer.Recognizer, "hear", unsure)
-    main = _sample_main()
+    main = sample_main()
     slow = heard_model["songs"]["slow"]
     assert main(["--checkpoint", str(heard_model["path"]), "--audio", str(slow), "--out",
                  str(tmp_path / "a.bvh")]) == 0
@@ -405,7 +401,7 @@ def test_a_travelling_model_moves_the_root_and_in_place_keeps_it(tmp_path, songs
     path = export_random_model(tmp_path / "travel", skel, pose, root_pos, predict_root=True,
                                init_seed=3)
     loaded = Bundle.load(path)
-    main = _sample_main()
+    main = sample_main()
     song = str(songs[2.5])
     # the model's own timing, to compare with its root output (the warp: below)
     assert main(["--checkpoint", str(path), "--audio", song, "--out",
@@ -437,7 +433,7 @@ def test_beat_sync_is_on_by_default_and_no_beat_sync_gives_the_dance_as_generate
     """sample.py re-times each dance onto its song's beats (post.beat_sync of generate's
     dance, the song's librosa beats), says what it did under --debug, and writes the
     model's own timing with --no-beat-sync."""
-    main = _sample_main()
+    main = sample_main()
     song = tmp_path / "eight.wav"  # long enough for the warp to reach a few beats
     make_song(song, 8.0, seed=0)
     base = ["--checkpoint", str(models["plain"]), "--audio", str(song)]
