@@ -35,7 +35,7 @@ from dancejax.motion import bvh, skeleton
 from dancejax.apps import blender
 
 REPO = Path(__file__).resolve().parents[2]
-ADDON = REPO / "dancejax" / "blender_addon"
+ADDON = REPO / "dancejax" / "apps" / "blender_addon"
 SONG = REPO / "examples" / "samba_isobel_30s.ogg"
 GLB = REPO / "examples" / "character.glb"
 CLIP = REPO / "data" / "salsa" / "motion" / "cmu60_01.bvh.gz"

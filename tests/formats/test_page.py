@@ -148,7 +148,7 @@ def test_page_is_one_offline_file_with_the_song_inside(page, song, clip):
     want_quats = want_quats[::4] / np.linalg.norm(want_quats[::4].astype(np.float64), axis=-1,
                                                    keepdims=True)
     assert np.all(np.abs(np.sum(quats * want_quats, -1)) > 1 - 1e-7)  # within 0.05 degrees
-    licence = (REPO / "dancejax" / "vendor" / "three" / "LICENSE").read_text()
+    licence = (REPO / "dancejax" / "formats" / "vendor" / "three" / "LICENSE").read_text()
     assert "MIT" in licence or "Permission is hereby granted" in licence
 
 

@@ -179,4 +179,5 @@ def test_every_entry_point_keeps_compiled_programs(tmp_path):
     for module in ("corpus/summary", "apps/convert", "training/export", "apps/view",
                    "apps/live", "apps/retarget", "evaluate/__main__"):
         assert "entry.program(main)" in (REPO / "dancejax" / f"{module}.py").read_text()
-    assert "entry.program(" in (REPO / "dancejax" / "__main__.py").read_text()
+    assert "cli.console()" in (REPO / "dancejax" / "__main__.py").read_text()
+    assert "program(" in (REPO / "dancejax" / "apps" / "cli.py").read_text()  # console()
