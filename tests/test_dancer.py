@@ -191,7 +191,9 @@ def test_bad_blocks_and_settings(bundle):
 
 
 def test_a_sampling_model_streams_the_draws_it_makes_offline(bundle, clip):
-    cfg = get_config("tiny", num_joints=43, audio_dim=audio.FEATURE_DIM, head="mixture",
+    # the bundled model's hearing (its stats and features), a sampling head of its own
+    cfg = get_config("tiny", num_joints=43, audio_dim=bundle.config.audio_dim,
+                     audio_features=bundle.config.audio_features, head="mixture",
                      loss="nll", genre_embedding=4, num_genres=2)
     _, params = model.init(cfg, jax.random.key(1))
     mix = bundle.replace(config=cfg, params=params, recognizer=None)
