@@ -3,7 +3,7 @@
 The same command as ``dancejax sample`` (its flags:
 :func:`dancejax.apps.cli.add_sample_arguments`; ``--audio SONG...`` works too). The default
 model is the one bundled in the package. Kept short on purpose: flags ->
-dancejax.dance.sampling.sample. See README.md, "Sampling".
+dancejax.dancing.sampling.sample. See README.md, "Sampling".
 """
 
 import argparse

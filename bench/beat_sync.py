@@ -24,7 +24,7 @@ from dancejax.motion import beats as beats_lib, skeleton as skeleton_lib
 from dancejax.audio import decode, rhythm
 from dancejax.nn import checkpoint
 from dancejax.corpus import clips, dataset as dataset_lib
-from dancejax.dance import generate, beat_sync, post
+from dancejax.dancing import generate, beat_sync, post
 from dancejax.evaluate import metrics
 
 # (distortion weight, max shift in seconds, half-beat reward); the first is the default.

@@ -20,7 +20,7 @@ from dancejax.core import io, classify
 from dancejax.motion import beats
 from dancejax.nn import checkpoint
 from dancejax.corpus import clips, dataset as dataset_lib
-from dancejax.dance import generate
+from dancejax.dancing import generate
 
 
 def main() -> None:

@@ -176,7 +176,7 @@ def job_gen(preset: str, batch: int, bf16: bool = False, f32: bool = False
 
     def run(opt: Options) -> Iterator[dict]:
         from dancejax.nn import precision
-        from dancejax.dance import generate
+        from dancejax.dancing import generate
 
         loaded = _random_model(preset)
         chosen, why = precision.resolve("bf16" if bf16 else "f32" if f32 else "auto")
@@ -312,7 +312,7 @@ def job_bf16_quality(opt: Options) -> Iterator[dict]:
 
     from dancejax.nn import checkpoint
     from dancejax.corpus import clips
-    from dancejax.dance import generate
+    from dancejax.dancing import generate
 
     if not BUNDLED_MODEL.is_dir():
         yield figure("bf16_angle_diff_deg", None, "deg", note="needs dancejax/models/default")
@@ -365,7 +365,7 @@ def job_profile(preset: str, batch: int) -> Callable[[Options], Iterator[dict]]:
         import numpy as np
 
         from dancejax.nn import cell
-        from dancejax.dance import generate
+        from dancejax.dancing import generate
 
         loaded = _random_model(preset)
         raw = np.stack([_raw_features(CHUNK)] * batch)
@@ -666,7 +666,7 @@ def job_live(opt: Options) -> Iterator[dict]:
     import soundfile as sf
 
     from dancejax.audio import decode
-    from dancejax.dance import dancer
+    from dancejax.dancing import dancer
 
     d = dancer.Dancer.load(BUNDLED_MODEL, genre="salsa").warm_up()
     y, sr = sf.read(SONG, dtype="float32", always_2d=True)
@@ -713,7 +713,7 @@ def job_precision(opt: Options) -> Iterator[dict]:
     import soundfile as sf
 
     from dancejax.nn import checkpoint, precision
-    from dancejax.dance import dancer, generate
+    from dancejax.dancing import dancer, generate
 
     rounds = max(opt.repeats, 3)
     gen = {}
@@ -781,7 +781,7 @@ def job_live_memory(opt: Options, minutes: int = 30) -> Iterator[dict]:
     import soundfile as sf
 
     from dancejax.audio import stft
-    from dancejax.dance import dancer
+    from dancejax.dancing import dancer
 
     d = dancer.Dancer.load(BUNDLED_MODEL, genre="salsa").warm_up()
     y, sr = sf.read(SONG, dtype="float32", always_2d=True)

@@ -24,7 +24,7 @@ from dancejax.core import io
 from dancejax.motion import beats, quat
 from dancejax.nn import checkpoint
 from dancejax.corpus import clips, dataset as dataset_lib
-from dancejax.dance import generate
+from dancejax.dancing import generate
 
 
 def _deg(a, b) -> np.ndarray:

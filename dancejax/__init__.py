@@ -27,7 +27,7 @@ Conventions, stated once for the whole package:
   (``(F, ...)``) and the second axis of a batch (``(B, T, ...)``).
 
 The sub-packages, bottom to top (each imports only those before it; README.md, "The
-house"): ``core``, ``motion``, ``formats``, ``audio``, ``nn``, ``corpus``, ``dance``,
+house"): ``core``, ``motion``, ``formats``, ``audio``, ``nn``, ``corpus``, ``dancing``,
 ``training``, ``evaluate``, ``apps``. ``python -m dancejax COMMAND`` runs the commands.
 """
 
@@ -36,11 +36,11 @@ __version__ = "0.1.0"
 # name -> (module, attribute; None: the module itself), imported on first use.
 _LAZY = {
     "Bundle": ("dancejax.nn.checkpoint", "Bundle"),
-    "Dancer": ("dancejax.dance.dancer", "Dancer"),
+    "Dancer": ("dancejax.dancing.dancer", "Dancer"),
     "Motion": ("dancejax.motion.bvh", "Motion"),
     "bundled_model": ("dancejax.nn.checkpoint", "bundled_model"),
     "bvh": ("dancejax.motion.bvh", None),
-    "dance": ("dancejax.dance.sampling", "dance"),
+    "dance": ("dancejax.dancing.sampling", "dance"),
     "retarget": ("dancejax.motion.retarget", None),
     "retarget_file": ("dancejax.formats.files", "retarget_file"),
 }

@@ -198,7 +198,7 @@ def _isolated_cache(tmp_path, monkeypatch):
     yield
 
 
-# The dance tests' tiny models and songs (tests/dance/, tests/nn/test_precision.py).
+# The dance tests' tiny models and songs (tests/dancing/, tests/nn/test_precision.py).
 
 
 @pytest.fixture(scope="module")

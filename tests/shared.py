@@ -199,9 +199,9 @@ def assert_unit(q):
 
 
 def loop_poses(m, audio, seed, **kwargs) -> np.ndarray:
-    """:func:`dancejax.dance.generate.generate` (the generation loop) of a model object, as
+    """:func:`dancejax.dancing.generate.generate` (the generation loop) of a model object, as
     one ``(B, T, J, 4)`` array."""
-    from dancejax.dance import generate
+    from dancejax.dancing import generate
 
     return np.stack([d.poses for d in generate.generate(*cell.split(m), audio, seed,
                                                          **kwargs)])

@@ -15,7 +15,7 @@ from dancejax.core import config as config_lib
 from dancejax.motion import bvh, quat
 from dancejax.audio import music_features
 from dancejax.nn import checkpoint
-from dancejax.dance import generate, post
+from dancejax.dancing import generate, post
 
 REPO = Path(__file__).resolve().parents[1]
 MODEL = REPO / "dancejax" / "models" / "default"

@@ -16,7 +16,7 @@ REPO = Path(__file__).resolve().parents[1]
 PACKAGE = REPO / "dancejax"
 
 # Bottom to top: a sub-package may import those before it, never one after it.
-ORDER = ("core", "motion", "formats", "audio", "nn", "corpus", "dance", "training",
+ORDER = ("core", "motion", "formats", "audio", "nn", "corpus", "dancing", "training",
          "evaluate", "apps")
 
 
@@ -122,6 +122,14 @@ def test_the_sub_packages_are_the_order():
     assert found == sorted(ORDER)
     flat = sorted(p.name for p in PACKAGE.glob("*.py"))
     assert flat == ["__init__.py", "__main__.py"], "a module outside the sub-packages"
+
+
+def test_no_sub_package_takes_a_name_of_the_public_api():
+    """``dancejax.dance`` is the function (``dancejax.__all__``): a sub-package of that name
+    would replace it as an attribute of the package once anything imported from it."""
+    import dancejax
+
+    assert sorted(set(ORDER) & set(dancejax.__all__)) == []
 
 
 def test_no_import_circle():

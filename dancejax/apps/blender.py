@@ -12,7 +12,7 @@ module's ``dance`` as a child process with the interpreter in its preferences (t
 that ran ``build``, unless changed), and keys what comes back.
 
 ``dance`` puts the dance on the armature as ``sample.py --rig`` does (the same
-:func:`dancejax.dance.sampling.sample`, the bone map found by name or shape): the armature
+:func:`dancejax.dancing.sampling.sample`, the bone map found by name or shape): the armature
 becomes a BVH rig at rest, and the retargeted dance is turned into each pose bone's own
 terms, what Blender keys:
 
@@ -368,7 +368,7 @@ def dance(armature_path: str | os.PathLike, song: str | os.PathLike,
         if not overwrite and (path.exists() or path.is_symlink()):
             raise FileExistsError(17, "file exists; pass --overwrite to replace it", str(path))
     progress(0.1, "starting dancejax")
-    from dancejax.dance import sampling
+    from dancejax.dancing import sampling
 
     progress(0.25, f"dancing {genre} (the model runs)" if genre else "listening to the song")
 

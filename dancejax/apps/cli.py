@@ -259,7 +259,7 @@ def resume_command(args: argparse.Namespace) -> str:
 
 def add_sample_arguments(p: argparse.ArgumentParser) -> None:
     """The flags of ``dancejax sample`` and ``sample.py`` (run: :func:`sample_command`)."""
-    from dancejax.dance.post import DEFAULT_CUTOFF_HZ, DEFAULT_FILTER_ORDER
+    from dancejax.dancing.post import DEFAULT_CUTOFF_HZ, DEFAULT_FILTER_ORDER
 
     p.add_argument("songs", nargs="*", metavar="SONG", help="songs: wav, flac, ogg or mp3")
     p.add_argument("--audio", nargs="+", default=[], metavar="SONG",
@@ -311,7 +311,7 @@ def add_sample_arguments(p: argparse.ArgumentParser) -> None:
 
 def sample_command(args: argparse.Namespace) -> int:
     """``dancejax sample``, ``sample.py``: songs -> BVH files (+ plots, videos); see
-    :func:`dancejax.dance.sampling.sample`."""
+    :func:`dancejax.dancing.sampling.sample`."""
     from pathlib import Path
 
     songs = [*getattr(args, "songs", []), *(getattr(args, "audio", None) or [])]
@@ -322,7 +322,7 @@ def sample_command(args: argparse.Namespace) -> int:
         raise UsageError("--map and --show-map go with --rig CHARACTER")
 
     from dancejax.nn import precision
-    from dancejax.dance import sampling
+    from dancejax.dancing import sampling
 
     if args.out is not None:
         if len(songs) != 1:

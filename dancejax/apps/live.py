@@ -7,7 +7,7 @@
 Music comes from a file played at its own speed (``--audio``; ``--fast``: as fast as it
 can), a sound device (``--input DEVICE``, through ``sounddevice``: ``pip install
 'dancejax[live]'`` and PortAudio) or raw PCM on standard input (``--stdin --rate HZ
-[--channels N] [--format s16|f32]``, little-endian, interleaved). A :class:`dancejax.dance.dancer.
+[--channels N] [--format s16|f32]``, little-endian, interleaved). A :class:`dancejax.dancing.dancer.
 Dancer` turns it into frames as it arrives; each frame goes to
 
 * ``--osc HOST:PORT``: one OSC message per frame over UDP, ``/dancejax/frame`` with the
@@ -43,7 +43,7 @@ from dancejax.core import errors, io
 from dancejax.formats import files
 from dancejax.audio import decode
 from dancejax.nn import precision
-from dancejax.dance import post
+from dancejax.dancing import post
 from dancejax.apps.live_sinks import LiveError, OscSender, Recorder, WebServer, need
 
 __all__ = ["add_arguments", "device_blocks", "file_blocks", "main", "session", "stdin_blocks"]
@@ -238,7 +238,7 @@ def session(args: argparse.Namespace) -> int:
 
 
 def _session(args: argparse.Namespace, out: Path | None) -> int:
-    from dancejax.dance import dancer as dancer_lib
+    from dancejax.dancing import dancer as dancer_lib
 
     d = dancer_lib.Dancer.load(args.model, genre=args.genre, seed=args.seed,
                                temperature=args.temperature, precision=args.precision,

@@ -30,7 +30,7 @@ Both kinds are computed a block of frames at a time when sliced (``x[t0:t1]``), 
 to the same rows of the whole array, so a long song never holds all its features.
 
 Live, the compact features are streamed (:class:`CompactStream`, what the live
-:class:`dancejax.dance.dancer.Dancer` hears): the mel, onset and chroma columns from the STFT
+:class:`dancejax.dancing.dancer.Dancer` hears): the mel, onset and chroma columns from the STFT
 frames as they complete (each needs only its own STFT frames and the one before: frame
 ``t`` waits for the samples up to ~61 ms past its chunk, as the STFT does), and the beat
 columns from :class:`CausalBeats`, a tracker over the music heard so far

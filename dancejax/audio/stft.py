@@ -207,7 +207,7 @@ class SongFeatures(BlockFeatures):
     """The ``(T, 6150)`` STFT features of a 16 kHz signal, computed when sliced
     (:class:`BlockFeatures`; each motion frame's six STFT frames depend only on the signal
     around them). It holds the signal (``4 * N`` bytes) and nothing per frame, so
-    :func:`dancejax.dance.generate.generate` can consume it chunk by chunk.
+    :func:`dancejax.dancing.generate.generate` can consume it chunk by chunk.
     """
 
     def __init__(self, y: np.ndarray, fps: float, name: str = "<samples>",

@@ -22,7 +22,7 @@ What is measured, and on what:
   without their travel too; the root's rotation (turning, spinning) is kept. The floor's
   figures (travel, skating, air, reach) use the root's own path: the one the dance's BVH
   holds.
-* **The dance** is what ``sample.py`` writes (:func:`dancejax.dance.post.to_motion`: the
+* **The dance** is what ``sample.py`` writes (:func:`dancejax.dancing.post.to_motion`: the
   low-pass filtered BVH), unless ``--raw``. Hip flips are always counted on the raw model
   output as well as on the dance (the filter smears a flip over a few frames, below the
   threshold, but it is still there).

@@ -10,7 +10,7 @@ from pathlib import Path
 from typing import Sequence
 
 from dancejax.core import errors, io
-from dancejax.dance.post import DEFAULT_CUTOFF_HZ, DEFAULT_FILTER_ORDER
+from dancejax.dancing.post import DEFAULT_CUTOFF_HZ, DEFAULT_FILTER_ORDER
 from dancejax.evaluate.pipeline import LONG_FRAMES, evaluate
 from dancejax.evaluate.references import EvaluateError
 from dancejax.evaluate.report import format_table, json_ready

@@ -2,7 +2,7 @@
 CLIP`` (the thesis's figures of angular velocity, acceleration and jerk, predicted and real).
 
 The model starts from the clip's first real pose and dances to the music the corpus pairs
-with the clip (:func:`dancejax.dance.generate.predict_clip`); the dance is measured as
+with the clip (:func:`dancejax.dancing.generate.predict_clip`); the dance is measured as
 everywhere in the evaluation (the filtered BVH unless ``raw``), and the real clip as it is.
 """
 
@@ -16,7 +16,7 @@ from dancejax.core import io
 from dancejax.formats import viz
 from dancejax.nn import checkpoint, precision as precision_lib
 from dancejax.corpus import dataset as dataset_lib
-from dancejax.dance import generate, post, settings
+from dancejax.dancing import generate, post, settings
 from dancejax.evaluate.pipeline import check_match, measured
 from dancejax.evaluate.references import EvaluateError
 

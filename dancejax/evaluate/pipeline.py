@@ -14,7 +14,7 @@ from dancejax.motion import beats as beats_lib, ground, skeleton
 from dancejax.audio import decode, recognizer
 from dancejax.nn import checkpoint, precision as precision_lib
 from dancejax.corpus import clips, dataset as dataset_lib, files
-from dancejax.dance import beat_sync as beat_sync_lib, generate, post, settings
+from dancejax.dancing import beat_sync as beat_sync_lib, generate, post, settings
 from dancejax.evaluate.references import EvaluateError, build_references
 from dancejax.evaluate.scores import (NOVELTY_FRAC, Segment, Songs, figures, loudness, mean_pose,
                                       yardstick)
@@ -164,7 +164,7 @@ def evaluate(checkpoint_path: str | os.PathLike | None, data_root: str | os.Path
     model); returns the results (the JSON that is written).
 
     ``beat_sync``: every dance is re-timed onto its song's beats, as sample.py writes it
-    (:func:`dancejax.dance.beat_sync.beat_sync`; the long one onto its looped song's), and
+    (:func:`dancejax.dancing.beat_sync.beat_sync`; the long one onto its looped song's), and
     each genre gets a ``model, no beat sync`` row, the same dances as generated; the model
     row's ``beat_sync`` holds what the warp did. Off with ``raw`` (the model's own output).
     Recorded as ``results["beat_sync"]``.

@@ -29,7 +29,7 @@ from dancejax.motion import bvh, skeleton
 from dancejax.audio import recognizer
 from dancejax.nn import checkpoint
 from dancejax.corpus import batches, dataset as dataset_lib, files
-from dancejax.dance import generate
+from dancejax.dancing import generate
 from dancejax.training import checkpointer, step as step_lib, workdir as wd
 from dancejax.training.step import (State, abstract_state, create_state, make_mesh, make_schedule,
                                     root_keys, shard_batch, step_key, weights_for)
@@ -318,7 +318,7 @@ def export_sample(path: Path, config: Config, graphdef: nnx.GraphDef, params: di
                   dataset: dataset_lib.Dataset, example: dataset_lib.Example,
                   max_frames: int = 600) -> None:
     """Write the model's prediction for (the start of) a clip (validation or training) as
-    BVH (:func:`dancejax.dance.generate.predict_clip`), on the spot."""
+    BVH (:func:`dancejax.dancing.generate.predict_clip`), on the spot."""
 
     quats = generate.predict_clip(graphdef, params, dataset.stats, example, max_frames).poses
     root = np.repeat(dataset.stats.root_mean[None], len(quats), axis=0)

@@ -19,7 +19,7 @@ import pytest
 from conftest import make_song
 from dancejax.motion import bvh, skeleton
 from dancejax.audio import stft
-from dancejax.dance import sampling
+from dancejax.dancing import sampling
 from shared import export_random_model
 
 pytestmark = pytest.mark.skipif(shutil.which("blender") is None,

@@ -21,7 +21,7 @@ import soundfile as sf
 from dancejax.motion import bvh, skeleton
 from dancejax.formats import page
 from dancejax.nn import checkpoint
-from dancejax.dance import dancer
+from dancejax.dancing import dancer
 from dancejax.apps import live, live_sinks
 
 REPO = Path(__file__).resolve().parents[2]
@@ -133,7 +133,7 @@ def test_stdin_pcm_dances_as_the_same_samples_from_a_file(clip, tmp_path):
 
 
 def test_a_compact_model_dances_live(tiny_compact_run, tmp_path, capsys):
-    """A model on compact features dances live, on the causal beats (dancejax.dance.dancer)."""
+    """A model on compact features dances live, on the causal beats (dancejax.dancing.dancer)."""
     song = tiny_compact_run.corpus / "salsa" / "music" / "song1.wav"  # 5 s
     out = tmp_path / "x.bvh"
     assert live.main(["--model", str(tiny_compact_run.workdir), "--audio", str(song),

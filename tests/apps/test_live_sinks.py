@@ -11,7 +11,7 @@ import time
 import numpy as np
 import pytest
 
-from dancejax.dance import dancer
+from dancejax.dancing import dancer
 from dancejax.apps import live_sinks
 
 

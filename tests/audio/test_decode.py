@@ -16,7 +16,7 @@ from shared import export_random_model, tiny_skeleton
 from dancejax.motion import bvh
 from dancejax.audio import decode, stft, numba_cache, recognizer
 from dancejax.nn import checkpoint
-from dancejax.dance import generate
+from dancejax.dancing import generate
 
 
 def _stereo_song(path, seconds=4.0, sr=44100, seed=0):

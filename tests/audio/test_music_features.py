@@ -12,7 +12,7 @@ from dancejax.core import config
 from dancejax.motion import bvh
 from dancejax.audio import stft as stft_lib, music_features
 from dancejax.nn import checkpoint
-from dancejax.dance import sampling
+from dancejax.dancing import sampling
 from dancejax.corpus import clips
 from dancejax.audio import decode
 

@@ -150,7 +150,7 @@ def test_plot_clip_of_a_validation_clip(workdir, corpus, cache, tmp_path, capsys
 
 
 def test_prediction_starts_from_the_clip_and_is_as_long(workdir, corpus, cache):
-    from dancejax.dance import generate
+    from dancejax.dancing import generate
 
     loaded = checkpoint.Bundle.load(workdir)
     dataset = dataset_lib.load_dataset(corpus, loaded.config, cache_dir=cache, progress=False)

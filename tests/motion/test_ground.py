@@ -193,7 +193,7 @@ def test_sampling_holds_the_planted_feet_of_a_travelling_dance():
 
     from dancejax.nn import cell
     from dancejax.nn import stats as stats_lib
-    from dancejax.dance import post
+    from dancejax.dancing import post
     from dancejax.nn.checkpoint import Bundle
     from dancejax.core.config import get_config
 

@@ -511,7 +511,7 @@ def test_sample_py_dances_on_a_rig(rest, tmp_path):
     from conftest import make_song
     from shared import export_random_model
 
-    from dancejax.dance import sampling
+    from dancejax.dancing import sampling
 
     skel, start, zero = rest
     model = export_random_model(tmp_path / "model", skel, zero, start)

@@ -14,7 +14,7 @@ from flax import nnx
 from dancejax.core import config as config_lib
 from dancejax.nn import mixture
 from dancejax.nn import cell, unroll
-from dancejax.dance import generate
+from dancejax.dancing import generate
 from dancejax.core.config import ConfigError, get_config
 from dancejax.nn.cell import DanceModel
 

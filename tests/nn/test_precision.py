@@ -15,7 +15,7 @@ from shared import export_random_model, sample_main, tiny_skeleton
 
 from dancejax.audio import stft as stft_lib, music_features
 from dancejax.nn import checkpoint, precision
-from dancejax.dance import generate
+from dancejax.dancing import generate
 
 REPO = Path(__file__).resolve().parents[2]
 MODEL = REPO / "dancejax" / "models" / "default"

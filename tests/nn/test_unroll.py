@@ -10,7 +10,7 @@ from flax import nnx
 from dancejax.nn import cell, unroll
 from dancejax.nn.cell import DanceModel
 from dancejax.nn.unroll import FinalState, feed_mask
-from dancejax.dance import generate as generate_lib
+from dancejax.dancing import generate as generate_lib
 
 from shared import (A, B, J, T, assert_unit, data, dropout_model, genre_model,  # noqa: F401
                     loop_poses, manual_unroll, model, tiny, unit)

@@ -12,7 +12,7 @@ from conftest import build_corpus
 
 from dancejax.nn import checkpoint
 from dancejax.training import checkpointer
-from dancejax.dance import generate
+from dancejax.dancing import generate
 from dancejax.training import export
 
 

@@ -264,7 +264,7 @@ def test_a_run_that_travels_and_pairs_by_beat(corpus, cache, tmp_path):
     assert bundle.params["head"]["kernel"].shape[1] == 4 * 4 + 5  # poses + root + contacts
     # a clip's prediction carries a root output for every frame, the seed frame's too
     from dancejax.corpus import dataset
-    from dancejax.dance import generate
+    from dancejax.dancing import generate
 
     example = dataset.load_dataset(corpus, bundle.config, cache_dir=cache, progress=False).val[0]
     dance = generate.predict_clip(bundle.graphdef, bundle.params, bundle.stats, example, 40)

@@ -3,11 +3,12 @@
 Per song::
 
     audio file --music_features.feature_stream--> raw STFT magnitudes (T, A)
-      --dancejax.dance.generate (the one generation path: genre, seed pose, batched chunks)-->
+      --dancejax.dancing.generate (the one generation path: genre, seed pose, batched chunks)-->
       unit quaternions (T, J, 4)
-      --dancejax.dance.beat_sync.beat_sync (re-timed so that its kinematic beats fall on the song's
-        beats; --no-beat-sync: off)-->
-      --dancejax.dance.post (hemisphere and Euler continuity, zero-phase Butterworth, root path)-->
+      --dancejax.dancing.beat_sync.beat_sync (re-timed so that its kinematic beats fall on
+        the song's beats; --no-beat-sync: off)-->
+      --dancejax.dancing.post (hemisphere and Euler continuity, zero-phase Butterworth,
+        root path)-->
       BVH (or glb), plus the extras asked for (plot, video, page)
 
 This module keeps what is the command's own:
@@ -18,13 +19,13 @@ This module keeps what is the command's own:
 * **Root.** A model that does not travel predicts joint rotations only: every frame's
   root position is the training clips' mean root position (``stats.root_mean``), so the
   dancer dances on the spot.
-* **Genre, seed, chunks.** :mod:`dancejax.dance.generate`'s (``genre=None``: the recognizer
+* **Genre, seed, chunks.** :mod:`dancejax.dancing.generate`'s (``genre=None``: the recognizer
   chooses; ``seed``: the seed pose's jitter and a sampling model's draws).
 * **Beat.** Each dance is re-timed onto its own song's beats (librosa's tracker,
-  :func:`dancejax.audio.rhythm.beat_times`) by :func:`dancejax.dance.beat_sync.beat_sync`,
+  :func:`dancejax.audio.rhythm.beat_times`) by :func:`dancejax.dancing.beat_sync.beat_sync`,
   within 0.8-1.25x of its speed and half a second of its time, keeping its frame count;
   ``beat_sync=False`` writes the model's own timing.
-* **Filter.** The continuity and the zero-phase Butterworth are :mod:`dancejax.dance.post`'s.
+* **Filter.** The continuity and the zero-phase Butterworth are :mod:`dancejax.dancing.post`'s.
 * **Files.** Every output path is checked (writable, not there unless ``overwrite``)
   before any computation; files are written to a temporary name and renamed, so there
   is never a half-written BVH, and nothing is written when anything fails first.
@@ -46,11 +47,11 @@ from dancejax.motion import body_parts, bvh, retarget, skeleton
 from dancejax.formats import files, page, video, viz
 from dancejax.audio import decode, music_features, rhythm
 from dancejax.nn import checkpoint, precision as precision_lib
-from dancejax.dance import beat_sync as beat_sync_lib
-from dancejax.dance.generate import DEFAULT_CHUNK, choose_genres, generate_dances
-from dancejax.dance.post import (DEFAULT_CUTOFF_HZ, DEFAULT_FILTER_ORDER, check_filter,
+from dancejax.dancing import beat_sync as beat_sync_lib
+from dancejax.dancing.generate import DEFAULT_CHUNK, choose_genres, generate_dances
+from dancejax.dancing.post import (DEFAULT_CUTOFF_HZ, DEFAULT_FILTER_ORDER, check_filter,
                                  frozen_after, to_motion)
-from dancejax.dance.settings import SampleError, check_seed, check_temperature
+from dancejax.dancing.settings import SampleError, check_seed, check_temperature
 
 __all__ = ["Extras", "dance", "out_paths_for", "sample"]
 
@@ -144,7 +145,7 @@ def sample(checkpoint_path: str | os.PathLike | None,
     (:mod:`dancejax.nn.precision`). ``rig``: a character (``.bvh`` or skinned ``.glb``) the
     dance is put on (:mod:`dancejax.motion.retarget`; ``map_path`` its bone-map overrides,
     ``show_map`` logs the map). ``beat_sync``: re-time each dance onto its song's beats
-    (:func:`dancejax.dance.beat_sync.beat_sync`); ``debug`` logs what it did.
+    (:func:`dancejax.dancing.beat_sync.beat_sync`); ``debug`` logs what it did.
     ``on_dance(out, meta)`` is called after each dance file is written, with how it was made
     (song, genre, seed, temperature, model: what a glb keeps in its ``asset.extras``).
     Everything that can be checked is checked before any computation (outputs, settings,

@@ -25,13 +25,13 @@ from dancejax.audio import stft
 from dancejax.nn import cell, checkpoint
 from dancejax.nn.checkpoint import Bundle
 from dancejax.corpus import clips
-from dancejax.dance import generate as generation, post as post_lib, sampling, settings
+from dancejax.dancing import generate as generation, post as post_lib, sampling, settings
 from dancejax.training import checkpointer
 
 from conftest import in_test_precision, make_song
 from shared import GENRES, expected_frames, export_random_model, sample_main, tiny_skeleton
 from dancejax.audio import decode, rhythm
-from dancejax.dance import beat_sync
+from dancejax.dancing import beat_sync
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -438,7 +438,7 @@ def test_beat_sync_is_on_by_default_and_no_beat_sync_gives_the_dance_as_generate
     make_song(song, 8.0, seed=0)
     base = ["--checkpoint", str(models["plain"]), "--audio", str(song)]
     assert main(base + ["--out", str(tmp_path / "synced.bvh"), "--debug"]) == 0
-    assert re.search(r"^beat sync: synced\.bvh: \d+ of \d+ music beats matched",
+    assert re.search(r"^beat sync: eight\.wav: \d+ of \d+ music beats matched",
                      capsys.readouterr().out, re.M)
     assert main(base + ["--out", str(tmp_path / "plain.bvh"), "--no-beat-sync",
                         "--debug"]) == 0

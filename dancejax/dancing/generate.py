@@ -1,6 +1,6 @@
 """How a trained model dances: the one generation path.
 
-Every dance a trained model makes starts here: ``sample.py`` (:mod:`dancejax.dance.sampling`),
+Every dance a trained model makes starts here: ``sample.py`` (:mod:`dancejax.dancing.sampling`),
 ``python -m dancejax evaluate``, training's prediction exports (:func:`predict_clip`),
 ``bench/`` and the live :class:`dancejax.Dancer` all take the genre (:func:`genre_id`,
 :func:`choose_genres`) and the seed pose (:func:`seed_pose`) from this module, and all run
@@ -53,7 +53,7 @@ from dancejax.nn import cell, checkpoint, unroll
 from dancejax.nn.cell import ROOT_OUT
 from dancejax.nn.stats import Stats, normalize_audio
 from dancejax.corpus import dataset
-from dancejax.dance.settings import SampleError, check_chunk_size, check_temperature
+from dancejax.dancing.settings import SampleError, check_chunk_size, check_temperature
 
 __all__ = ["DEFAULT_CHUNK", "Choice", "Dance", "choose_genres", "generate", "generate_dances",
            "generate_poses", "genre_id", "has_unknown_genre", "predict_clip", "seed_pose",

@@ -1,9 +1,9 @@
 """Post-processing: a generated dance (quaternions, and a travelling model's root output)
 in, a BVH :class:`dancejax.motion.bvh.Motion` out, as ``sample.py`` writes it. Pure functions
-(the arrays in, new arrays out), shared by ``sample.py`` (:mod:`dancejax.dance.sampling`), the
+(the arrays in, new arrays out), shared by ``sample.py`` (:mod:`dancejax.dancing.sampling`), the
 evaluation and the live dancer's settings.
 
-* **Beat.** :func:`dancejax.dance.beat_sync.beat_sync` re-times a generated dance
+* **Beat.** :func:`dancejax.dancing.beat_sync.beat_sync` re-times a generated dance
   (before all of the below) so that its kinematic beats fall on its song's beats.
 * **Filter.** ``filter_order`` (default 2) Butterworth low-pass at ``cutoff`` Hz (default
   6 Hz: dance motion lives well below that, the model's frame-to-frame jitter above),
@@ -31,7 +31,7 @@ from dancejax.motion import bvh, ground, skeleton
 from dancejax.formats import viz
 from dancejax.nn.cell import ROOT_OUT
 from dancejax.nn.stats import Stats, denormalize_root
-from dancejax.dance.settings import SampleError
+from dancejax.dancing.settings import SampleError
 
 __all__ = ["DEFAULT_CUTOFF_HZ", "DEFAULT_FILTER_ORDER", "FREEZE_DEG_S", "FREEZE_SECONDS",
            "check_filter", "continuous_euler", "frozen_after", "lowpass", "root_path",
@@ -147,7 +147,7 @@ def to_motion(skel: skeleton.Skeleton, stats: Stats, fps: float, quats, *,
     on every rotation channel.
 
     The root: with ``root (T, 5)``, a travelling model's root output
-    (:class:`dancejax.dance.generate.Dance`), the dancer travels: the root path is integrated from
+    (:class:`dancejax.dancing.generate.Dance`), the dancer travels: the root path is integrated from
     the predicted heading-frame velocity and height (:func:`root_path`, starting at the
     training clips' mean position and kept on the floor), low-pass filtered like the
     rotations, and, with ``lock_feet``, each foot the model says is planted is held where

@@ -1,7 +1,7 @@
 """The settings every way of dancing checks, checked one way: the seed, the temperature,
 the chunk size (:func:`check_seed`, :func:`check_temperature`, :func:`check_chunk_size`),
 and :class:`SampleError`, what a dance that cannot start says (a bad setting, output path,
-genre or song). ``sample.py``, the live :class:`dancejax.dance.dancer.Dancer` and the
+genre or song). ``sample.py``, the live :class:`dancejax.dancing.dancer.Dancer` and the
 generation loop all call these; each names the bad value in one line.
 """
 

@@ -1,4 +1,4 @@
-"""The live Dancer (dancejax.dance.dancer): streaming equals offline, the causal smoothing,
+"""The live Dancer (dancejax.dancing.dancer): streaming equals offline, the causal smoothing,
 genre changes, compile-once, reset/flush, bad input and a 10-minute stream's memory."""
 
 from __future__ import annotations
@@ -16,7 +16,7 @@ from conftest import AGREEMENT, in_test_precision, precision_under_test
 from dancejax.motion import skeleton
 from dancejax.audio import decode, stft, music_features
 from dancejax.nn import checkpoint, cell
-from dancejax.dance import dancer, generate, post
+from dancejax.dancing import dancer, generate, post
 from dancejax.core.config import get_config
 
 REPO = Path(__file__).resolve().parents[2]

@@ -1,4 +1,4 @@
-"""The one way a trained model dances (dancejax.dance.generate): a batch is each song alone,
+"""The one way a trained model dances (dancejax.dancing.generate): a batch is each song alone,
 chunks are one scan, one compiled shape serves every length, the seed picks the seed pose,
 and bad input is refused."""
 
@@ -12,8 +12,8 @@ import pytest
 from dancejax.motion import quat
 from dancejax.audio import stft
 from dancejax.nn import cell, stats
-from dancejax.dance import generate as generation
-from dancejax.dance.generate import generate
+from dancejax.dancing import generate as generation
+from dancejax.dancing.generate import generate
 
 from conftest import AGREEMENT, in_test_precision, precision_under_test
 from shared import A, B, J, genre_model, loop_poses, random_features, unit  # noqa: F401

@@ -16,8 +16,8 @@ import scipy.signal
 
 from dancejax.core import shapes
 from dancejax.motion import beats, quat, skeleton
-from dancejax.dance.generate import Dance
-from dancejax.dance.settings import SampleError
+from dancejax.dancing.generate import Dance
+from dancejax.dancing.settings import SampleError
 
 DEFAULT_SPEED_RANGE = (0.8, 1.25)  # beat_sync: the local speed-up stays within these
 

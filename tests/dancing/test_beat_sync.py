@@ -1,4 +1,4 @@
-"""dancejax.dance.beat_sync.beat_sync: a dance re-timed so that its kinematic beats fall on the
+"""dancejax.dancing.beat_sync.beat_sync: a dance re-timed so that its kinematic beats fall on the
 music's beats (a synthetic dance whose stops are known, warped onto click tracks)."""
 
 from __future__ import annotations
@@ -10,7 +10,7 @@ from hypothesis import strategies as st
 
 from dancejax.motion import beats, quat, skeleton
 from dancejax.nn import cell
-from dancejax.dance import generate, beat_sync, settings as settings_lib
+from dancejax.dancing import generate, beat_sync, settings as settings_lib
 
 FPS = 30.0
 

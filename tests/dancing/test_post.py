@@ -1,4 +1,4 @@
-"""Post-processing (dancejax.dance.post): the zero-phase Butterworth, Euler continuity,
+"""Post-processing (dancejax.dancing.post): the zero-phase Butterworth, Euler continuity,
 the frames, root and fps of a dance's motion, and a dance that settles into a pose; from
 the skeleton, statistics and frame rate alone."""
 
@@ -9,7 +9,7 @@ import pytest
 import scipy.signal
 
 from dancejax.motion import quat, skeleton
-from dancejax.dance import generate as generation, post as post_lib, settings
+from dancejax.dancing import generate as generation, post as post_lib, settings
 
 from shared import random_features
 

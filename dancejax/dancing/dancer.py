@@ -25,8 +25,8 @@ What it does with each block, in order:
   continuous in time.
 
 Streaming equals offline: ``Frames.raw`` of a whole song, in blocks of any size, equals
-``dancejax.dance.generate.generate_dances`` of the file (same genre, seed and precision) to
-float rounding (``tests/dance/test_dancer.py``; ``auto`` picks f32 live and may pick bf16
+``dancejax.dancing.generate.generate_dances`` of the file (same genre, seed and precision) to
+float rounding (``tests/dancing/test_dancer.py``; ``auto`` picks f32 live and may pick bf16
 offline: :mod:`dancejax.nn.precision`). What differs is the filter: offline runs the
 zero-phase ``sosfiltfilt`` on Euler angles, which looks into the future; live runs
 causally, so the smoothed pose lags the raw one by the filter's group delay (about 40 ms
@@ -61,7 +61,7 @@ from dancejax.core.errors import DancejaxError
 from dancejax.motion import bvh, quat, skeleton
 from dancejax.audio import decode, music_features, stft
 from dancejax.nn import cell, checkpoint, precision as precision_lib
-from dancejax.dance import generate, post, settings
+from dancejax.dancing import generate, post, settings
 
 __all__ = ["GENRE_RAMP_S", "Dancer", "DancerError", "Frames", "Layout",
            "Smoothing", "layout", "smooth_frame"]
@@ -141,7 +141,7 @@ def smooth_frame(lay: Layout, sos, zi, template, q, state: Smoothing
     ``template (C,)`` (the row with the position channels); then every triple turned to the
     Euler solution (a, b, c) or (a + 180, 180 - b, c + 180) nearest the last row (a tie
     keeps the branch), and every rotation channel unwrapped against the last row, as
-    :func:`dancejax.dance.post.continuous_euler` does offline.
+    :func:`dancejax.dancing.post.continuous_euler` does offline.
     """
     last_raw = jnp.where(state.first, q, state.last_raw)
     q = jnp.where(jnp.sum(q * last_raw, -1, keepdims=True) < 0, -q, q)
@@ -181,7 +181,7 @@ def _frame(graphdef, lay, params, feats, stats, carry, pose, root, smoothing, ge
            sos, zi, template):
     """One live frame: ``feats (1, 1, A)`` raw -> ``(row, (carry, pose, root,
     smoothing))``, ``row (8 J + C,)`` the raw pose, the smoothed one and the channel row
-    flattened: :func:`dancejax.dance.generate.unroll_chunk` of one frame, then
+    flattened: :func:`dancejax.dancing.generate.unroll_chunk` of one frame, then
     :func:`smooth_frame`."""
     out, (carry, pose, root) = generate.unroll_chunk(graphdef, params, feats, stats, pose,
                                                    carry, genre, root, draws)
