@@ -915,8 +915,8 @@ def machine_line(opt: Options) -> dict:
         load = None
     from dancejax.nn import precision
 
-    flags = sorted(precision._cpu_flags() & {"avx2", "avx512f", "avx512_bf16", "avx512_fp16",
-                                               "amx_bf16", "amx_tile"})
+    flags = sorted(precision.cpu_flags_here() & {"avx2", "avx512f", "avx512_bf16",
+                                                 "avx512_fp16", "amx_bf16", "amx_tile"})
     return figure("machine", opt.threads, "threads", cpu=cpu, cpu_count=os.cpu_count(),
                   cpu_flags=flags, native_bf16=precision.native_bf16(), loadavg=load,
                   python=platform.python_version(), jax=jax.__version__, frames=opt.frames,

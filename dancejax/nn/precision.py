@@ -51,10 +51,11 @@ PRECISIONS = ("auto", "f32", "bf16")
 PATHS = ("batch", "live")
 ENV = "DANCEJAX_PRECISION"
 
-__all__ = ["ENV", "PATHS", "PRECISIONS", "forced", "graphdef_for", "native_bf16", "resolve"]
+__all__ = ["ENV", "PATHS", "PRECISIONS", "cpu_flags_here", "forced", "graphdef_for", "native_bf16",
+           "resolve"]
 
 
-def _cpu_flags() -> frozenset[str]:
+def cpu_flags_here() -> frozenset[str]:
     """The x86 feature flags of this machine's first CPU (Linux ``/proc/cpuinfo``)."""
     try:
         with open("/proc/cpuinfo", encoding="utf-8", errors="replace") as f:
@@ -91,7 +92,7 @@ def native_bf16(platform: str | None = None, *, cpu_flags: frozenset[str] | None
         except ValueError:
             return None
         return f"bf16 tensor cores (compute capability {cc})" if major >= 8 else None
-    flags = _cpu_flags() if cpu_flags is None else cpu_flags
+    flags = cpu_flags_here() if cpu_flags is None else cpu_flags
     if "amx_bf16" in flags:
         return "AMX-BF16"
     if "avx512_bf16" in flags:
