@@ -691,7 +691,7 @@ def test_beat_sync_is_on_by_default_and_no_beat_sync_gives_the_dance_as_generate
     make_song(song, 8.0, seed=0)
     base = ["--checkpoint", str(models["plain"]), "--audio", str(song)]
     assert main(base + ["--out", str(tmp_path / "synced.bvh"), "--debug"]) == 0
-    assert re.search(r"^beat sync: synced\.bvh: \d+ of \d+ music beats matched",
+    assert re.search(r"^beat sync: eight\.wav: \d+ of \d+ music beats matched",
                      capsys.readouterr().out, re.M)
     assert main(base + ["--out", str(tmp_path / "plain.bvh"), "--no-beat-sync",
                         "--debug"]) == 0
