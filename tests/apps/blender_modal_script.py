@@ -101,6 +101,7 @@ def steps():
         alive = False
     emit("cancelled", result=sorted(result), fraction=status["fraction"],
          running=status["running"], seconds=round(ended, 2), child_alive=alive,
+         stopped_in=None if child.stopped_in is None else round(child.stopped_in, 2),
          folder_left=os.path.exists(folder), before=before, after=state())
     bpy.ops.wm.quit_blender()
 

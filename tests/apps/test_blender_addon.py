@@ -530,5 +530,8 @@ def test_blender_modal_dance_shows_progress_esc_cancels_and_undo_removes_it(blen
     assert found["undone"]["state"] == done["before"]  # Ctrl-Z: the action and the strip
     cancelled = found["cancelled"]
     assert cancelled["result"] == ["RUNNING_MODAL"] and not cancelled["running"]
-    assert cancelled["seconds"] < 5 and not cancelled["child_alive"]
+    # The add-on ends the child within its grace (3 s) once it has the key; the key's way
+    # to it runs through Blender's event loop, slow on a loaded machine (8 s seen in CI).
+    assert cancelled["stopped_in"] is not None and cancelled["stopped_in"] < 5, cancelled
+    assert cancelled["seconds"] < 30 and not cancelled["child_alive"], cancelled
     assert not cancelled["folder_left"] and cancelled["after"] == cancelled["before"]

@@ -10,6 +10,7 @@ group of its own, so that ending it ends whatever it started too.
 import os
 import signal
 import subprocess
+import time
 
 PROGRESS = "progress"  # dancejax.apps.blender's progress lines: "progress 0.35 dancing salsa"
 _WHERE = "Edit > Preferences > Add-ons > dancejax: Dance"
@@ -28,6 +29,7 @@ class Job:
         self.python = python
         self.out_path = os.path.join(folder, "out.txt")
         self.err_path = os.path.join(folder, "err.txt")
+        self.stopped_in = None  # seconds stop() took to end it (None: not stopped)
 
     def poll(self):
         """The exit code, or None while it runs."""
@@ -56,9 +58,11 @@ class Job:
                 if line.strip() and not line.startswith(PROGRESS + " ")]
 
     def stop(self, grace=3.0):
-        """End the child (and its group): SIGTERM, then SIGKILL after ``grace`` seconds."""
+        """End the child (and its group): SIGTERM, then SIGKILL after ``grace`` seconds.
+        ``stopped_in`` says how long that took."""
         if self.proc.poll() is not None:
             return
+        began = time.monotonic()
         try:
             if os.name == "posix":
                 os.killpg(self.proc.pid, signal.SIGTERM)
@@ -73,6 +77,7 @@ class Job:
             self.proc.wait()
         except ProcessLookupError:
             self.proc.wait()
+        self.stopped_in = time.monotonic() - began
 
     def failure(self):
         """None after a clean exit, else one line: the child's own ``error:`` line where it
