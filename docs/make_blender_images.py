@@ -18,7 +18,7 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from dancejax import blender  # noqa: E402
+from dancejax.apps import blender  # noqa: E402
 
 BLENDER_SCRIPT = r'''
 import json, sys

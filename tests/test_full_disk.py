@@ -382,7 +382,7 @@ def test_compilation_cache_that_cannot_be_written_is_one_warning(tmp_path):
     every later run fails to read. One warning, no entry left, and no more tries."""
     code = f"""
         import jax, jax.numpy as jnp
-        from dancejax import entry, errors
+        from dancejax.core import entry, errors
         entry.enable_compilation_cache({str(tmp_path / "jax")!r})
         def run(args):
             for n in range(1, 4):

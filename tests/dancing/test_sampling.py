@@ -449,7 +449,8 @@ def test_beat_sync_is_on_by_default_and_no_beat_sync_gives_the_dance_as_generate
     warped, synced = beat_sync.beat_sync(loaded.skeleton, dance, beats, 30.0)
     for name, want in (("plain", dance), ("synced", warped)):
         got = skeleton.motion_to_pose(bvh.read(tmp_path / f"{name}.bvh"))[1]
-        expect = skeleton.motion_to_pose(post_lib.to_motion(loaded, want.poses))[1]
+        expect = skeleton.motion_to_pose(post_lib.to_motion(
+            loaded.skeleton, loaded.stats, loaded.fps, want.poses))[1]
         assert len(got) == expected_frames(song)
         np.testing.assert_allclose(np.abs(np.sum(got * expect, -1)), 1.0, atol=1e-4)
     assert synced.matched > 0  # the warp did something, which --no-beat-sync leaves out
