@@ -56,7 +56,8 @@ __all__ = ["COMPACT_DIM", "KINDS", "CausalBeats", "CompactFeatures", "CompactStr
 N_MELS = 64
 N_CHROMA = 12
 COMPACT_DIM = N_MELS + 1 + N_CHROMA + 3  # 80
-FEATURE_VERSION = 1  # part of the feature cache key: bump when the compact values change
+FEATURE_VERSION = 2  # part of the feature cache key: bump when the compact values change (2: the
+# chroma a product per frame)
 _TRACK_BLOCK = 512  # frames of STFT per block when the causal beats run over a whole song
 
 
@@ -94,9 +95,10 @@ def _columns(mags: np.ndarray, before: np.ndarray) -> tuple[np.ndarray, np.ndarr
     (zeros before the song) -> ``(columns (n, 77), rises (n, 6), last (64,))``: rises the
     onset strength of each STFT frame (the frame's flux is their sum), last the
     ``log1p(mel)`` of the last STFT frame, the next call's ``before``. Each frame's values
-    are computed alone (a stack of ``(6, 1025) @ (1025, 64)`` products), so any split of a
-    song into calls gives the same rises, bit for bit; the chroma is one product for all
-    ``n`` frames, equal to float rounding."""
+    are computed alone (stacks of ``(6, 1025) @ (1025, 64)`` and ``(1, 1025) @ (1025, 12)``
+    products), so any split of a song into calls gives the same columns, bit for bit (one
+    ``(n, 1025) @ (1025, 12)`` product would round by ``n``: the live dance would then
+    depend on its block sizes)."""
     mel_w, chroma_w = _filterbanks()
     n = len(mags)
     mel = mags @ mel_w  # (n, 6, 64)
@@ -104,7 +106,8 @@ def _columns(mags: np.ndarray, before: np.ndarray) -> tuple[np.ndarray, np.ndarr
     rise = np.maximum(np.diff(log_mel, axis=0, prepend=before[None]), 0.0).sum(axis=1)
     rises = rise.reshape(n, stft_lib.STFT_PER_FRAME)
     flux = rises.sum(axis=1)
-    cols = [mel.mean(axis=1), flux[:, None], mags.mean(axis=1) @ chroma_w]
+    chroma = (mags.mean(axis=1)[:, None, :] @ chroma_w)[:, 0]  # (n, 1, 1025) @: per frame
+    cols = [mel.mean(axis=1), flux[:, None], chroma]
     return np.concatenate(cols, axis=1), rises, log_mel[-1]
 
 
@@ -192,7 +195,7 @@ class CompactStream:
     """The compact features of a 16 kHz signal that arrives a block at a time, as the live
     dancer hears them: the STFT frames of :class:`dancejax.audio.stft.StreamFeatures` (the
     same rows as offline), their mel, onset and chroma columns (those of
-    :class:`CompactFeatures`: the mel and onset bit for bit, the chroma to float rounding)
+    :class:`CompactFeatures`, bit for bit)
     and :class:`CausalBeats`' beat columns. ``CompactFeatures(y, fps, beats="causal")`` of
     the whole signal is its offline form. :meth:`push`, :meth:`finish` and
     :attr:`received` as the STFT stream's, rows ``(k, 80)``."""

@@ -98,7 +98,8 @@ def test_no_look_ahead_frame_t_hears_nothing_after_its_stft_window(click120):
 
 @pytest.mark.parametrize("sizes", [[533], [4096], [1, 7, 160], "random"])
 def test_streaming_equals_the_offline_form(click120, sizes):
-    """The mel, onset and beat columns bit for bit, the chroma to float rounding."""
+    """Every column bit for bit, whatever the block sizes (so a live dance does not
+    depend on them)."""
     y, _, x = click120
     if sizes == "random":
         sizes = list(np.random.default_rng(7).integers(1, 6000, 200))
@@ -107,9 +108,7 @@ def test_streaming_equals_the_offline_form(click120, sizes):
         x = np.asarray(music_features.CompactFeatures(y, FPS, beats="causal"))
     got = stream(y, sizes)
     assert got.shape == x.shape
-    np.testing.assert_array_equal(got[:, :65], x[:, :65])
-    np.testing.assert_array_equal(got[:, BEAT], x[:, BEAT])
-    np.testing.assert_allclose(got[:, 65:77], x[:, 65:77], rtol=1e-5, atol=1e-5)
+    np.testing.assert_array_equal(got, x)
 
 
 def test_the_causal_columns_keep_the_songs_spectral_columns(click120):
