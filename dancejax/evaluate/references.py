@@ -13,7 +13,7 @@ from dancejax.core import classify
 from dancejax.core.errors import DancejaxError
 from dancejax.motion import beats, ground, skeleton
 from dancejax.corpus import dataset as dataset_lib, files
-from dancejax.evaluate import metrics
+import dancejax.evaluate.metrics as metrics
 
 WINDOW_S = 4.0  # classifier and kinetic-feature windows
 WINDOW_STRIDE_S = 2.0

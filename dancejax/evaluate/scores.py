@@ -13,7 +13,7 @@ import numpy as np
 from dancejax.core import classify
 from dancejax.motion import beats as beats_lib
 from dancejax.audio import decode, rhythm, stft
-from dancejax.evaluate import metrics
+import dancejax.evaluate.metrics as metrics
 
 
 
